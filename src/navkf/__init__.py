@@ -1,0 +1,12 @@
+"""navkf: a real-time 1-D navigation estimator (closed-loop error-state Kalman filter).
+
+Public API: :mod:`navkf.estimator` (pure math), :mod:`navkf.samples` (bus records),
+:mod:`navkf.errors` (the exception tree), :mod:`navkf.client` (Zenoh subscriber).
+"""
+
+from navkf.errors import NavkfError
+from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
+
+__version__ = "0.1.0"
+
+__all__ = ["AccelSample", "Estimate", "NavkfError", "PositionFix", "Status", "Truth", "__version__"]

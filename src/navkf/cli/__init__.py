@@ -1,0 +1,90 @@
+"""The ``navkf`` command line.
+
+Subcommands live one per module in this package and are imported only when
+invoked (``navkf --help`` stays fast and never imports Zenoh or matplotlib).
+:func:`main` maps every :class:`~navkf.errors.NavkfError` to one line on
+stderr: exit code 2 for configuration/usage problems, 1 for the rest.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+from typing import Any
+
+import click
+
+from navkf import __version__
+from navkf.errors import ConfigError, NavkfError
+
+__all__ = ["cli", "main"]
+
+# command name → (module, attribute, one-line help shown by `navkf --help`)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "demo": ("navkf.cli.demo", "demo", "Run the seed scenario through all four approaches; plots."),
+    "run": ("navkf.cli.run", "run", "Run the estimator service (daemon)."),
+    "echo": ("navkf.cli.echo", "echo", "Print estimates published over Zenoh."),
+    "sim": ("navkf.cli.sim", "sim", "Simulate the seed scenario to an MCAP log."),
+    "replay": ("navkf.cli.replay", "replay", "Re-run a logged MCAP through the estimator."),
+    "report": ("navkf.cli.report", "report", "Plot an MCAP log: estimates, σ bands, errors."),
+    "log": ("navkf.cli.log", "log", "Inspect and recover MCAP logs."),
+}
+
+
+class LazyGroup(click.Group):
+    """A group whose subcommands are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return [name for name in COMMANDS if self._available(name)]
+
+    @staticmethod
+    def _available(name: str) -> bool:
+        module, _, _ = COMMANDS[name]
+        return importlib.util.find_spec(module) is not None
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in COMMANDS or not self._available(cmd_name):
+            return None
+        module, attr, _ = COMMANDS[cmd_name]
+        command: click.Command = getattr(importlib.import_module(module), attr)
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, COMMANDS[name][2]) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="navkf")
+def cli() -> None:
+    """navkf: closed-loop error-state Kalman filter for 1-D navigation.
+
+    Position, velocity and accelerometer bias from a 100 Hz accelerometer and
+    an absolute position aid; live over Zenoh, logged to MCAP, replayable.
+    """
+
+
+def main(argv: list[str] | None = None) -> Any:
+    """Console entry point: no traceback for a user mistake."""
+    try:
+        return cli.main(args=argv, prog_name="navkf", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("navkf: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except ConfigError as exc:
+        for problem in exc.problems:
+            click.echo(f"navkf: config error: {problem}", err=True)
+        sys.exit(2)
+    except NavkfError as exc:
+        click.echo(f"navkf: error: {exc}", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except BrokenPipeError:
+        sys.exit(0)

@@ -1,0 +1,332 @@
+"""The seed's four ways of estimating position and velocity, one sample at a time.
+
+0. :class:`DirectIntegration` — integrate the raw accelerometer twice.
+1. :class:`FilteredInput` — low-pass the accelerometer, then integrate twice.
+2. :class:`OpenLoopKF` — an INS integrates the raw accelerometer; a KF on the
+   error model estimates ``[δp, δv, b]`` from ``z = p_aid - p̂_INS``; best
+   estimate = INS + KF error estimate; nothing is fed back.
+3. :class:`ClosedLoopKF` — the KF's error estimates correct the INS position,
+   velocity and bias after each aid, the INS uses ``â = ã - b̂``, and the error
+   states are reset to zero (seed, "Closed-loop Correction").
+
+All four share one interface (:class:`Approach`): ``propagate(accel_mps2,
+dt_s)`` per accelerometer sample, ``correct(position_m, std_m)`` per aid.
+
+Choices where the seed is silent, and why:
+
+* INS mechanization ``v ← v + â Δt``, ``p ← p + v Δt + ½ â Δt²``: exact for
+  delta-velocity samples (mean acceleration over the step), as IMUs deliver.
+* The fed-back bias estimate decays with the Gauss-Markov mean,
+  ``b̂ ← Φ₃₃ b̂``, so that the error ``b - b̂`` obeys the same model as ``b``.
+* The filters are written on Python scalars with ``Φ`` upper triangular (true
+  of both discretizations); ``p, v, b`` may be NumPy arrays of shape (M,) to
+  run M Monte Carlo trials that share one covariance at once.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+from navkf.estimator.model import ErrorStateModel
+
+__all__ = [
+    "APPROACHES",
+    "Approach",
+    "ClosedLoopKF",
+    "DirectIntegration",
+    "DiscreteModelCache",
+    "FilteredInput",
+    "OpenLoopKF",
+    "make_approach",
+]
+
+# p, v, b and innovations are floats, or arrays of Monte Carlo trials.
+Value = Any
+
+_NAN = float("nan")
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # flat order of Φ, P, Q_d
+
+
+class Approach(Protocol):
+    """What every approach offers the runners (arrays, replay, service)."""
+
+    name: ClassVar[str]
+    position_m: Value
+    velocity_mps: Value
+    accel_bias_mps2: Value
+
+    def propagate(self, accel_mps2: Value, dt_s: float) -> None: ...
+
+    def correct(self, position_m: Value, std_m: float) -> Value | None:
+        """Fuse one aid; return its NIS (None where the approach uses no aid)."""
+
+    def stds(self) -> tuple[float, float, float]:
+        """1-σ of position, velocity, bias (NaN where not estimated)."""
+
+
+class DiscreteModelCache:
+    """``(Φ, Q_d)`` of a model as flat float tuples, cached by step length.
+
+    Live timestamps jitter, so the step is keyed to the nanosecond and the
+    cache is bounded; a miss costs one discretization (~50 µs).
+    """
+
+    def __init__(self, model: ErrorStateModel, max_entries: int = 512) -> None:
+        self.model = model
+        self.max_entries = max_entries
+        self._cache: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+
+    def get(self, dt_s: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """``((Φ00, Φ01, Φ02, Φ11, Φ12, Φ22), (Q00, Q01, Q02, Q11, Q12, Q22))``."""
+        key = round(dt_s * 1e9)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        Phi, Qd = self.model.discrete(key * 1e-9)
+        value = (
+            tuple(float(Phi[i, j]) for i, j in _UPPER),
+            tuple(float(Qd[i, j]) for i, j in _UPPER),
+        )
+        if len(self._cache) >= self.max_entries:
+            self._cache.clear()
+        self._cache[key] = value
+        return value
+
+
+class DirectIntegration:
+    """Approach 0: double integration of the raw accelerometer."""
+
+    name: ClassVar[str] = "direct"
+
+    def __init__(
+        self,
+        model: ErrorStateModel | None = None,
+        position_m: Value = 0.0,
+        velocity_mps: Value = 0.0,
+    ) -> None:
+        self.position_m = position_m
+        self.velocity_mps = velocity_mps
+        self.accel_bias_mps2: Value = 0.0
+
+    def _integrate(self, accel_mps2: Value, dt_s: float) -> None:
+        self.position_m = (
+            self.position_m + self.velocity_mps * dt_s + 0.5 * accel_mps2 * dt_s * dt_s
+        )
+        self.velocity_mps = self.velocity_mps + accel_mps2 * dt_s
+
+    def propagate(self, accel_mps2: Value, dt_s: float) -> None:
+        self._integrate(accel_mps2, dt_s)
+
+    def correct(self, position_m: Value, std_m: float) -> Value | None:
+        return None
+
+    def stds(self) -> tuple[float, float, float]:
+        return (_NAN, _NAN, _NAN)
+
+
+class FilteredInput(DirectIntegration):
+    """Approach 1: first-order low-pass of the accelerometer, then integrate.
+
+    ``cutoff_hz`` sets ``y ← y + α (ã - y)`` with ``α = 1 - e^{-2π f_c Δt}``.
+    Filtering removes white noise but neither the bias nor the drift it causes,
+    and it delays the true acceleration.
+    """
+
+    name: ClassVar[str] = "filtered"
+
+    def __init__(
+        self,
+        model: ErrorStateModel | None = None,
+        position_m: Value = 0.0,
+        velocity_mps: Value = 0.0,
+        cutoff_hz: float = 1.0,
+    ) -> None:
+        super().__init__(model, position_m, velocity_mps)
+        if not cutoff_hz > 0:
+            raise ValueError(f"cutoff_hz must be > 0, got {cutoff_hz!r}")
+        self.cutoff_hz = cutoff_hz
+        self._filtered: Value = None
+
+    def propagate(self, accel_mps2: Value, dt_s: float) -> None:
+        if self._filtered is None:
+            self._filtered = accel_mps2
+        else:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
+            self._filtered = self._filtered + alpha * (accel_mps2 - self._filtered)
+        self._integrate(self._filtered, dt_s)
+
+
+class _ErrorStateKF:
+    """Covariance bookkeeping shared by the open- and closed-loop filters."""
+
+    def __init__(self, model: ErrorStateModel) -> None:
+        self.model = model
+        self.discrete = DiscreteModelCache(model)
+        P0 = model.P0()
+        self.P: list[float] = [P0[0, 0], P0[0, 1], P0[0, 2], P0[1, 1], P0[1, 2], P0[2, 2]]
+        self.P = [float(p) for p in self.P]
+
+    def covariance(self) -> np.ndarray:
+        """``P`` as a (3, 3) array."""
+        p00, p01, p02, p11, p12, p22 = self.P
+        return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
+
+    def set_covariance(self, P: np.ndarray) -> None:
+        self.P = [
+            float(P[0, 0]),
+            float(P[0, 1]),
+            float(P[0, 2]),
+            float(P[1, 1]),
+            float(P[1, 2]),
+            float(P[2, 2]),
+        ]
+
+    def stds(self) -> tuple[float, float, float]:
+        return (math.sqrt(self.P[0]), math.sqrt(self.P[3]), math.sqrt(self.P[5]))
+
+    def _predict_covariance(self, phi: tuple[float, ...], q: tuple[float, ...]) -> None:
+        # P ← Φ P Φᵀ + Q_d with Φ upper triangular, unrolled (see module docstring).
+        a, b, c, d, e, f = phi
+        p00, p01, p02, p11, p12, p22 = self.P
+        A00 = a * p00 + b * p01 + c * p02
+        A01 = a * p01 + b * p11 + c * p12
+        A02 = a * p02 + b * p12 + c * p22
+        A11 = d * p11 + e * p12
+        A12 = d * p12 + e * p22
+        self.P = [
+            A00 * a + A01 * b + A02 * c + q[0],
+            A01 * d + A02 * e + q[1],
+            A02 * f + q[2],
+            A11 * d + A12 * e + q[3],
+            A12 * f + q[4],
+            f * p22 * f + q[5],
+        ]
+
+    def _update(self, residual: Value, var_m2: float) -> tuple[Value, Value, Value, Value]:
+        """Scalar update with ``H = [1 0 0]`` (Joseph form); returns (δp, δv, δb, NIS)."""
+        p00, p01, p02, p11, p12, p22 = self.P
+        S = p00 + var_m2
+        k0, k1, k2 = p00 / S, p01 / S, p02 / S
+        # (I - K H) P, rows 0..2
+        m00, m01, m02 = (1.0 - k0) * p00, (1.0 - k0) * p01, (1.0 - k0) * p02
+        m10, m11, m12 = p01 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+        m20, m22 = p02 - k2 * p00, p22 - k2 * p02
+        self.P = [
+            m00 * (1.0 - k0) + var_m2 * k0 * k0,
+            -m00 * k1 + m01 + var_m2 * k0 * k1,
+            -m00 * k2 + m02 + var_m2 * k0 * k2,
+            -m10 * k1 + m11 + var_m2 * k1 * k1,
+            -m10 * k2 + m12 + var_m2 * k1 * k2,
+            -m20 * k2 + m22 + var_m2 * k2 * k2,
+        ]
+        return k0 * residual, k1 * residual, k2 * residual, residual * residual / S
+
+
+class OpenLoopKF(_ErrorStateKF):
+    """Approach 2: INS on the raw accelerometer + error-state KF, no feedback."""
+
+    name: ClassVar[str] = "open_loop"
+
+    def __init__(
+        self,
+        model: ErrorStateModel | None = None,
+        position_m: Value = 0.0,
+        velocity_mps: Value = 0.0,
+    ) -> None:
+        super().__init__(model or ErrorStateModel())
+        self.ins = DirectIntegration(None, position_m, velocity_mps)
+        self.error: list[Value] = [0.0, 0.0, 0.0]  # [δp, δv, b]
+
+    def propagate(self, accel_mps2: Value, dt_s: float) -> None:
+        self.ins.propagate(accel_mps2, dt_s)
+        phi, q = self.discrete.get(dt_s)
+        dp, dv, b = self.error
+        self.error = [phi[0] * dp + phi[1] * dv + phi[2] * b, phi[3] * dv + phi[4] * b, phi[5] * b]
+        self._predict_covariance(phi, q)
+
+    def correct(self, position_m: Value, std_m: float) -> Value:
+        residual = (position_m - self.ins.position_m) - self.error[0]
+        dp, dv, db, nis = self._update(residual, std_m * std_m)
+        self.error = [self.error[0] + dp, self.error[1] + dv, self.error[2] + db]
+        return nis
+
+    @property
+    def position_m(self) -> Value:
+        return self.ins.position_m + self.error[0]
+
+    @property
+    def velocity_mps(self) -> Value:
+        return self.ins.velocity_mps + self.error[1]
+
+    @property
+    def accel_bias_mps2(self) -> Value:
+        return self.error[2]
+
+
+class ClosedLoopKF(_ErrorStateKF):
+    """Approach 3: the closed-loop error-state KF of the seed, one sample at a time.
+
+    ``propagate`` runs the INS on ``â = ã - b̂`` and predicts ``P``; ``correct``
+    computes ``z = p_aid - p̂``, the error estimate ``K z``, feeds it back into
+    ``p̂, v̂, b̂`` and resets the error state to zero. ``snapshot``/``restore``
+    copy the whole state, for re-processing delayed aids.
+    """
+
+    name: ClassVar[str] = "closed_loop"
+
+    def __init__(
+        self,
+        model: ErrorStateModel | None = None,
+        position_m: Value = 0.0,
+        velocity_mps: Value = 0.0,
+        accel_bias_mps2: Value = 0.0,
+    ) -> None:
+        super().__init__(model or ErrorStateModel())
+        self.position_m = position_m
+        self.velocity_mps = velocity_mps
+        self.accel_bias_mps2 = accel_bias_mps2
+
+    def propagate(self, accel_mps2: Value, dt_s: float) -> None:
+        phi, q = self.discrete.get(dt_s)
+        accel = accel_mps2 - self.accel_bias_mps2
+        self.position_m = self.position_m + self.velocity_mps * dt_s + 0.5 * accel * dt_s * dt_s
+        self.velocity_mps = self.velocity_mps + accel * dt_s
+        self.accel_bias_mps2 = phi[5] * self.accel_bias_mps2
+        self._predict_covariance(phi, q)
+
+    def innovation(self, position_m: Value, std_m: float) -> tuple[Value, float]:
+        """``(z, S)`` for an aid, without applying it (for gating)."""
+        return position_m - self.position_m, self.P[0] + std_m * std_m
+
+    def correct(self, position_m: Value, std_m: float) -> Value:
+        dp, dv, db, nis = self._update(position_m - self.position_m, std_m * std_m)
+        self.position_m = self.position_m + dp
+        self.velocity_mps = self.velocity_mps + dv
+        self.accel_bias_mps2 = self.accel_bias_mps2 + db
+        return nis
+
+    def snapshot(self) -> tuple[Value, Value, Value, tuple[float, ...]]:
+        return (self.position_m, self.velocity_mps, self.accel_bias_mps2, tuple(self.P))
+
+    def restore(self, snap: tuple[Value, Value, Value, tuple[float, ...]]) -> None:
+        self.position_m, self.velocity_mps, self.accel_bias_mps2, P = snap
+        self.P = list(P)
+
+
+APPROACHES: dict[str, type[Any]] = {
+    cls.name: cls for cls in (DirectIntegration, FilteredInput, OpenLoopKF, ClosedLoopKF)
+}
+"""Approach name → class, in the seed's order."""
+
+
+def make_approach(name: str, model: ErrorStateModel | None = None, **kwargs: Any) -> Approach:
+    """Instantiate an approach by name: direct, filtered, open_loop or closed_loop."""
+    try:
+        cls = APPROACHES[name]
+    except KeyError:
+        raise ValueError(f"unknown approach {name!r} (known: {', '.join(APPROACHES)})") from None
+    approach: Approach = cls(model, **kwargs)
+    return approach

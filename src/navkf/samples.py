@@ -1,0 +1,107 @@
+"""Typed samples of the common sample bus.
+
+Every driver (simulator, MAVLink, CAN, MCAP log) produces these records and
+every sink (estimator pipeline, MCAP writer, Zenoh publisher) consumes them.
+Times are integer nanoseconds of *sensor* time (``stamp_ns``); quantities are
+SI with the unit in the field name. Records are frozen, slotted dataclasses:
+cheap to create at 100 Hz and safe to share between threads.
+
+The JSON wire form of each record (``/navkf/...`` MCAP topics and Zenoh keys)
+is defined in :mod:`navkf.wire` and documented in ``docs/wire-contract.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "AccelSample",
+    "Estimate",
+    "InputSample",
+    "PositionFix",
+    "Sample",
+    "Status",
+    "Truth",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class AccelSample:
+    """One accelerometer reading along the line of motion.
+
+    ``accel_mps2`` is the specific force along the axis, as the sensor reports
+    it (bias and noise included). With delta-velocity sensors it is the mean
+    acceleration over the interval that ends at ``stamp_ns``.
+    """
+
+    stamp_ns: int
+    accel_mps2: float
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class PositionFix:
+    """One absolute position aid along the line, with its 1-σ uncertainty."""
+
+    stamp_ns: int
+    position_m: float
+    std_m: float
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Truth:
+    """Simulator ground truth at ``stamp_ns`` (simulated logs only)."""
+
+    stamp_ns: int
+    position_m: float
+    velocity_mps: float
+    accel_mps2: float
+    accel_bias_mps2: float
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One corrected navigation solution, emitted once per filter step.
+
+    ``status`` is one short word: ``ok``, ``degraded``, ``dead_reckoning``,
+    ``invalid`` (see :mod:`navkf.estimator.navigator`). ``outcome`` names what
+    the last aid did (``accepted``, ``rejected_gate``...) or is empty.
+    """
+
+    stamp_ns: int
+    seq: int
+    position_m: float
+    velocity_mps: float
+    accel_bias_mps2: float
+    position_std_m: float
+    velocity_std_mps: float
+    accel_bias_std_mps2: float
+    status: str
+    approach: str = "closed_loop"
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """Health and counters, published at 1 Hz and logged.
+
+    ``counters`` maps a counter name (``accel_in``, ``aid_rejected_gate``...)
+    to its running total; ``sources`` maps a source name to its rate and age.
+    """
+
+    stamp_ns: int
+    status: str
+    counters: dict[str, int] = field(default_factory=dict)
+    aid_age_s: float | None = None
+    accel_age_s: float | None = None
+    nis_mean: float | None = None
+    sources: dict[str, dict[str, Any]] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)
+
+
+InputSample = AccelSample | PositionFix
+"""What the estimator consumes."""
+
+Sample = AccelSample | PositionFix | Truth | Estimate | Status
+"""Anything that travels on the bus or into a log."""

@@ -1,0 +1,141 @@
+"""Seeded, deterministic simulation of the seed's scenario.
+
+Accelerometer at ``rate_hz`` (default 100 Hz): ``ã_k = ā_k + b_k + w_k`` where
+``ā_k`` is the true mean acceleration over ``(t_{k-1}, t_k]``, ``b`` the
+Gauss-Markov bias discretized exactly (``b_k = e^{-Δt/T_c} b_{k-1} +
+N(0, σ_BI²(1 - e^{-2Δt/T_c}))``, ``b_0 ~ N(0, σ_BI²)``) and ``w_k ~ N(0, F_s·VRW²)``.
+Position aid every ``1/aid_rate_hz`` s (default 1 Hz; the seed does not say):
+``p(t) + N(0, σ_p²)``. ``trials`` > 1 draws that many independent noise
+realisations on the same motion (arrays gain a trailing axis of that size).
+
+:class:`Simulator` continues where it left off, so a real-time source can
+draw it block by block; :func:`simulate` is one block from t = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from navkf.estimator.model import AccelErrorModel
+from navkf.sim.profiles import profile
+
+__all__ = ["SimBlock", "SimConfig", "Simulator", "simulate"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """Scenario parameters (SI). Defaults are the seed's."""
+
+    profile: str = "sinusoid"
+    rate_hz: float = 100.0
+    aid_rate_hz: float = 1.0
+    accel: AccelErrorModel = field(default_factory=AccelErrorModel)
+    position_std_m: float = 2.5
+    seed: int = 0
+    trials: int = 1
+
+    def __post_init__(self) -> None:
+        profile(self.profile)  # raises on an unknown name
+        if not (self.rate_hz > 0 and self.aid_rate_hz > 0):
+            raise ValueError("rate_hz and aid_rate_hz must be > 0")
+        ratio = self.rate_hz / self.aid_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"aid_rate_hz ({self.aid_rate_hz:g}) must divide rate_hz ({self.rate_hz:g})"
+            )
+        if self.trials < 1:
+            raise ValueError("trials must be >= 1")
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+    @property
+    def aid_every(self) -> int:
+        """Accelerometer samples per aid."""
+        return round(self.rate_hz / self.aid_rate_hz)
+
+
+@dataclass(frozen=True, slots=True)
+class SimBlock:
+    """A block of simulated samples. (N,) or (N, trials) arrays."""
+
+    stamp_ns: NDArray[np.int64]
+    position_m: Array  # truth at stamp
+    velocity_mps: Array
+    accel_mps2: Array  # true mean acceleration over the interval ending at stamp
+    accel_bias_mps2: Array  # (N,) or (N, trials)
+    accel_meas_mps2: Array
+    aid_position_m: Array  # NaN where no aid at that stamp
+    position_std_m: float
+
+    @property
+    def time_s(self) -> Array:
+        return self.stamp_ns.astype(np.float64) * 1e-9
+
+    @property
+    def aid_mask(self) -> NDArray[np.bool_]:
+        """Indices with an aid, shape (N,)."""
+        aid = self.aid_position_m
+        return np.isfinite(aid if aid.ndim == 1 else aid[:, 0])
+
+
+class Simulator:
+    """Draws consecutive :class:`SimBlock` s of one scenario, reproducibly."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = config or SimConfig()
+        self.profile = profile(self.config.profile)
+        self._rng = np.random.default_rng(self.config.seed)
+        self._k = 0
+        shape = (self.config.trials,) if self.config.trials > 1 else ()
+        sigma = self.config.accel.bias_instability_mps2
+        self._bias: Array | float = (
+            self._rng.normal(0.0, sigma, shape) if shape else float(self._rng.normal(0.0, sigma))
+        )
+
+    def generate(self, n: int) -> SimBlock:
+        """The next ``n`` samples."""
+        cfg = self.config
+        dt = 1.0 / cfg.rate_hz
+        k = np.arange(self._k, self._k + n)
+        t = k.astype(np.float64) * dt
+        stamp = k.astype(np.int64) * cfg.period_ns
+        pos = self.profile.position(t)
+        vel = self.profile.velocity(t)
+        prev_vel = self.profile.velocity(t - dt)
+        mean_accel = np.where(k == 0, self.profile.accel(t), (vel - prev_vel) / dt)
+
+        trial_shape = (cfg.trials,) if cfg.trials > 1 else ()
+        phi = math.exp(-dt / cfg.accel.bias_tau_s)
+        drive_std = cfg.accel.bias_instability_mps2 * math.sqrt(1.0 - phi * phi)
+        drive = self._rng.normal(0.0, drive_std, (n, *trial_shape))
+        bias = np.empty((n, *trial_shape))
+        b = self._bias
+        for i in range(n):
+            if self._k + i > 0:
+                b = phi * b + drive[i]
+            bias[i] = b
+        self._bias = b
+        white = self._rng.normal(0.0, cfg.accel.white_std_mps2(cfg.rate_hz), (n, *trial_shape))
+        broadcast = (slice(None), *([None] * len(trial_shape)))
+        meas = mean_accel[broadcast] + bias + white
+
+        aid = np.full((n, *trial_shape), np.nan)
+        has_aid = (k % cfg.aid_every) == 0
+        noise = self._rng.normal(0.0, cfg.position_std_m, (int(has_aid.sum()), *trial_shape))
+        aid[has_aid] = pos[has_aid][broadcast] + noise
+        self._k += n
+        return SimBlock(stamp, pos, vel, mean_accel, bias, meas, aid, cfg.position_std_m)
+
+
+def simulate(duration_s: float, config: SimConfig | None = None) -> SimBlock:
+    """``duration_s`` seconds of the scenario from t = 0 (inclusive of t = 0)."""
+    sim = Simulator(config)
+    return sim.generate(round(duration_s * sim.config.rate_hz) + 1)
