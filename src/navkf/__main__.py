@@ -1,0 +1,5 @@
+"""``python -m navkf`` = the ``navkf`` command."""
+
+from navkf.cli import main
+
+main()

@@ -1,0 +1,69 @@
+"""``navkf demo``: the seed's comparison, its figures and its table."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from navkf.demo import run_demo, write_figures, write_table
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_ranks_the_approaches_like_the_seed() -> None:
+    result = run_demo(60.0, seed=3, settle_s=15.0)
+    rms = {row.name: row for row in result.rms}
+    closed = rms["closed_loop"].position_m
+    # Direct and filtered integration drift; the aided filters beat even the raw aid.
+    assert closed < rms["raw_aid"].position_m
+    assert closed < rms["filtered"].position_m / 3
+    assert closed < rms["direct"].position_m / 3
+    # For this linear model open and closed loop are the same filter (see docs/estimator.md).
+    assert closed == pytest.approx(rms["open_loop"].position_m, rel=1e-3)
+    assert math.isnan(rms["direct"].accel_bias_mps2)
+    assert rms["closed_loop"].accel_bias_mps2 > 0
+
+
+def test_demo_writes_every_figure_and_the_table(tmp_path: Path) -> None:
+    result = run_demo(30.0, seed=1, settle_s=5.0)
+    figures = write_figures(result, tmp_path)
+    assert len(figures) == 9
+    for path in figures:
+        data = path.read_bytes()
+        assert data.startswith(PNG_MAGIC), path
+        assert len(data) > 20_000, f"{path} looks empty ({len(data)} bytes)"
+    md, table = write_table(result, tmp_path)
+    with table.open(encoding="utf-8") as handle:
+        rows = {row["way"]: row for row in csv.DictReader(handle)}
+    assert set(rows) == {"direct", "filtered", "open_loop", "closed_loop", "raw_aid"}
+    closed = next(r for r in result.rms if r.name == "closed_loop")
+    assert float(rows["closed_loop"]["position_rms_m"]) == closed.position_m
+    assert "| closed_loop |" in md.read_text(encoding="utf-8")
+
+
+def test_demo_cli_runs_as_a_program(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [sys.executable, "-m", "navkf", "demo", "--duration", "30", "--settle", "5",
+         "--out", str(out)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "| closed_loop |" in proc.stdout
+    assert str(out.resolve()) in proc.stdout
+    assert len(list(out.glob("*.png"))) == 9
+
+
+def test_demo_cli_rejects_bad_arguments_without_traceback(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "navkf", "demo", "--aid-rate", "3", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert "aid_rate_hz" in proc.stderr
