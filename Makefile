@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit bench clean venv
+.PHONY: demo test lint typecheck unit bench bench-latency clean venv
 
 venv: $(STAMP)
 
@@ -32,7 +32,11 @@ test: lint typecheck unit
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_estimator.py
+	$(BIN)/python benchmarks/bench_logs.py
 	$(BIN)/python benchmarks/bench_replay.py
+
+bench-latency: $(STAMP)
+	$(BIN)/python benchmarks/bench_latency.py --duration 600
 
 clean:
 	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache

@@ -16,7 +16,7 @@ def _shared_data_dir() -> Path:
     env = os.environ.get("NAVKF_SHARED_DATA")
     if env:
         return Path(env)
-    # CI clones the repo beside a copy of shared/; a developer's tree is /work/main beside /work/shared.
+    # CI clones the repo beside a copy of shared/, as /work/main stands beside /work/shared.
     return REPO.parent / "shared" / "data"
 
 

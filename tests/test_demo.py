@@ -49,9 +49,22 @@ def test_demo_writes_every_figure_and_the_table(tmp_path: Path) -> None:
 def test_demo_cli_runs_as_a_program(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [sys.executable, "-m", "navkf", "demo", "--duration", "30", "--settle", "5",
-         "--out", str(out)],
-        capture_output=True, text=True, timeout=120, check=False,
+        [
+            sys.executable,
+            "-m",
+            "navkf",
+            "demo",
+            "--duration",
+            "30",
+            "--settle",
+            "5",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     assert "| closed_loop |" in proc.stdout
@@ -62,7 +75,10 @@ def test_demo_cli_runs_as_a_program(tmp_path: Path) -> None:
 def test_demo_cli_rejects_bad_arguments_without_traceback(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "navkf", "demo", "--aid-rate", "3", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=60, check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

@@ -13,6 +13,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,7 +71,9 @@ def run_demo(
     config = SimConfig(profile=profile, aid_rate_hz=aid_rate_hz, seed=seed)
     block = simulate(duration_s, config)
     model = ErrorStateModel(
-        accel=config.accel, position_std_m=config.position_std_m, rate_hz=config.rate_hz,
+        accel=config.accel,
+        position_std_m=config.position_std_m,
+        rate_hz=config.rate_hz,
         discretization=discretization,
     )
     dt_s = 1.0 / config.rate_hz
@@ -88,13 +91,15 @@ def run_demo(
                 _rms((tr.position_m - block.position_m)[window]),
                 _rms((tr.velocity_mps - block.velocity_mps)[window]),
                 _rms((tr.accel_bias_mps2 - block.accel_bias_mps2)[window])
-                if has_bias else math.nan,
+                if has_bias
+                else math.nan,
             )
         )
     aided = window & block.aid_mask
     rms.append(
-        RmsRow("raw_aid", _rms((block.aid_position_m - block.position_m)[aided]), math.nan,
-               math.nan)
+        RmsRow(
+            "raw_aid", _rms((block.aid_position_m - block.position_m)[aided]), math.nan, math.nan
+        )
     )
     return DemoResult(block, model, trajectories, settle_s, rms)
 
@@ -145,7 +150,7 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
     t = blk.time_s
     aid = blk.aid_mask
     paths: list[Path] = []
-    truth_style = {"color": "black", "lw": 1.2, "label": "true"}
+    truth_style: dict[str, Any] = {"color": "black", "lw": 1.2, "label": "true"}
 
     def save(fig: object, name: str) -> None:
         path = out_dir / name
@@ -170,10 +175,19 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
     # 2. Absolute position measurement corrupted with noise.
     fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
     ax.plot(t, blk.position_m, **truth_style)
-    ax.plot(t[aid], blk.aid_position_m[aid], ".", color="tab:red", ms=4,
-            label=f"position aid (σ = {blk.position_std_m:g} m)")
-    ax.set(title="Absolute position measurement corrupted with noise",
-           xlabel="time (s)", ylabel="position (m)")
+    ax.plot(
+        t[aid],
+        blk.aid_position_m[aid],
+        ".",
+        color="tab:red",
+        ms=4,
+        label=f"position aid (σ = {blk.position_std_m:g} m)",
+    )
+    ax.set(
+        title="Absolute position measurement corrupted with noise",
+        xlabel="time (s)",
+        ylabel="position (m)",
+    )
     ax.legend(loc="upper right")
     ax.grid(alpha=0.3)
     save(fig, "02_position_aid.png")
@@ -186,8 +200,11 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
     axes[0].set(title="Direct integration of the accelerometer: velocity", ylabel="velocity (m/s)")
     axes[1].plot(t, direct.position_m, color="tab:blue", label="directly computed")
     axes[1].plot(t, blk.position_m, **truth_style)
-    axes[1].set(title="Direct integration of the accelerometer: position",
-                xlabel="time (s)", ylabel="position (m)")
+    axes[1].set(
+        title="Direct integration of the accelerometer: position",
+        xlabel="time (s)",
+        ylabel="position (m)",
+    )
     for ax in axes:
         ax.legend(loc="upper left")
         ax.grid(alpha=0.3)
@@ -199,8 +216,10 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
         fig, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True, layout="constrained")
         fig.suptitle(APPROACH_TITLES[name], fontsize=13)
         for col, (est, true, label, unit, k) in enumerate(
-            ((tr.velocity_mps, blk.velocity_mps, "velocity", "m/s", 1),
-             (tr.position_m, blk.position_m, "position", "m", 0))
+            (
+                (tr.velocity_mps, blk.velocity_mps, "velocity", "m/s", 1),
+                (tr.position_m, blk.position_m, "position", "m", 0),
+            )
         ):
             ax = axes[0, col]
             ax.plot(t, est, color="tab:blue", label="estimate")
@@ -211,10 +230,15 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
             ax.plot(t, est - true, color="tab:blue", lw=0.9, label="error (estimate − true)")
             sigma = tr.std[:, k]
             if np.isfinite(sigma).all():
-                ax.fill_between(t, -sigma, sigma, color="tab:blue", alpha=0.15, label="±1σ (filter)")
+                ax.fill_between(
+                    t, -sigma, sigma, color="tab:blue", alpha=0.15, label="±1σ (filter)"
+                )
             ax.axhline(0.0, color="black", lw=0.6)
-            ax.set(title=f"{label.capitalize()} error", xlabel="time (s)",
-                   ylabel=f"{label} error ({unit})")
+            ax.set(
+                title=f"{label.capitalize()} error",
+                xlabel="time (s)",
+                ylabel=f"{label} error ({unit})",
+            )
             ax.legend(loc="upper left")
         for ax in axes.flat:
             ax.grid(alpha=0.3)
@@ -226,18 +250,35 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
         fig, axes = plt.subplots(2, 1, figsize=(10, 7), sharex=True, layout="constrained")
         fig.suptitle(APPROACH_TITLES[name] + ": position error and bias estimate", fontsize=13)
         ax = axes[0]
-        ax.plot(t[aid], (blk.aid_position_m - blk.position_m)[aid], ".", color="tab:red", ms=4,
-                label="error in position measurement (aid − true)")
-        ax.plot(t, tr.position_m - blk.position_m, color="tab:blue",
-                label="error in estimated position (KF)")
-        ax.fill_between(t, -tr.std[:, 0], tr.std[:, 0], color="tab:blue", alpha=0.15,
-                        label="±1σ (filter)")
+        ax.plot(
+            t[aid],
+            (blk.aid_position_m - blk.position_m)[aid],
+            ".",
+            color="tab:red",
+            ms=4,
+            label="error in position measurement (aid − true)",
+        )
+        ax.plot(
+            t,
+            tr.position_m - blk.position_m,
+            color="tab:blue",
+            label="error in estimated position (KF)",
+        )
+        ax.fill_between(
+            t, -tr.std[:, 0], tr.std[:, 0], color="tab:blue", alpha=0.15, label="±1σ (filter)"
+        )
         ax.set(title="Position error", ylabel="position error (m)")
         ax.legend(loc="upper right", fontsize=8)
         ax = axes[1]
         ax.plot(t, tr.accel_bias_mps2, color="tab:blue", label="estimated bias")
-        ax.fill_between(t, tr.accel_bias_mps2 - tr.std[:, 2], tr.accel_bias_mps2 + tr.std[:, 2],
-                        color="tab:blue", alpha=0.15, label="±1σ (filter)")
+        ax.fill_between(
+            t,
+            tr.accel_bias_mps2 - tr.std[:, 2],
+            tr.accel_bias_mps2 + tr.std[:, 2],
+            color="tab:blue",
+            alpha=0.15,
+            label="±1σ (filter)",
+        )
         ax.plot(t, blk.accel_bias_mps2, color="black", label="true bias")
         ax.set(title="Accelerometer bias", xlabel="time (s)", ylabel="bias (m/s²)")
         ax.legend(loc="upper right", fontsize=8)
@@ -255,7 +296,9 @@ def write_figures(result: DemoResult, out_dir: Path) -> list[Path]:
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
     ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    ax.set(title=f"RMS position error, t ≥ {result.settle_s:g} s", ylabel="RMS error (m), log scale")
+    ax.set(
+        title=f"RMS position error, t ≥ {result.settle_s:g} s", ylabel="RMS error (m), log scale"
+    )
     ax.grid(alpha=0.3, axis="y")
     save(fig, "09_rms_summary.png")
     return paths

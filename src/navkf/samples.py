@@ -66,8 +66,9 @@ class Estimate:
     """One corrected navigation solution, emitted once per filter step.
 
     ``status`` is one short word: ``ok``, ``degraded``, ``dead_reckoning``,
-    ``invalid`` (see :mod:`navkf.estimator.navigator`). ``outcome`` names what
-    the last aid did (``accepted``, ``rejected_gate``...) or is empty.
+    ``initializing``, ``invalid`` (see :mod:`navkf.estimator.navigator`);
+    ``approach`` names the estimator that produced it. What each aid did
+    (``accepted``, ``rejected_gate``...) goes to the status counters and events.
     """
 
     stamp_ns: int

@@ -23,6 +23,9 @@ from navkf.errors import DecodeError
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 
 __all__ = [
+    "HEALTH_STATES",
+    "MESSAGE_ENCODING",
+    "SCHEMA_ENCODING",
     "SCHEMA_VERSION",
     "TOPICS",
     "TopicSpec",
@@ -30,6 +33,7 @@ __all__ = [
     "encode",
     "from_dict",
     "schema",
+    "schema_bytes",
     "stamp_from_ns",
     "stamp_to_ns",
     "to_dict",
@@ -37,6 +41,12 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
+MESSAGE_ENCODING = "json"
+"""MCAP channel ``message_encoding`` (Zenoh: ``application/json``)."""
+SCHEMA_ENCODING = "jsonschema"
+"""MCAP schema ``encoding`` of the files in ``navkf/schemas/``."""
+HEALTH_STATES: tuple[str, ...] = ("ok", "degraded", "dead_reckoning", "invalid", "initializing")
+"""The values of ``status`` in estimates and status messages."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,11 +78,16 @@ def topic_of(sample: Sample) -> str:
 
 
 @cache
+def schema_bytes(topic: str) -> bytes:
+    """The JSON Schema file of a topic, byte for byte (the MCAP schema record's data)."""
+    spec = TOPICS[topic]
+    return resources.files("navkf.schemas").joinpath(f"{spec.name}.json").read_bytes()
+
+
+@cache
 def schema(topic: str) -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) of a topic, as shipped in the package."""
-    spec = TOPICS[topic]
-    text = resources.files("navkf.schemas").joinpath(f"{spec.name}.json").read_text("utf-8")
-    loaded: dict[str, Any] = json.loads(text)
+    loaded: dict[str, Any] = json.loads(schema_bytes(topic))
     return loaded
 
 
@@ -86,13 +101,14 @@ def stamp_to_ns(stamp: Any) -> int:
         sec, nsec = stamp["sec"], stamp["nsec"]
     except (TypeError, KeyError):
         raise DecodeError(f"bad stamp {stamp!r}: need {{'sec', 'nsec'}}") from None
-    if not (isinstance(sec, int) and isinstance(nsec, int)) or not 0 <= nsec < 1_000_000_000:
+    if type(sec) is not int or type(nsec) is not int or not 0 <= nsec < 1_000_000_000:
         raise DecodeError(f"bad stamp {stamp!r}: integer sec and 0 <= nsec < 1e9")
     return sec * 1_000_000_000 + nsec
 
 
 def _num(value: float | None) -> float | None:
-    return value if value is not None and math.isfinite(value) else None
+    # float() so ints and numpy scalars serialize as JSON numbers that decode to the same float
+    return float(value) if value is not None and math.isfinite(value) else None
 
 
 def to_dict(sample: Sample) -> dict[str, Any]:
@@ -122,10 +138,10 @@ def to_dict(sample: Sample) -> dict[str, Any]:
         )
     elif isinstance(sample, Truth):
         out.update(
-            position_m=sample.position_m,
-            velocity_mps=sample.velocity_mps,
-            accel_mps2=sample.accel_mps2,
-            accel_bias_mps2=sample.accel_bias_mps2,
+            position_m=float(sample.position_m),
+            velocity_mps=float(sample.velocity_mps),
+            accel_mps2=float(sample.accel_mps2),
+            accel_bias_mps2=float(sample.accel_bias_mps2),
         )
     elif isinstance(sample, Status):
         out.update(
@@ -148,33 +164,90 @@ def encode(sample: Sample) -> bytes:
 
 
 def _float(msg: dict[str, Any], key: str, *, nullable: bool = False) -> float:
-    value = msg.get(key)
+    try:
+        value = msg[key]
+    except KeyError:
+        raise DecodeError(f"missing field {key!r}") from None
     if value is None and nullable:
         return math.nan
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise DecodeError(f"field {key!r} must be a number, got {value!r}")
-    return float(value)
+    # bool is an int subclass: refuse it explicitly
+    if type(value) is float:
+        return value
+    if type(value) is int:
+        return float(value)
+    raise DecodeError(
+        f"field {key!r} must be a number{' or null' if nullable else ''}, got {value!r}"
+    )
+
+
+def _str(msg: dict[str, Any], key: str, choices: tuple[str, ...] = ()) -> str:
+    try:
+        value = msg[key]
+    except KeyError:
+        raise DecodeError(f"missing field {key!r}") from None
+    if type(value) is not str:
+        raise DecodeError(f"field {key!r} must be a string, got {value!r}")
+    if choices and value not in choices:
+        raise DecodeError(f"field {key!r} must be one of {', '.join(choices)}; got {value!r}")
+    return value
+
+
+def _opt(msg: dict[str, Any], key: str) -> float | None:
+    if msg.get(key, 0) is None:
+        return None
+    return _float(msg, key)
+
+
+def _status_extras(
+    msg: dict[str, Any],
+) -> tuple[dict[str, int], dict[str, dict[str, Any]], list[str]]:
+    counters = msg.get("counters")
+    if not isinstance(counters, dict):
+        raise DecodeError(f"field 'counters' must be an object, got {counters!r}")
+    for name, count in counters.items():
+        if type(count) is not int or count < 0:
+            raise DecodeError(f"counter {name!r} must be an integer >= 0, got {count!r}")
+    sources = msg.get("sources")
+    if not isinstance(sources, dict) or not all(isinstance(v, dict) for v in sources.values()):
+        raise DecodeError(f"field 'sources' must be an object of objects, got {sources!r}")
+    events = msg.get("events")
+    if not isinstance(events, list) or not all(type(e) is str for e in events):
+        raise DecodeError(f"field 'events' must be an array of strings, got {events!r}")
+    return counters, sources, events
 
 
 def from_dict(topic: str, msg: Any) -> Sample:
-    """Build a sample from its wire dictionary; :class:`DecodeError` if malformed."""
+    """Build a sample from its wire dictionary; :class:`DecodeError` names what is wrong.
+
+    Checks what the JSON Schema requires of each field that the sample keeps
+    (presence, type, nullability, enum); unknown extra keys are ignored so a
+    reader stays tolerant of additive changes.
+    """
     if not isinstance(msg, dict):
         raise DecodeError(f"{topic}: message is not a JSON object")
     try:
         spec = TOPICS[topic]
     except KeyError:
         raise DecodeError(f"unknown topic {topic!r}") from None
+    try:
+        return _from_dict(spec.sample_type, msg)
+    except DecodeError as exc:
+        raise DecodeError(f"{topic}: {exc}") from None
+
+
+def _from_dict(kind: type, msg: dict[str, Any]) -> Sample:
+    version = msg.get("schema_version")
+    if version != SCHEMA_VERSION or type(version) is not int:
+        raise DecodeError(f"unsupported schema_version {version!r} (this reader: {SCHEMA_VERSION})")
     stamp_ns = stamp_to_ns(msg.get("stamp"))
-    kind = spec.sample_type
-    source = str(msg.get("source", ""))
     if kind is AccelSample:
-        return AccelSample(stamp_ns, _float(msg, "accel_mps2", nullable=True), source)
+        return AccelSample(stamp_ns, _float(msg, "accel_mps2", nullable=True), _str(msg, "source"))
     if kind is PositionFix:
         return PositionFix(
             stamp_ns,
             _float(msg, "position_m", nullable=True),
             _float(msg, "std_m", nullable=True),
-            source,
+            _str(msg, "source"),
         )
     if kind is Truth:
         return Truth(
@@ -186,8 +259,8 @@ def from_dict(topic: str, msg: Any) -> Sample:
         )
     if kind is Estimate:
         seq = msg.get("seq")
-        if not isinstance(seq, int):
-            raise DecodeError(f"field 'seq' must be an integer, got {seq!r}")
+        if type(seq) is not int or seq < 0:
+            raise DecodeError(f"field 'seq' must be an integer >= 0, got {seq!r}")
         return Estimate(
             stamp_ns,
             seq,
@@ -197,26 +270,19 @@ def from_dict(topic: str, msg: Any) -> Sample:
             _float(msg, "position_std_m", nullable=True),
             _float(msg, "velocity_std_mps", nullable=True),
             _float(msg, "accel_bias_std_mps2", nullable=True),
-            status=str(msg.get("status", "")),
-            approach=str(msg.get("approach", "closed_loop")),
+            status=_str(msg, "status", HEALTH_STATES),
+            approach=_str(msg, "approach"),
         )
-    counters = msg.get("counters") or {}
-    if not isinstance(counters, dict):
-        raise DecodeError("field 'counters' must be an object")
-
-    def opt(key: str) -> float | None:
-        value = msg.get(key)
-        return None if value is None else _float(msg, key)
-
+    counters, sources, events = _status_extras(msg)
     return Status(
         stamp_ns,
-        str(msg.get("status", "")),
-        {str(k): int(v) for k, v in counters.items() if isinstance(v, int | float)},
-        opt("aid_age_s"),
-        opt("accel_age_s"),
-        opt("nis_mean"),
-        dict(msg.get("sources") or {}),
-        [str(e) for e in msg.get("events") or []],
+        _str(msg, "status", HEALTH_STATES),
+        dict(counters),
+        _opt(msg, "aid_age_s"),
+        _opt(msg, "accel_age_s"),
+        _opt(msg, "nis_mean"),
+        dict(sources),
+        list(events),
     )
 
 

@@ -10,21 +10,62 @@ from navkf.sim import PROFILES
 
 
 @click.command("demo")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("navkf-demo"), show_default=True, help="Folder for PNGs and the table.")
-@click.option("--duration", "duration_s", type=click.FloatRange(min=30.0, max=3600.0),
-              default=120.0, show_default=True, help="Simulated seconds.")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("navkf-demo"),
+    show_default=True,
+    help="Folder for PNGs and the table.",
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=click.FloatRange(min=30.0, max=3600.0),
+    default=120.0,
+    show_default=True,
+    help="Simulated seconds.",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
-@click.option("--profile", type=click.Choice(sorted(PROFILES)), default="sinusoid",
-              show_default=True, help="True motion profile.")
-@click.option("--aid-rate", "aid_rate_hz", type=click.FloatRange(min=0.01, max=100.0),
-              default=1.0, show_default=True, help="Position aid rate (Hz); must divide 100 Hz.")
-@click.option("--discretization", type=click.Choice(["first_order", "van_loan"]),
-              default="first_order", show_default=True, help="Φ, Q_d: seed's first order or exact.")
-@click.option("--settle", "settle_s", type=click.FloatRange(min=0.0), default=20.0,
-              show_default=True, help="RMS is taken after this many seconds.")
-def demo(out_dir: Path, duration_s: float, seed: int, profile: str, aid_rate_hz: float,
-         discretization: str, settle_s: float) -> None:
+@click.option(
+    "--profile",
+    type=click.Choice(sorted(PROFILES)),
+    default="sinusoid",
+    show_default=True,
+    help="True motion profile.",
+)
+@click.option(
+    "--aid-rate",
+    "aid_rate_hz",
+    type=click.FloatRange(min=0.01, max=100.0),
+    default=1.0,
+    show_default=True,
+    help="Position aid rate (Hz); must divide 100 Hz.",
+)
+@click.option(
+    "--discretization",
+    type=click.Choice(["first_order", "van_loan"]),
+    default="first_order",
+    show_default=True,
+    help="Φ, Q_d: seed's first order or exact.",
+)
+@click.option(
+    "--settle",
+    "settle_s",
+    type=click.FloatRange(min=0.0),
+    default=20.0,
+    show_default=True,
+    help="RMS is taken after this many seconds.",
+)
+def demo(
+    out_dir: Path,
+    duration_s: float,
+    seed: int,
+    profile: str,
+    aid_rate_hz: float,
+    discretization: str,
+    settle_s: float,
+) -> None:
     """Run the seed's scenario through all four approaches.
 
     Writes the seed's figures (PNG) and an RMS table (rms.md, rms.csv) to OUT
@@ -35,15 +76,23 @@ def demo(out_dir: Path, duration_s: float, seed: int, profile: str, aid_rate_hz:
     if settle_s >= duration_s:
         raise click.BadParameter("must be shorter than --duration", param_hint="--settle")
     try:
-        result = run_demo(duration_s, seed=seed, profile=profile, aid_rate_hz=aid_rate_hz,
-                          discretization=discretization, settle_s=settle_s)
+        result = run_demo(
+            duration_s,
+            seed=seed,
+            profile=profile,
+            aid_rate_hz=aid_rate_hz,
+            discretization=discretization,
+            settle_s=settle_s,
+        )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = write_figures(result, out_dir)
     tables = write_table(result, out_dir)
-    click.echo(f"navkf demo: {profile} profile, {duration_s:g} s, seed {seed}, "
-               f"aid {aid_rate_hz:g} Hz, {discretization}")
+    click.echo(
+        f"navkf demo: {profile} profile, {duration_s:g} s, seed {seed}, "
+        f"aid {aid_rate_hz:g} Hz, {discretization}"
+    )
     click.echo("")
     click.echo(format_table(result.rms, settle_s))
     click.echo("")

@@ -15,19 +15,25 @@ from navkf.estimator.approaches import (
 from navkf.estimator.discretize import discretize, first_order, van_loan
 from navkf.estimator.kalman import Innovation, KalmanFilter
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2, AccelErrorModel, ErrorStateModel
+from navkf.estimator.navigator import AccelOutcome, AidOutcome, Health, Navigator, NavigatorConfig
 from navkf.estimator.run import Trajectory, run_arrays
 
 __all__ = [
     "APPROACHES",
     "STANDARD_GRAVITY_MPS2",
     "AccelErrorModel",
+    "AccelOutcome",
+    "AidOutcome",
     "Approach",
     "ClosedLoopKF",
     "DirectIntegration",
     "ErrorStateModel",
     "FilteredInput",
+    "Health",
     "Innovation",
     "KalmanFilter",
+    "Navigator",
+    "NavigatorConfig",
     "OpenLoopKF",
     "Trajectory",
     "discretize",

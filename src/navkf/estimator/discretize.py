@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
 
 __all__ = ["discretize", "first_order", "van_loan"]
 
@@ -37,6 +36,8 @@ def van_loan(F: Matrix, G: Matrix, Q: Matrix, dt_s: float) -> tuple[Matrix, Matr
     M[:n, :n] = -F
     M[:n, n:] = G @ Q @ G.T
     M[n:, n:] = F.T
+    from scipy.linalg import expm  # lazy: scipy costs ~0.3 s of every CLI start
+
     E = expm(M * dt_s)
     Phi = E[n:, n:].T
     Qd = Phi @ E[:n, n:]

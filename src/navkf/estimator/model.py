@@ -57,11 +57,18 @@ class AccelErrorModel:
         vrw_mg_per_rthz: float = 1.0,
         bias_instability_mg: float = 7.0,
         bias_tau_s: float = 6.0,
+        *,
+        gravity_mps2: float = STANDARD_GRAVITY_MPS2,
     ) -> AccelErrorModel:
-        """Build from datasheet units: VRW in mg/√Hz, bias instability in mg."""
+        """Build from datasheet units: VRW in mg/√Hz, bias instability in mg.
+
+        ``gravity_mps2`` is the value of 1 g the datasheet's "mg" refers to.
+        """
+        if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0):
+            raise ValueError(f"gravity_mps2 must be finite and > 0, got {gravity_mps2!r}")
         return cls(
-            vrw_mps2_per_rthz=vrw_mg_per_rthz * 1e-3 * STANDARD_GRAVITY_MPS2,
-            bias_instability_mps2=bias_instability_mg * 1e-3 * STANDARD_GRAVITY_MPS2,
+            vrw_mps2_per_rthz=vrw_mg_per_rthz * 1e-3 * gravity_mps2,
+            bias_instability_mps2=bias_instability_mg * 1e-3 * gravity_mps2,
             bias_tau_s=bias_tau_s,
         )
 
@@ -110,6 +117,11 @@ class ErrorStateModel:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        bias_std = self.initial_bias_std_mps2
+        if bias_std is not None and not (math.isfinite(bias_std) and bias_std > 0):
+            raise ValueError(
+                f"initial_bias_std_mps2 must be None or finite and > 0, got {bias_std!r}"
+            )
 
     @property
     def dt_s(self) -> float:

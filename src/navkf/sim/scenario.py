@@ -92,12 +92,19 @@ class Simulator:
     def __init__(self, config: SimConfig | None = None) -> None:
         self.config = config or SimConfig()
         self.profile = profile(self.config.profile)
-        self._rng = np.random.default_rng(self.config.seed)
+        # One stream per noise source, so that n1 + n2 samples drawn in two blocks
+        # equal n1 + n2 drawn at once (each stream is consumed in sample order).
+        bias_seed, white_seed, aid_seed = np.random.SeedSequence(self.config.seed).spawn(3)
+        self._bias_rng = np.random.default_rng(bias_seed)
+        self._white_rng = np.random.default_rng(white_seed)
+        self._aid_rng = np.random.default_rng(aid_seed)
         self._k = 0
         shape = (self.config.trials,) if self.config.trials > 1 else ()
         sigma = self.config.accel.bias_instability_mps2
         self._bias: Array | float = (
-            self._rng.normal(0.0, sigma, shape) if shape else float(self._rng.normal(0.0, sigma))
+            self._bias_rng.normal(0.0, sigma, shape)
+            if shape
+            else float(self._bias_rng.normal(0.0, sigma))
         )
 
     def generate(self, n: int) -> SimBlock:
@@ -115,7 +122,7 @@ class Simulator:
         trial_shape = (cfg.trials,) if cfg.trials > 1 else ()
         phi = math.exp(-dt / cfg.accel.bias_tau_s)
         drive_std = cfg.accel.bias_instability_mps2 * math.sqrt(1.0 - phi * phi)
-        drive = self._rng.normal(0.0, drive_std, (n, *trial_shape))
+        drive = self._bias_rng.normal(0.0, drive_std, (n, *trial_shape))
         bias = np.empty((n, *trial_shape))
         b = self._bias
         for i in range(n):
@@ -123,13 +130,15 @@ class Simulator:
                 b = phi * b + drive[i]
             bias[i] = b
         self._bias = b
-        white = self._rng.normal(0.0, cfg.accel.white_std_mps2(cfg.rate_hz), (n, *trial_shape))
+        white = self._white_rng.normal(
+            0.0, cfg.accel.white_std_mps2(cfg.rate_hz), (n, *trial_shape)
+        )
         broadcast = (slice(None), *([None] * len(trial_shape)))
         meas = mean_accel[broadcast] + bias + white
 
         aid = np.full((n, *trial_shape), np.nan)
         has_aid = (k % cfg.aid_every) == 0
-        noise = self._rng.normal(0.0, cfg.position_std_m, (int(has_aid.sum()), *trial_shape))
+        noise = self._aid_rng.normal(0.0, cfg.position_std_m, (int(has_aid.sum()), *trial_shape))
         aid[has_aid] = pos[has_aid][broadcast] + noise
         self._k += n
         return SimBlock(stamp, pos, vel, mean_accel, bias, meas, aid, cfg.position_std_m)

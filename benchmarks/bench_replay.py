@@ -1,0 +1,276 @@
+"""End-to-end ``navkf replay --max`` of a 1-hour 100 Hz log, against real time and a raw copy.
+
+Simulates an hour of the seed scenario (360 001 accelerometer samples, 3 601
+aids, 360 001 truth samples, written by ``navkf.sim.stream.write_sim_log``),
+then times, each as a fresh subprocess pinned to one CPU core:
+
+* ``replay``: ``navkf replay LOG --max --out OUT --force`` — MCAP read,
+  decode, estimate, encode, MCAP write, interpreter start-up included;
+* ``copy`` (the peer, the ceiling): the same file read with
+  :class:`navkf.logs.LogReader` and every message written back unchanged with
+  :class:`navkf.logs.LogWriter` — the MCAP I/O a replay cannot avoid, with
+  nothing decoded or estimated.
+
+Runs are interleaved (replay, copy, replay, ...); medians are reported as
+× real time (log seconds / wall seconds; goal ≥ 500) and replay/copy.
+``--stages`` adds an unprofiled in-process ablation (read, + write, + decode,
++ estimate, + encode) that attributes the time to each component;
+``--profile`` a cProfile of one in-process replay, grouped by package;
+``--pacing`` paced replays (10 s at 1x, 20 s and 60 s at 10x) against the clock.
+
+Run: ``.venv/bin/python benchmarks/bench_replay.py [--seconds 3600] [--repeats 3]
+[--stages] [--profile] [--pacing] [--json PATH]``.
+Not a test: nothing is asserted; the goal is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import os
+import platform
+import pstats
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+GOAL_X_REAL_TIME = 500.0
+
+COPY_SCRIPT = """
+import sys
+from navkf.logs import LogReader, LogWriter
+with LogReader(sys.argv[1]) as reader, LogWriter(sys.argv[2], metadata=reader.metadata) as writer:
+    write = writer.write_raw
+    for topic, log_time, data in reader.iter_raw():
+        write(topic, data, log_time)
+"""
+
+
+def _pin_one_core() -> None:
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cores[-1]})
+
+
+def timed(argv: list[str]) -> float:
+    started = time.perf_counter()
+    done = subprocess.run(
+        argv, capture_output=True, text=True, check=False, preexec_fn=_pin_one_core
+    )
+    elapsed = time.perf_counter() - started
+    if done.returncode != 0:
+        raise SystemExit(f"failed ({done.returncode}): {' '.join(argv)}\n{done.stderr}")
+    return elapsed
+
+
+def profile_replay(source: Path, out: Path, top: int = 14) -> dict[str, float]:
+    """cProfile one in-process replay; seconds of own time per package (profiler-inflated)."""
+    from navkf.replay import replay_log, resolve_filter
+
+    setup = resolve_filter()
+    profiler = cProfile.Profile()
+    profiler.enable()
+    replay_log(source, out, setup=setup)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    groups: dict[str, float] = defaultdict(float)
+    rows: list[tuple[float, float, int, str]] = []
+    for (filename, line, func), (_, calls, own, cum, _) in stats.stats.items():  # type: ignore[attr-defined]
+        path = filename.replace("\\", "/")
+        if "/navkf/" in path:
+            part = path.split("/navkf/", 1)[1]
+            group = "navkf." + part.split("/")[0].removesuffix(".py")
+        elif "zstandard" in path or "zstd" in func:
+            group = "zstandard (chunk compression)"
+        elif path.startswith("~") or path == "~":
+            group = "builtins: " + func.split(" of ")[0].strip("<>'").replace(
+                "built-in method ", ""
+            )
+        else:
+            group = "other"
+        groups[group] += own
+        rows.append((own, cum, calls, f"{Path(filename).name}:{line}({func})"))
+    total = sum(groups.values())
+    print(f"\nprofile of one in-process replay (cProfile; {total:.2f} s of own time, inflated):")
+    for group, own in sorted(groups.items(), key=lambda kv: -kv[1])[:top]:
+        print(f"  {own / total:6.1%}  {own:6.2f} s  {group}")
+    print("  top functions by own time:")
+    for own, cum, calls, name in sorted(rows, reverse=True)[:top]:
+        print(f"    {own:6.2f} s own {cum:6.2f} s cum {calls:>9} calls  {name}")
+    return {k: v / total for k, v in groups.items()}
+
+
+def stages(source: Path, folder: Path, repeats: int) -> dict[str, float]:
+    """Unprofiled in-process ablation: each stage adds one cost to the previous one.
+
+    Median seconds per stage; the differences attribute the replay's time to
+    reading, writing, decoding, estimating and encoding without profiler bias.
+    """
+    from navkf import wire
+    from navkf.logs import LogReader, LogWriter
+    from navkf.pipeline import Pipeline
+    from navkf.replay import replay_log, resolve_filter
+
+    setup = resolve_filter()
+    truth = "/navkf/truth"
+
+    def read_only() -> None:
+        with LogReader(source) as reader:
+            for _ in reader.iter_raw():
+                pass
+
+    def run(level: int) -> None:
+        decode, encode = wire.decode, wire.encode
+        feed = Pipeline(setup.pipeline).feed
+        with LogReader(source) as reader, LogWriter(folder / "stage.mcap") as writer:
+            write = writer.write_raw
+            for topic, log_time, data in reader.iter_raw():
+                write(topic, data, log_time)
+                if level >= 1 and topic != truth:
+                    sample = decode(topic, data)
+                    if level >= 2:
+                        estimate = feed(sample)  # type: ignore[arg-type]
+                        if level >= 3 and estimate is not None:
+                            write("/navkf/estimate", encode(estimate), log_time)
+
+    plan: list[tuple[str, Any]] = [
+        ("read (LogReader.iter_raw)", read_only),
+        ("+ write every message (LogWriter.write_raw)", lambda: run(0)),
+        ("+ decode inputs (wire.decode)", lambda: run(1)),
+        ("+ estimate (Pipeline.feed)", lambda: run(2)),
+        ("+ encode + write estimates (wire.encode)", lambda: run(3)),
+        (
+            "navkf.replay.replay_log (adds statuses, bookkeeping)",
+            lambda: replay_log(source, folder / "stage_replay.mcap", setup=setup),
+        ),
+    ]
+    times: dict[str, list[float]] = defaultdict(list)
+    for _ in range(repeats):
+        for name, fn in plan:
+            started = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - started)
+    out = {name: statistics.median(values) for name, values in times.items()}
+    print(f"\nin-process stages on one core (median of {repeats}; no interpreter start-up):")
+    previous = 0.0
+    for name, seconds in out.items():
+        print(f"  {seconds:6.2f} s  (+{seconds - previous:5.2f} s)  {name}")
+        previous = seconds
+    return out
+
+
+def pacing(folder: Path) -> list[dict[str, float]]:
+    """Paced replays on the real monotonic clock: wall time against log span / speed."""
+    from navkf.replay import replay_log, resolve_filter
+    from navkf.sim.stream import write_sim_log
+
+    setup = resolve_filter()
+    rows = []
+    print("\npaced replay_log (config resolved beforehand):")
+    for duration_s, speed in ((10.0, 1.0), (20.0, 10.0), (60.0, 10.0)):
+        path = folder / f"pace-{duration_s:g}.mcap"
+        write_sim_log(path, duration_s)
+        started = time.monotonic()
+        summary = replay_log(path, folder / "paced.mcap", setup=setup, speed=speed)
+        wall = time.monotonic() - started
+        expected = duration_s / speed
+        print(
+            f"  {duration_s:g} s at {speed:g}x: expected {expected:g} s, replay_log {wall:.4f} s "
+            f"({100 * (wall - expected) / expected:+.2f} %), first->last input "
+            f"{summary.paced_s:.4f} s ({100 * (summary.paced_s - expected) / expected:+.3f} %), "
+            f"worst release {summary.max_late_s * 1e3:.1f} ms late"
+        )
+        rows.append(
+            {"log_s": duration_s, "speed": speed, "wall_s": wall, "paced_s": summary.paced_s}
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=3600.0, help="simulated log length")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--profile", action="store_true", help="also cProfile one replay")
+    parser.add_argument("--stages", action="store_true", help="also time in-process stages")
+    parser.add_argument("--pacing", action="store_true", help="also time paced replays (~14 s)")
+    parser.add_argument("--json", type=Path, help="write the numbers here")
+    args = parser.parse_args()
+
+    from navkf.sim.stream import write_sim_log
+
+    python = sys.executable
+    with tempfile.TemporaryDirectory(prefix="navkf-bench-replay-") as tmp:
+        folder = Path(tmp)
+        log = folder / "hour.mcap"
+        summary = write_sim_log(log, args.seconds)
+        print(summary.describe())
+        replay_argv = [
+            python,
+            "-m",
+            "navkf",
+            "replay",
+            str(log),
+            "--max",
+            "--force",
+            "--out",
+            str(folder / "replayed.mcap"),
+        ]
+        copy_argv = [python, "-c", COPY_SCRIPT, str(log), str(folder / "copy.mcap")]
+        startup_argv = [python, "-c", "import navkf.cli, navkf.replay"]
+        replay_s: list[float] = []
+        copy_s: list[float] = []
+        startup_s: list[float] = []
+        for _ in range(args.repeats):
+            replay_s.append(timed(replay_argv))
+            copy_s.append(timed(copy_argv))
+            startup_s.append(timed(startup_argv))
+        replay_med = statistics.median(replay_s)
+        copy_med = statistics.median(copy_s)
+        x_real = args.seconds / replay_med
+        result: dict[str, Any] = {
+            "log_seconds": args.seconds,
+            "messages": summary.messages,
+            "log_mb": summary.bytes_written / 1e6,
+            "replay_s": replay_s,
+            "copy_s": copy_s,
+            "startup_s": startup_s,
+            "replay_x_real_time": x_real,
+            "copy_x_real_time": args.seconds / copy_med,
+            "replay_over_copy": replay_med / copy_med,
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
+        }
+        print(f"\none core, {args.repeats} interleaved runs (medians), {args.seconds:g} s of log:")
+        print(
+            f"  navkf replay --max : {replay_med:6.2f} s  -> {x_real:6.0f}x real time "
+            f"(goal >= {GOAL_X_REAL_TIME:g}x: {'met' if x_real >= GOAL_X_REAL_TIME else 'NOT met'})"
+        )
+        print(
+            f"  raw MCAP copy (peer): {copy_med:6.2f} s  -> "
+            f"{args.seconds / copy_med:6.0f}x real time"
+        )
+        print(f"  interpreter + imports: {statistics.median(startup_s):5.2f} s (included above)")
+        print(f"  replay / copy = {replay_med / copy_med:.2f}")
+        print(
+            f"  runs: replay {[round(s, 2) for s in replay_s]}, "
+            f"copy {[round(s, 2) for s in copy_s]}"
+        )
+        if args.pacing:
+            result["pacing"] = pacing(folder)
+        if args.stages:
+            _pin_one_core()
+            result["stages_s"] = stages(log, folder, args.repeats)
+        if args.profile:
+            result["profile_share"] = profile_replay(log, folder / "profiled.mcap")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,171 @@
+"""``navkf replay``: re-run a logged MCAP through the estimator, or verify it."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import click
+
+from navkf.estimator.approaches import APPROACHES
+
+__all__ = ["replay"]
+
+_MAX_PROBLEM_LINES = 5
+
+
+def _speed(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    if value is not None and not (value > 0 and value < float("inf")):
+        raise click.BadParameter(f"must be a finite number > 0, got {value:g}")
+    return value
+
+
+def _progress_bar(enabled: bool | None) -> Callable[[int, int], Callable[[int], None]] | None:
+    """A tqdm bar in seconds of log time on stderr; tqdm hides it when stderr is no terminal."""
+    if enabled is False:
+        return None
+
+    def make(start_ns: int, end_ns: int) -> Callable[[int], None]:
+        from tqdm import tqdm
+
+        total_s = max((end_ns - start_ns) * 1e-9, 0.0)
+        bar = tqdm(
+            total=round(total_s, 1),
+            unit="s",
+            unit_scale=False,
+            desc="replay",
+            file=sys.stderr,
+            disable=None if enabled is None else False,
+            delay=0.5,  # short replays never show a bar
+            leave=False,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s of log "
+            "[{elapsed}<{remaining}, {rate_fmt}]",
+        )
+        done = [0.0]
+
+        def tick(log_time_ns: int) -> None:
+            reached = round(min(max((log_time_ns - start_ns) * 1e-9, 0.0), total_s), 1)
+            if reached > done[0]:
+                bar.update(reached - done[0])
+                done[0] = reached
+            if reached >= round(total_s, 1):
+                bar.close()
+
+        return tick
+
+    return make
+
+
+def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> None:
+    if not counts:
+        return
+    listed = ", ".join(f"{kind} {n}" for kind, n in counts.items())
+    click.echo(f"navkf: warning: {source}: problems in the log: {listed}", err=True)
+    for line in lines[:_MAX_PROBLEM_LINES]:
+        click.echo(f"  {line}", err=True)
+    if len(lines) > _MAX_PROBLEM_LINES:
+        click.echo(f"  ... ({len(lines) - _MAX_PROBLEM_LINES} more listed)", err=True)
+
+
+@click.command("replay")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option(
+    "--speed",
+    type=float,
+    callback=_speed,
+    help="Pace by the log's timestamps at SPEED × real time (1 = as recorded).",
+)
+@click.option("--max", "max_speed", is_flag=True, help="As fast as possible (the default).")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Output MCAP (default: SOURCE with .replay.mcap; printed).",
+)
+@click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
+@click.option(
+    "--approach",
+    type=click.Choice(list(APPROACHES)),
+    help="Estimator to run (default: the log's recorded config, else closed_loop).",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="TOML whose [filter] table configures the estimator (as for `navkf run`).",
+)
+@click.option(
+    "--verify",
+    is_flag=True,
+    help="Replay in memory and compare with the log's recorded estimates; exit 1 on mismatch.",
+)
+@click.option("--no-truth", is_flag=True, help="Do not copy /navkf/truth into the output.")
+@click.option(
+    "--progress/--no-progress",
+    default=None,
+    help="Progress bar on stderr (default: only when stderr is a terminal).",
+)
+def replay(
+    source: Path,
+    speed: float | None,
+    max_speed: bool,
+    out: Path | None,
+    force: bool,
+    approach: str | None,
+    config_path: Path | None,
+    verify: bool,
+    no_truth: bool,
+    progress: bool | None,
+) -> None:
+    """Re-run the inputs of an MCAP log through the estimator.
+
+    Feeds /navkf/accel and /navkf/position to the pipeline in log-time order
+    (the processing order of the run that wrote SOURCE) and writes a new,
+    self-contained log: the inputs, the truth, every estimate and a status per
+    second of sensor time. Same log and config: bit-identical estimates.
+
+    With --verify nothing is written: the estimates SOURCE recorded are
+    compared field by field with the replayed ones; the first mismatch is
+    printed and the exit code is 1 (0 when identical).
+    """
+    from navkf.replay import default_out_path, replay_log, resolve_filter, verify_log
+
+    if speed is not None and max_speed:
+        raise click.UsageError("--speed and --max exclude each other")
+    if verify:
+        if out is not None or speed is not None:
+            raise click.UsageError("--verify writes nothing and does not pace: drop --out/--speed")
+        result = verify_log(source, config_path=config_path, approach=approach)
+        click.echo(result.describe())
+        _report_problems(result.problem_counts, result.problems, source)
+        if not result.identical:
+            sys.exit(1)
+        return
+
+    from navkf.drivers.mcap_source import LogSource
+
+    # open once up front: a missing file or a non-MCAP fails here with one line
+    with LogSource(source) as log:
+        log.require_inputs()
+        setup = resolve_filter(config_path, log.metadata, approach)
+    target = out if out is not None else default_out_path(source)
+    if target.exists() and not force:
+        raise click.UsageError(f"{target} exists (use --force to overwrite, or --out)")
+    if out is None:
+        click.echo(f"output: {target}")
+    summary = replay_log(
+        source,
+        target,
+        setup=setup,
+        speed=speed,
+        progress=_progress_bar(progress),
+        copy_truth=not no_truth,
+    )
+    click.echo(summary.describe())
+    if summary.speed is not None:
+        click.echo(
+            f"  pacing: first to last input {summary.paced_s:.3f} s of wall time for "
+            f"{summary.log_span_s:.3f} s of log; latest release {summary.max_late_s * 1e3:.2f} ms "
+            "after its deadline"
+        )
+    _report_problems(summary.problem_counts, summary.problems, source)

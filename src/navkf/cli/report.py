@@ -1,0 +1,57 @@
+"""``navkf report``: PNG figures and an RMS table from an MCAP log."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+__all__ = ["report"]
+
+
+@click.command("report")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for the PNGs and tables (default: SOURCE_report/ beside SOURCE).",
+)
+@click.option(
+    "--settle",
+    "settle_s",
+    type=click.FloatRange(min=0.0),
+    default=20.0,
+    show_default=True,
+    help="RMS errors are taken from this many seconds on (at most half the log).",
+)
+def report(source: Path, out_dir: Path | None, settle_s: float) -> None:
+    """Plot an MCAP log: estimates with ±1σ, innovations and NIS, health.
+
+    With simulator truth (/navkf/truth) also the errors with ±1σ and the four
+    approaches run over the same inputs, with an RMS table (printed, and saved
+    as rms.md and rms.csv). A log without estimates is replayed in memory.
+    """
+    from navkf.report import write_report
+
+    result = write_report(source, out_dir, settle_s=settle_s)
+    log = result.log
+    how = "replayed in memory" if log.replayed else "as recorded"
+    click.echo(
+        f"navkf report: {source} ({log.series.duration_s:.1f} s, "
+        f"{len(log.series.estimates)} estimates {how}, approach {log.series.estimates.approach})"
+    )
+    if result.rms:
+        click.echo("")
+        click.echo(result.table())
+        click.echo("")
+    else:
+        click.echo("no /navkf/truth in the log: no error figures or RMS table")
+    for path in [*result.figures, *result.tables]:
+        click.echo(f"wrote {path}")
+    if log.problem_counts:
+        listed = ", ".join(f"{kind} {n}" for kind, n in log.problem_counts.items())
+        click.echo(f"navkf: warning: {source}: problems in the log: {listed}", err=True)
+        for line in log.problems[:5]:
+            click.echo(f"  {line}", err=True)

@@ -1,0 +1,162 @@
+"""``navkf run``: the real-time estimator service (daemon)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import click
+
+from navkf.samples import Estimate, Status
+
+__all__ = ["run"]
+
+
+class _LiveLine:
+    """One status line on a terminal, rewritten in place every second."""
+
+    def __init__(self, vehicle: str) -> None:
+        self.vehicle = vehicle
+        self.shown = False
+
+    def __call__(self, status: Status, estimate: Estimate | None) -> None:
+        parts = [self.vehicle, status.status]
+        if estimate is not None:
+            parts.append(
+                f"#{estimate.seq} p {estimate.position_m:+9.3f} m ±{estimate.position_std_m:.3f}"
+                f"  v {estimate.velocity_mps:+7.3f} m/s  b {estimate.accel_bias_mps2:+.4f} m/s²"
+            )
+        for name, src in status.sources.items():
+            parts.append(f"{name} {src.get('rate_hz', 0.0):.1f} Hz")
+        drops = sum(status.counters.get(k, 0) for k in ("bus_dropped", "log_dropped"))
+        if drops:
+            parts.append(f"dropped {drops}")
+        sys.stderr.write("\r\x1b[K" + "  ".join(parts))
+        sys.stderr.flush()
+        self.shown = True
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """As a logging filter: wipe the live line so a log line starts clean."""
+        if self.shown:
+            sys.stderr.write("\r\x1b[K")
+            self.shown = False
+        return True
+
+    def end(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+@click.command("run")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="TOML configuration (default: the embedded one: live simulator, loopback).",
+)
+@click.option(
+    "--check",
+    is_flag=True,
+    help="Validate the configuration, print the effective one (TOML) and exit.",
+)
+@click.option("--vehicle", help="Vehicle name: Zenoh keys navkf/<vehicle>/...")
+@click.option("--log-dir", help="Folder for the MCAP log.")
+@click.option("--no-log", is_flag=True, help="Do not write an MCAP log.")
+@click.option("--zenoh-config", help="Zenoh JSON5 session config, used as-is.")
+@click.option("--mode", type=click.Choice(["peer", "client", "router"]), help="Zenoh mode.")
+@click.option("--listen", multiple=True, help="Zenoh listen endpoint (repeatable).")
+@click.option("--connect", multiple=True, help="Zenoh connect endpoint (repeatable).")
+@click.option(
+    "--duration", "duration_s", type=float, help="Stop after this many seconds (tests, benchmarks)."
+)
+@click.option("--sim-profile", help="Motion profile of every sim source.")
+@click.option("--sim-seed", type=int, help="Seed of every sim source.")
+@click.option("--sim-aid-rate", "sim_aid_rate_hz", type=float, help="Aid rate (Hz), sim sources.")
+@click.option(
+    "--sim-duration",
+    "sim_duration_s",
+    type=float,
+    help="Simulated seconds, then the sim source ends.",
+)
+@click.option("-q", "--quiet", is_flag=True, help="Warnings and errors only.")
+def run(
+    config_path: Path | None,
+    check: bool,
+    vehicle: str | None,
+    log_dir: str | None,
+    no_log: bool,
+    zenoh_config: str | None,
+    mode: str | None,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    duration_s: float | None,
+    sim_profile: str | None,
+    sim_seed: int | None,
+    sim_aid_rate_hz: float | None,
+    sim_duration_s: float | None,
+    quiet: bool,
+) -> None:
+    """Run the estimator service.
+
+    Reads samples from the configured sources (by default the built-in
+    simulator, in real time), publishes every estimate on Zenoh key
+    navkf/<vehicle>/estimate and a status on navkf/<vehicle>/status at 1 Hz,
+    and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
+    SIGTERM. Watch it with `navkf echo`.
+    """
+    from navkf.service.config import Overrides, dump_toml, load_config
+
+    sim: dict[str, Any] = {
+        key: value
+        for key, value in (
+            ("profile", sim_profile),
+            ("seed", sim_seed),
+            ("aid_rate_hz", sim_aid_rate_hz),
+            ("duration_s", sim_duration_s),
+        )
+        if value is not None
+    }
+    overrides = Overrides(
+        vehicle=vehicle,
+        log_dir=log_dir,
+        no_log=no_log,
+        zenoh_config=zenoh_config,
+        mode=mode,
+        listen=listen or None,
+        connect=connect or None,
+        sim=sim,
+        duration_s=duration_s,
+    )
+    config = load_config(config_path, overrides)
+    if check:
+        click.echo(dump_toml(config.table), nl=False)
+        click.echo("navkf run: configuration OK", err=True)
+        return
+
+    logging.basicConfig(
+        stream=sys.stderr, format="%(message)s", level=logging.WARNING if quiet else logging.INFO
+    )
+    from navkf.service.daemon import Service
+
+    live = _LiveLine(config.vehicle) if sys.stderr.isatty() and not quiet else None
+    service = Service(config, on_status=live)
+    if live is not None:
+        for log_handler in logging.getLogger().handlers:
+            log_handler.addFilter(live)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        service.request_stop()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        service.run()
+    finally:
+        if live is not None:
+            live.end()
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -1,0 +1,350 @@
+"""Subscribe to a running ``navkf run`` service from Python.
+
+A small layer over zenoh-python that speaks navkf's keys and JSON::
+
+    from navkf.client import Client
+
+    with Client() as nk:                             # connects to tcp/127.0.0.1:7447
+        if not nk.wait_alive("demo", timeout_s=5):
+            raise SystemExit("no navkf service for vehicle 'demo'")
+        print(nk.latest("demo"))                     # Estimate via get, or None
+        with nk.subscribe("demo") as sub:            # iterator of Message
+            for msg in sub:
+                print(msg.sample.seq, msg.sample.position_m)
+                if msg.sample.seq >= 1000:
+                    break
+        nk.subscribe(key="navkf/*/status", callback=lambda m: print(m.key, m.sample.status))
+
+A :class:`Message` carries the Zenoh key, the decoded
+:class:`~navkf.samples.Estimate` or :class:`~navkf.samples.Status`, the raw
+JSON payload and the local arrival time. The client's session listens on
+nothing and never scouts by multicast; it only connects to the given
+endpoints. Errors are :class:`~navkf.errors.TransportError`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal, Self
+
+import zenoh
+
+from navkf import wire
+from navkf.errors import DecodeError, TransportError
+from navkf.samples import Estimate, Status
+from navkf.service.config import ZenohSettings
+from navkf.service.zenoh_io import (
+    KEY_ROOT,
+    alive_key,
+    estimate_key,
+    open_session,
+    status_key,
+    zenoh_errors,
+)
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "Client",
+    "Message",
+    "Subscription",
+    "Watch",
+    "key_for",
+]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+Kind = Literal["estimate", "status"]
+_TOPIC_OF_KIND = {"estimate": "/navkf/estimate", "status": "/navkf/status"}
+
+
+def key_for(vehicle: str | None, kind: Kind = "estimate") -> str:
+    """``navkf/<vehicle>/<kind>``; every vehicle (``navkf/*/<kind>``) when ``vehicle`` is None."""
+    if kind not in _TOPIC_OF_KIND:
+        raise ValueError(f"kind must be 'estimate' or 'status', got {kind!r}")
+    if vehicle is None:
+        return f"{KEY_ROOT}/*/{kind}"
+    return estimate_key(vehicle) if kind == "estimate" else status_key(vehicle)
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """One received estimate or status.
+
+    ``vehicle`` is the key's middle chunk; ``received_ns`` is ``time.time_ns()``
+    when the message reached this process.
+    """
+
+    key: str
+    sample: Estimate | Status
+    payload: bytes
+    received_ns: int
+
+    @property
+    def vehicle(self) -> str:
+        parts = self.key.split("/")
+        return parts[1] if len(parts) >= 3 else ""
+
+
+def decode_message(key: str, payload: bytes, received_ns: int) -> Message:
+    """Decode a payload published on a navkf key; :class:`DecodeError` if it is not one."""
+    kind = key.rsplit("/", 1)[-1]
+    topic = _TOPIC_OF_KIND.get(kind)
+    if topic is None:
+        raise DecodeError(f"{key}: not a navkf estimate or status key")
+    sample = wire.decode(topic, payload)
+    assert isinstance(sample, Estimate | Status)
+    return Message(key, sample, payload, received_ns)
+
+
+_CLOSED = object()
+
+
+class Subscription:
+    """Messages on one key expression: iterate (blocking) or ``get(timeout_s)``.
+
+    Without a callback, messages queue up to ``maxsize``; when full the *oldest*
+    is dropped (``dropped`` += 1) so a slow reader sees the newest data. Payloads
+    that do not decode are counted in ``decode_errors`` and skipped. ``missed``
+    counts estimates that never arrived (gaps in ``seq``, per key): the service
+    publishes without blocking, so a congested link drops rather than stalls.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        callback: Callable[[Message], Any] | None = None,
+        *,
+        maxsize: int = 1024,
+    ) -> None:
+        self.key_expr = key_expr
+        self.received = 0
+        self.dropped = 0
+        self.missed = 0
+        self.decode_errors = 0
+        self.last_error = ""
+        self._callback = callback
+        self._last_seq: dict[str, int] = {}
+        self._queue: queue.Queue[object] = queue.Queue(maxsize)
+        self._closed = False
+        with zenoh_errors(f"cannot subscribe to {key_expr!r}"):
+            self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        key = str(sample.key_expr)
+        try:
+            message = decode_message(key, sample.payload.to_bytes(), now)
+        except DecodeError as exc:
+            self.decode_errors += 1
+            self.last_error = str(exc)
+            return
+        self.received += 1
+        if isinstance(message.sample, Estimate):
+            seq = message.sample.seq
+            last = self._last_seq.get(key)
+            if last is not None and seq > last + 1:
+                self.missed += seq - last - 1
+            self._last_seq[key] = seq  # a smaller seq: the service restarted
+        if self._callback is not None:
+            self._callback(message)
+            return
+        while True:
+            try:
+                self._queue.put_nowait(message)
+                return
+            except queue.Full:
+                try:
+                    self._queue.get_nowait()
+                    self.dropped += 1
+                except queue.Empty:
+                    pass
+
+    def get(self, timeout_s: float | None = None) -> Message | None:
+        """The next message, or ``None`` on timeout or once closed."""
+        if self._callback is not None:
+            raise TransportError("this subscription delivers to its callback; it has no queue")
+        try:
+            item = self._queue.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        if item is _CLOSED:
+            self._queue.put_nowait(_CLOSED)
+            return None
+        assert isinstance(item, Message)
+        return item
+
+    def __iter__(self) -> Iterator[Message]:
+        while not self._closed:
+            message = self.get(0.1)
+            if message is not None:
+                yield message
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(zenoh.ZError):
+            self._subscriber.undeclare()  # type: ignore[no-untyped-call]
+        with contextlib.suppress(queue.Full):
+            self._queue.put_nowait(_CLOSED)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class Watch:
+    """Liveliness of vehicles: ``alive`` is the set of vehicle names whose service runs."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        callback: Callable[[str, bool], Any] | None = None,
+    ) -> None:
+        self.alive: set[str] = set()
+        self._callback = callback
+        self._changed = threading.Condition()
+        with zenoh_errors(f"cannot watch liveliness of {key_expr!r}"):
+            self._subscriber = session.liveliness().declare_subscriber(
+                key_expr, self._on_sample, history=True
+            )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        vehicle = parts[1] if len(parts) >= 3 else str(sample.key_expr)
+        is_alive = sample.kind == zenoh.SampleKind.PUT
+        with self._changed:
+            if is_alive:
+                self.alive.add(vehicle)
+            else:
+                self.alive.discard(vehicle)
+            self._changed.notify_all()
+        if self._callback is not None:
+            self._callback(vehicle, is_alive)
+
+    def wait(self, vehicle: str, alive: bool = True, timeout_s: float | None = None) -> bool:
+        """Wait until ``vehicle`` is (``alive``) or is not alive; ``False`` on timeout."""
+        with self._changed:
+            return self._changed.wait_for(lambda: (vehicle in self.alive) == alive, timeout_s)
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._subscriber.undeclare()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class Client:
+    """A Zenoh session connected to navkf services.
+
+    ``connect`` lists endpoints of a daemon (or a zenohd router) to connect to;
+    ``config_file`` (a zenoh JSON5 file) replaces navkf's client config, as
+    ``navkf run --zenoh-config`` does (``connect`` is then applied on top if given).
+    """
+
+    def __init__(
+        self,
+        connect: str | Sequence[str] | None = None,
+        *,
+        config_file: str | Path | None = None,
+        mode: Literal["peer", "client"] | None = None,
+    ) -> None:
+        endpoints = (connect,) if isinstance(connect, str) else tuple(connect or ())
+        explicit = ({"mode"} if mode else set()) | ({"connect"} if endpoints else set())
+        if not endpoints and config_file is None:
+            endpoints = (DEFAULT_ENDPOINT,)
+        settings = ZenohSettings(
+            config_file=Path(config_file) if config_file is not None else None,
+            mode=mode or "peer",
+            listen=(),
+            connect=endpoints,
+            explicit=frozenset(explicit),
+        )
+        self.endpoints = endpoints
+        self.session = open_session(settings)
+        self._owned: list[Subscription | Watch] = []
+
+    def subscribe(
+        self,
+        vehicle: str | None = None,
+        *,
+        key: str | None = None,
+        kind: Kind = "estimate",
+        callback: Callable[[Message], Any] | None = None,
+        maxsize: int = 1024,
+    ) -> Subscription:
+        """Estimates (or statuses) of ``vehicle`` (all if None), or of key expression ``key``."""
+        sub = Subscription(self.session, key or key_for(vehicle, kind), callback, maxsize=maxsize)
+        self._owned.append(sub)
+        return sub
+
+    def latest(
+        self, vehicle: str, kind: Kind = "estimate", *, timeout_s: float = 2.0
+    ) -> Estimate | Status | None:
+        """The latest estimate (or status) the service holds, via a Zenoh get.
+
+        Retries until ``timeout_s``: right after connecting, the service's
+        queryable may not be known to this session yet, and a get then ends with
+        no reply at once. ``None`` if nothing was answered in time.
+        """
+        key = key_for(vehicle, kind)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            with zenoh_errors(f"get {key}"):
+                replies = list(self.session.get(key, timeout=max(remaining, 0.01)))
+            for reply in replies:
+                if reply.ok is not None:
+                    message = decode_message(
+                        str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()
+                    )
+                    return message.sample
+            time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
+
+    def watch(
+        self, vehicle: str | None = None, callback: Callable[[str, bool], Any] | None = None
+    ) -> Watch:
+        """Follow the liveliness of ``vehicle`` (every vehicle if None)."""
+        watch = Watch(self.session, alive_key(vehicle or "*"), callback)
+        self._owned.append(watch)
+        return watch
+
+    def wait_alive(self, vehicle: str, timeout_s: float = 5.0, *, alive: bool = True) -> bool:
+        """``True`` once the service of ``vehicle`` is alive (or gone, ``alive=False``)."""
+        with Watch(self.session, alive_key(vehicle)) as watch:
+            return watch.wait(vehicle, alive, timeout_s)
+
+    def close(self) -> None:
+        for owned in self._owned:
+            owned.close()
+        self._owned.clear()
+        with zenoh_errors("closing zenoh session"):
+            self.session.close()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()

@@ -1,0 +1,681 @@
+"""Reading MCAP logs in log-time order, finished or not, and saying what is wrong.
+
+:class:`LogReader` walks the file's records itself (so every problem has a
+byte offset), parses each non-message record with the ``mcap`` package's
+record classes and unpacks message records with one ``struct`` call, so it
+reads finished files and files that were never finished (no summary: a
+crashed writer) the same way, and keeps everything that is valid:
+
+* chunks are visited in ``message_start_time`` order and merged, so messages
+  come out in log-time order (ties keep their order in the file);
+* a truncated or corrupt record ends the scan there, a chunk that fails to
+  decompress or its CRC is skipped, a message whose channel is missing is
+  skipped; each is a :class:`LogProblem` (kind, reason, byte offset), counted
+  in :attr:`LogReader.counters` and, with ``strict=True``, raised at once as
+  :class:`~navkf.errors.LogFormatError`.
+
+:meth:`LogReader.iter_raw` yields ``(topic, log_time_ns, data)`` (the fast
+path: decode only what you need); :meth:`LogReader.iter_samples` decodes
+``/navkf/...`` messages with :func:`navkf.wire.decode` and also reports
+non-finite measurements and stamps going backwards per topic.
+"""
+
+from __future__ import annotations
+
+import bisect
+import heapq
+import io
+import math
+import os
+import struct
+import zlib
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from operator import itemgetter
+from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO
+
+import lz4.frame  # type: ignore[import-untyped]
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.records import (
+    Channel,
+    Footer,
+    Header,
+    McapRecord,
+    Metadata,
+    Schema,
+    Statistics,
+)
+
+from navkf import wire
+from navkf.errors import DecodeError, LogError, LogFormatError
+from navkf.logs.writer import MAGIC
+from navkf.samples import AccelSample, PositionFix, Sample
+
+__all__ = ["ChunkInfo", "LogProblem", "LogReader", "RawMessage", "read_samples"]
+
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_MAX_PROBLEMS_PER_KIND = 20
+_NAMES = {int(op): op.name for op in Opcode}
+
+_RECORD_TYPES: dict[int, Any] = {
+    Opcode.HEADER: Header,
+    Opcode.FOOTER: Footer,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.METADATA: Metadata,
+    Opcode.STATISTICS: Statistics,
+}
+# foreign exceptions a malformed record body can raise inside the mcap record parsers
+_PARSE_ERRORS = (McapError, struct.error, UnicodeDecodeError, ValueError, IndexError)
+
+
+def _opname(opcode: int) -> str:
+    return _NAMES.get(opcode, f"unknown (opcode 0x{opcode:02x})")
+
+
+@dataclass(frozen=True, slots=True)
+class LogProblem:
+    """One thing wrong with a log: ``kind`` (a counter name), reason and where."""
+
+    kind: str
+    reason: str
+    path: str
+    offset: int | None = None
+
+    def error(self) -> LogFormatError:
+        return LogFormatError(self.reason, path=self.path, offset=self.offset)
+
+    def __str__(self) -> str:
+        return str(self.error())
+
+
+@dataclass(frozen=True, slots=True)
+class RawMessage:
+    """A message record as stored: ``data`` is the encoded wire message."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    channel_id: int
+    data: bytes
+
+
+@dataclass(slots=True)
+class ChunkInfo:
+    """Where a chunk is and what its header says (all offsets are file bytes)."""
+
+    offset: int
+    length: int
+    message_start_ns: int
+    message_end_ns: int
+    uncompressed_size: int
+    uncompressed_crc: int
+    compression: str
+    data_offset: int
+    data_length: int
+    messages: int = 0
+    """Messages read from it (after iteration); 0 if it was skipped."""
+
+
+@dataclass(slots=True)
+class _Scan:
+    header: Header | None = None
+    footer: Footer | None = None
+    statistics: Statistics | None = None
+    finished: bool = False
+    data_end: int | None = None
+    valid_end: int = 0
+    chunks: list[ChunkInfo] = field(default_factory=list)
+    loose: list[tuple[int, bytes]] = field(default_factory=list)  # (offset, message body)
+
+
+class LogReader:
+    """An open MCAP log. The structure is scanned on open; messages on iteration.
+
+    Raises :class:`~navkf.errors.LogError` if the file cannot be opened and
+    :class:`~navkf.errors.LogFormatError` if it is not an MCAP file at all.
+    Everything else wrong is collected in :attr:`problems` / :attr:`counters`
+    (raised instead when ``strict``). ``validate_crcs`` checks each chunk's
+    CRC (a chunk that fails is skipped: its bytes are not what was written).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        strict: bool = False,
+        validate_crcs: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.strict = strict
+        self.validate_crcs = validate_crcs
+        self.problems: list[LogProblem] = []
+        """The first few problems of each kind (all of them are counted)."""
+        self.counters: Counter[str] = Counter()
+        """Problems by kind, plus ``messages`` read and ``chunks`` decoded."""
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.lost_spans: list[tuple[int, int]] = []
+        """Log-time spans (ns) of chunks known to be lost: truncated, corrupt, bad CRC."""
+        self._topic_of: dict[int, str] = {}
+        self._visited: set[int] = set()  # chunks whose problems are already reported
+        self._passed = False  # loose messages' problems already reported
+        self._sampled: set[str] = set()  # topics whose sample problems are already reported
+        self._warned: set[tuple[str, object]] = set()
+        try:
+            self._file: BinaryIO = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+            self.size_bytes = os.fstat(self._file.fileno()).st_size
+        except OSError as exc:
+            raise LogError(f"{self.path}: cannot open log: {exc.strerror or exc}") from exc
+        try:
+            self._scan = self._scan_structure()
+        except BaseException:
+            self._file.close()
+            raise
+
+    # -- structure ------------------------------------------------------------------------------
+
+    @property
+    def header(self) -> Header | None:
+        """The MCAP header (profile, library), if it could be read."""
+        return self._scan.header
+
+    @property
+    def finished(self) -> bool:
+        """Whether the file ends with a footer and the closing magic (a clean close)."""
+        return self._scan.finished
+
+    @property
+    def statistics(self) -> Statistics | None:
+        """The summary's statistics record (finished files only)."""
+        return self._scan.statistics
+
+    @property
+    def chunks(self) -> list[ChunkInfo]:
+        return list(self._scan.chunks)
+
+    @property
+    def valid_end(self) -> int:
+        """Bytes from the start of the file that form complete records."""
+        return self._scan.valid_end
+
+    @property
+    def topics(self) -> dict[str, Channel]:
+        """Channels by topic (the first channel of each topic)."""
+        out: dict[str, Channel] = {}
+        for channel in self.channels.values():
+            out.setdefault(channel.topic, channel)
+        return out
+
+    def schema_of(self, channel: Channel) -> Schema | None:
+        return self.schemas.get(channel.schema_id)
+
+    def _problem(self, kind: str, reason: str, offset: int | None = None) -> None:
+        problem = LogProblem(kind, reason, str(self.path), offset)
+        if self.strict:
+            raise problem.error()
+        self.counters[kind] += 1
+        if self.counters[kind] <= _MAX_PROBLEMS_PER_KIND:
+            self.problems.append(problem)
+
+    def _once(self, kind: str, key: object, reason: str, offset: int | None = None) -> None:
+        if (kind, key) not in self._warned:
+            self._warned.add((kind, key))
+            self._problem(kind, reason, offset)
+
+    def _scan_structure(self) -> _Scan:
+        scan = _Scan()
+        f = self._file
+        size = self.size_bytes
+        magic = f.read(len(MAGIC))
+        if magic != MAGIC:
+            why = "file too short" if len(magic) < len(MAGIC) else f"bad magic {magic!r}"
+            raise LogFormatError(f"not an MCAP file ({why})", path=str(self.path), offset=0)
+        pos = len(MAGIC)
+        scan.valid_end = pos
+        while True:
+            if pos == size:
+                self._problem(
+                    "unfinished",
+                    f"file ends after {size} bytes without a footer: never finished "
+                    "(crashed writer?); `navkf log recover` rewrites it",
+                    pos,
+                )
+                break
+            head = f.read(_RECORD_HEAD.size)
+            if len(head) < _RECORD_HEAD.size:
+                self._problem(
+                    "truncated", f"truncated: {len(head)}-byte partial record header", pos
+                )
+                break
+            opcode, length = _RECORD_HEAD.unpack(head)
+            body_at = pos + _RECORD_HEAD.size
+            if length > size - body_at:
+                if opcode == Opcode.CHUNK and size - body_at >= 16:
+                    start, end = struct.unpack("<QQ", f.read(16))
+                    if start <= end:
+                        self.lost_spans.append((start, end))
+                self._problem(
+                    "truncated",
+                    f"truncated {_opname(opcode)} record: declares {length} bytes, "
+                    f"{size - body_at} remain",
+                    pos,
+                )
+                break
+            if opcode == Opcode.CHUNK:
+                chunk = self._read_chunk_header(pos, length)
+                if chunk is not None:
+                    scan.chunks.append(chunk)
+                f.seek(body_at + length)
+            else:
+                body = f.read(length)
+                if opcode == Opcode.MESSAGE:
+                    scan.loose.append((pos, body))
+                elif opcode in _RECORD_TYPES:
+                    self._structural(scan, opcode, body, pos)
+                elif opcode == Opcode.DATA_END:
+                    scan.data_end = pos
+                elif opcode not in _NAMES:
+                    self.counters["unknown_records"] += 1
+            pos = body_at + length
+            scan.valid_end = pos
+            if scan.footer is not None:
+                tail = f.read(len(MAGIC))
+                if tail == MAGIC:
+                    scan.finished = True
+                    scan.valid_end = pos + len(MAGIC)
+                else:
+                    self._problem("truncated", "footer not followed by the closing magic", pos)
+                break
+        if scan.header is None:
+            self._problem("bad_record", "no header record at the start of the file", len(MAGIC))
+        stats = scan.statistics
+        if stats is not None and stats.chunk_count != len(scan.chunks):
+            self._problem(
+                "summary_mismatch",
+                f"summary lists {stats.chunk_count} chunks, the file holds {len(scan.chunks)}",
+            )
+        for channel in self.channels.values():
+            if channel.schema_id != 0 and channel.schema_id not in self.schemas:
+                self._problem(
+                    "unknown_schema",
+                    f"channel {channel.id} ({channel.topic}) refers to schema id "
+                    f"{channel.schema_id}, which is not in the file",
+                )
+        return scan
+
+    def _read_chunk_header(self, pos: int, length: int) -> ChunkInfo | None:
+        fixed = self._file.read(_CHUNK_FIXED.size)
+        try:
+            start, end, usize, crc, clen = _CHUNK_FIXED.unpack(fixed)
+            name = self._file.read(clen).decode("utf-8") if clen <= 64 else None
+            (data_length,) = struct.unpack("<Q", self._file.read(8))
+        except (struct.error, UnicodeDecodeError):
+            name = None
+        if name is None:
+            self._problem("corrupt_chunk", "chunk header is unreadable", pos)
+            return None
+        data_offset = pos + _RECORD_HEAD.size + _CHUNK_FIXED.size + clen + 8
+        if data_offset + data_length > pos + _RECORD_HEAD.size + length:
+            self._problem(
+                "corrupt_chunk",
+                f"chunk declares {data_length} data bytes, its record holds "
+                f"{pos + _RECORD_HEAD.size + length - data_offset}",
+                pos,
+            )
+            return None
+        return ChunkInfo(pos, length, start, end, usize, crc, name, data_offset, data_length)
+
+    def _structural(self, scan: _Scan, opcode: int, body: bytes, pos: int) -> None:
+        """Parse a non-message record; an unreadable one is reported and skipped."""
+        record = self._parse(opcode, body, pos)
+        if record is None:
+            return
+        if isinstance(record, Header):
+            if pos != len(MAGIC):
+                self._problem("bad_record", "header record not at the start of the file", pos)
+            scan.header = record
+        elif isinstance(record, Footer):
+            scan.footer = record
+        elif isinstance(record, Statistics):
+            scan.statistics = record
+        elif isinstance(record, Metadata):
+            self.metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Schema | Channel):
+            self._register(record, pos)
+
+    def _parse(self, opcode: int, body: bytes, pos: int, report: bool = True) -> McapRecord | None:
+        try:
+            record: McapRecord = _RECORD_TYPES[opcode].read(ReadDataStream(io.BytesIO(body)))
+        except _PARSE_ERRORS as exc:
+            if report:
+                self._problem("bad_record", f"unreadable {_opname(opcode)} record ({exc!r})", pos)
+            return None
+        return record
+
+    def _register(self, record: Schema | Channel, pos: int) -> None:
+        if isinstance(record, Schema):
+            self.schemas.setdefault(record.id, record)
+        elif record.id not in self.channels:
+            self.channels[record.id] = record
+            self._topic_of[record.id] = record.topic
+
+    # -- messages -------------------------------------------------------------------------------
+
+    def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log_time_ns, data)`` of every readable message, in log-time order."""
+        return self._iter(topics, full=False)  # no wrapper generator: this is the hot path
+
+    def iter_messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        """Every readable message with all its record fields, in log-time order."""
+        for topic, log_time, data, publish, seq, cid in self._iter(topics, full=True):
+            yield RawMessage(topic, log_time, publish, seq, cid, data)
+
+    def iter_samples(self, topics: Iterable[str] | None = None) -> Iterator[tuple[int, Sample]]:
+        """``(log_time_ns, sample)`` of every ``/navkf/...`` message that decodes.
+
+        Messages that do not decode are skipped (``decode_error``). Non-finite
+        measurements (``nonfinite``) and stamps going backwards on a topic
+        (``stamp_backwards``) are reported and still yielded: the pipeline
+        rejects and counts them exactly as it does live.
+        """
+        wanted = set(wire.TOPICS if topics is None else topics)
+        for topic in wanted - set(wire.TOPICS):
+            self._once("unknown_topic", topic, f"{topic}: not a navkf topic, cannot decode")
+        for channel in self.channels.values():
+            self._check_channel(channel)
+        last_stamp: dict[str, int] = {}
+        decode = wire.decode
+        fresh = wanted - self._sampled  # a second pass over a topic does not count twice
+        for topic, log_time, data in self._iter(wanted & set(wire.TOPICS), full=False):
+            try:
+                sample = decode(topic, data)
+            except DecodeError as exc:
+                if topic in fresh:
+                    self._problem("decode_error", f"message at log time {log_time} ns: {exc}")
+                continue
+            stamp = sample.stamp_ns
+            previous = last_stamp.get(topic)
+            if previous is not None and stamp < previous and topic in fresh:
+                self._problem(
+                    "stamp_backwards",
+                    f"{topic}: stamp {stamp} ns after {previous} ns (log time {log_time} ns)",
+                )
+            last_stamp[topic] = stamp
+            if topic in fresh and (
+                (type(sample) is AccelSample and not math.isfinite(sample.accel_mps2))
+                or (
+                    type(sample) is PositionFix
+                    and not (math.isfinite(sample.position_m) and math.isfinite(sample.std_m))
+                )
+            ):
+                self._problem("nonfinite", f"{topic}: non-finite value at stamp {stamp} ns")
+            yield log_time, sample
+        self._sampled |= wanted
+
+    def _check_channel(self, channel: Channel) -> None:
+        spec = wire.TOPICS.get(channel.topic)
+        if spec is None:
+            return
+        if channel.message_encoding != wire.MESSAGE_ENCODING:
+            self._once(
+                "unknown_schema",
+                channel.id,
+                f"{channel.topic}: message encoding {channel.message_encoding!r}, expected json",
+            )
+        schema = self.schemas.get(channel.schema_id)
+        if schema is not None and (
+            schema.name != spec.schema_name or schema.encoding != wire.SCHEMA_ENCODING
+        ):
+            self._once(
+                "unknown_schema",
+                channel.id,
+                f"{channel.topic}: schema {schema.name!r} ({schema.encoding}), "
+                f"expected {spec.schema_name!r} (jsonschema)",
+            )
+
+    def _iter(self, topics: Iterable[str] | None, *, full: bool) -> Iterator[Any]:
+        self._check_open()
+        selected = None if topics is None else frozenset(topics)
+        chunks = sorted(self._scan.chunks, key=lambda c: (c.message_start_ns, c.offset))
+        # pending: held-back messages decorated as (log_time, file offset, index, message),
+        # so merges order ties by position in the file
+        pending: list[Any] = self._loose_messages(selected, full) if self._scan.loose else []
+        total = len(pending)
+        last_end = -1
+        for i, chunk in enumerate(chunks):
+            messages = self._chunk_messages(chunk, selected, full)
+            chunk.messages = len(messages)
+            total += len(messages)
+            if chunk.message_start_ns < last_end:
+                self._once(
+                    "log_time_backwards",
+                    "chunks",
+                    "chunks overlap in log time (messages not written in log-time order); "
+                    "reordered",
+                    chunk.offset,
+                )
+            last_end = max(last_end, chunk.message_end_ns)
+            after = chunks[i + 1] if i + 1 < len(chunks) else None
+            if not pending and (
+                after is None
+                or not messages
+                or messages[-1][1] < after.message_start_ns
+                or (messages[-1][1] == after.message_start_ns and after.offset > chunk.offset)
+            ):
+                yield from messages  # the usual case: chunks in order, nothing to merge
+                continue
+            decorated = [(m[1], chunk.offset, k, m) for k, m in enumerate(messages)]
+            merged = list(heapq.merge(pending, decorated)) if pending else decorated
+            if after is None:
+                cut = len(merged)
+            else:
+                # nothing in a later chunk sorts before (its start time, its offset)
+                bound = (after.message_start_ns, after.offset)
+                cut = bisect.bisect_left(merged, bound, key=itemgetter(0, 1))
+            for item in merged[:cut]:
+                yield item[3]
+            pending = merged[cut:]
+        for item in pending:
+            yield item[3]
+        self.counters["messages"] = total
+        stats = self._scan.statistics
+        if selected is None and stats is not None and stats.message_count != total:
+            self._once(
+                "summary_mismatch",
+                "messages",
+                f"summary counts {stats.message_count} messages, {total} were readable",
+            )
+
+    def _loose_messages(self, selected: frozenset[str] | None, full: bool) -> list[Any]:
+        """Messages outside chunks (unchunked files), decorated and sorted."""
+        out: list[Any] = []
+        report = not self._passed
+        for pos, body in self._scan.loose:
+            if len(body) < _MESSAGE_FIELDS.size:
+                if report:
+                    self._problem("bad_record", "message record shorter than its fields", pos)
+                continue
+            cid, seq, log_time, publish = _MESSAGE_FIELDS.unpack_from(body)
+            topic = self._topic_of.get(cid)
+            if topic is None:
+                if report:
+                    self._missing(cid, pos, 0)
+                continue
+            if selected is not None and topic not in selected:
+                continue
+            data = body[_MESSAGE_FIELDS.size :]
+            message = (
+                (topic, log_time, data, publish, seq, cid) if full else (topic, log_time, data)
+            )
+            out.append((log_time, pos, 0, message))
+        self._passed = True
+        out.sort()
+        return out
+
+    def _missing(self, channel_id: int, pos: int, inner: int) -> None:
+        where = f" (uncompressed offset {inner} in the chunk)" if inner else ""
+        self._problem(
+            "missing_channel",
+            f"message on channel id {channel_id}, which has no channel record{where}",
+            pos,
+        )
+
+    def _chunk_problem(
+        self, report: bool, kind: str, reason: str, chunk: ChunkInfo, *, lost: bool = False
+    ) -> None:
+        """A problem inside a chunk; reported on the first pass over that chunk only."""
+        if not report:
+            return
+        if lost:
+            self.lost_spans.append((chunk.message_start_ns, chunk.message_end_ns))
+        self._problem(kind, reason, chunk.offset)
+
+    def _chunk_messages(
+        self, chunk: ChunkInfo, selected: frozenset[str] | None, full: bool
+    ) -> list[Any]:
+        report = chunk.offset not in self._visited
+        self._visited.add(chunk.offset)
+        data = self._decompress(chunk, report)
+        if data is None:
+            return []
+        if report:
+            self.counters["chunks"] += 1
+        topic_of = self._topic_of
+        unpack_head = _RECORD_HEAD.unpack_from
+        unpack_fields = _MESSAGE_FIELDS.unpack_from
+        out: list[Any] = []
+        append = out.append
+        in_order = True
+        last = -1
+        pos = 0
+        end = len(data)
+        while pos < end:
+            if end - pos < 9:
+                why = f"chunk ends in a {end - pos}-byte partial record (uncompressed offset {pos})"
+                self._chunk_problem(report, "corrupt_chunk", why, chunk)
+                break
+            opcode, length = unpack_head(data, pos)
+            body = pos + 9
+            nxt = body + length
+            if nxt > end:
+                why = f"{_opname(opcode)} record overruns its chunk (uncompressed offset {pos})"
+                self._chunk_problem(report, "corrupt_chunk", why, chunk)
+                break
+            if opcode == 5:  # Opcode.MESSAGE, inlined: this is the hot loop
+                if length < 22:
+                    why = f"message record too short (uncompressed offset {pos})"
+                    self._chunk_problem(report, "bad_record", why, chunk)
+                else:
+                    cid, seq, log_time, publish = unpack_fields(data, body)
+                    topic = topic_of.get(cid)
+                    if topic is None:
+                        if report:
+                            self._missing(cid, chunk.offset, pos)
+                    elif selected is None or topic in selected:
+                        if log_time < last:
+                            in_order = False
+                        last = log_time
+                        if full:
+                            append((topic, log_time, data[body + 22 : nxt], publish, seq, cid))
+                        else:
+                            append((topic, log_time, data[body + 22 : nxt]))
+            elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
+                record = self._parse(opcode, data[body:nxt], chunk.offset, report)
+                if isinstance(record, Schema | Channel):
+                    self._register(record, chunk.offset)
+            pos = nxt
+        if not in_order:
+            self._once(
+                "log_time_backwards",
+                "in_chunk",
+                "log time goes backwards inside a chunk (messages not written in log-time "
+                "order); reordered",
+                chunk.offset,
+            )
+            out.sort(key=itemgetter(1))
+        return out
+
+    def _decompress(self, chunk: ChunkInfo, report: bool) -> bytes | None:
+        self._file.seek(chunk.data_offset)
+        raw = self._file.read(chunk.data_length)
+        span = f"log time {chunk.message_start_ns}..{chunk.message_end_ns} ns"
+        try:
+            if chunk.compression == "zstd":
+                data: bytes = zstandard.ZstdDecompressor().decompress(
+                    raw, max_output_size=chunk.uncompressed_size
+                )
+            elif chunk.compression == "lz4":
+                data = lz4.frame.decompress(raw)
+            elif chunk.compression == "":
+                data = raw
+            else:
+                why = f"unsupported chunk compression {chunk.compression!r} ({span} skipped)"
+                self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
+                return None
+        except (zstandard.ZstdError, RuntimeError, ValueError) as exc:
+            why = f"{chunk.compression} chunk does not decompress ({exc}); {span} lost"
+            self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
+            return None
+        if len(data) != chunk.uncompressed_size:
+            why = (
+                f"chunk decompresses to {len(data)} bytes, its header says "
+                f"{chunk.uncompressed_size}; {span} lost"
+            )
+            self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
+            return None
+        if (
+            self.validate_crcs
+            and chunk.uncompressed_crc
+            and zlib.crc32(data) != chunk.uncompressed_crc
+        ):
+            why = f"chunk CRC mismatch: not what was written; {span} skipped"
+            self._chunk_problem(report, "crc_mismatch", why, chunk, lost=True)
+            return None
+        return data
+
+    # -- lifetime -------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._file.closed:
+            raise LogError(f"{self.path}: log reader is closed")
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> LogReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "finished" if self.finished else "unfinished"
+        return f"<LogReader {str(self.path)!r} {state} chunks={len(self._scan.chunks)}>"
+
+
+def read_samples(
+    path: str | os.PathLike[str],
+    topics: Iterable[str] | None = None,
+    *,
+    strict: bool = False,
+) -> Iterator[Sample]:
+    """Every decodable sample of a log in log-time order (see :class:`LogReader`)."""
+    with LogReader(path, strict=strict) as reader:
+        for _, sample in reader.iter_samples(topics):
+            yield sample

@@ -1,0 +1,317 @@
+"""Replaying a log's inputs through the pipeline, to a new log or in memory.
+
+:class:`Replayer` is the whole estimation side of a replay: one
+:class:`~navkf.pipeline.Pipeline` fed input samples in the order given, plus
+one :class:`~navkf.samples.Status` per second of *sensor* time (at the first
+input at or after each whole second, and after the last input).
+:func:`replay_log` drives it from a log in log-time order (the processing
+order of the run that wrote the log) and writes a self-contained output log:
+the inputs (bytes copied unchanged), the simulator truth, every estimate and
+the statuses, each with the log time of the input that produced it, so the
+output replays to the same numbers. :func:`replay_samples` is the in-memory
+path (report, verify).
+
+Determinism: nothing here reads a clock or a random source to compute; the
+same inputs in the same order with the same :class:`PipelineConfig` give the
+same estimates, bit for bit (the JSON wire form round-trips floats exactly).
+Pacing (:mod:`.pacing`) only decides *when* an input is processed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from navkf import __version__, wire
+from navkf.drivers.mcap_source import (
+    ACCEL_TOPIC,
+    ESTIMATE_TOPIC,
+    INPUT_TOPICS,
+    POSITION_TOPIC,
+    STATUS_TOPIC,
+    TRUTH_TOPIC,
+    LogSource,
+)
+from navkf.errors import DecodeError, NavkfError
+from navkf.logs import LogWriter
+from navkf.pipeline import Pipeline, PipelineConfig
+from navkf.replay.pacing import Pacer
+from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, Status
+
+__all__ = [
+    "ReplayError",
+    "ReplaySummary",
+    "Replayer",
+    "default_out_path",
+    "replay_log",
+    "replay_samples",
+]
+
+STATUS_PERIOD_NS = 1_000_000_000
+"""A status per second of sensor time."""
+
+_WRITER_META = "navkf"  # the LogWriter's own record: every file gets a fresh one
+
+Progress = Callable[[int], None]
+"""Called with the log time (ns) reached, about once per second of log time."""
+
+
+class ReplayError(NavkfError):
+    """A log that cannot be replayed (no inputs...)."""
+
+
+class Replayer:
+    """One pipeline fed in order; statuses once per second of sensor time.
+
+    ``feed`` returns ``(estimate or None, status or None)`` for one input. A
+    status is due at the first input stamped at or after the next whole
+    second; a stamp more than one period *before* the last status (sensor
+    time restarted) re-anchors the schedule at once, while a delayed aid a
+    fraction of a second back does not.
+    """
+
+    def __init__(
+        self, config: PipelineConfig | None = None, *, status_period_ns: int = STATUS_PERIOD_NS
+    ) -> None:
+        self.pipeline = Pipeline(config)
+        self.status_period_ns = status_period_ns
+        self.inputs = 0
+        self.estimates = 0
+        self.statuses = 0
+        self.last_stamp_ns: int | None = None
+        """Stamp of the last input fed."""
+        # no status while earliest_ns <= stamp < due_ns; the empty interval makes the first due
+        self._earliest_ns = 1
+        self._due_ns = 0
+        self._inputs_at_status = 0
+
+    def feed(self, sample: InputSample) -> tuple[Estimate | None, Status | None]:
+        estimate = self.pipeline.feed(sample)
+        self.inputs += 1
+        if estimate is not None:
+            self.estimates += 1
+        stamp = self.last_stamp_ns = sample.stamp_ns
+        if self._earliest_ns <= stamp < self._due_ns:
+            return estimate, None
+        return estimate, self._status(stamp)
+
+    def finish(self) -> Status | None:
+        """The closing status at the last stamp, unless no input came since the last one."""
+        if self.last_stamp_ns is None or self.inputs == self._inputs_at_status:
+            return None
+        return self._status(self.last_stamp_ns)
+
+    def _status(self, stamp_ns: int) -> Status:
+        self.statuses += 1
+        self._inputs_at_status = self.inputs
+        period = self.status_period_ns
+        self._earliest_ns = stamp_ns - period
+        self._due_ns = (stamp_ns // period + 1) * period
+        return self.pipeline.status(stamp_ns)
+
+
+def replay_samples(
+    records: Iterable[tuple[int, Sample]], config: PipelineConfig | None = None
+) -> Iterator[tuple[int, Sample]]:
+    """In memory: ``(log_time_ns, sample)`` of each record followed by its outputs.
+
+    Inputs (accel, position) go through one :class:`Replayer`; each is yielded,
+    then the estimate and status it produced (same log time). Other samples
+    (truth...) pass through unchanged; recorded estimates and statuses are
+    dropped (they would be mistaken for the new ones). Ends with the closing
+    status: the merged stream a replayed log holds.
+    """
+    replayer = Replayer(config)
+    log_time = 0
+    for log_time, sample in records:
+        if type(sample) is AccelSample or type(sample) is PositionFix:
+            yield log_time, sample
+            estimate, status = replayer.feed(sample)
+            if estimate is not None:
+                yield log_time, estimate
+            if status is not None:
+                yield log_time, status
+        elif not isinstance(sample, Estimate | Status):
+            yield log_time, sample
+    closing = replayer.finish()
+    if closing is not None:
+        yield log_time, closing
+
+
+@dataclass(slots=True)
+class ReplaySummary:
+    """What a replay did; ``problems`` are the reader's (by kind) and decode errors."""
+
+    source: Path
+    out: Path | None
+    approach: str
+    config_origin: str
+    speed: float | None
+    inputs: dict[str, int] = field(default_factory=dict)
+    estimates: int = 0
+    statuses: int = 0
+    truth: int = 0
+    log_span_s: float = 0.0
+    wall_s: float = 0.0
+    paced_s: float = 0.0
+    max_late_s: float = 0.0
+    problem_counts: dict[str, int] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    final_status: Status | None = None
+
+    @property
+    def speedup(self) -> float:
+        """Log time replayed per second of wall time."""
+        return self.log_span_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+    def describe(self) -> str:
+        counts = ", ".join(f"{n} {t.rsplit('/', 1)[-1]}" for t, n in sorted(self.inputs.items()))
+        pace = "max speed" if self.speed is None else f"speed {self.speed:g}x"
+        lines = [
+            f"replayed {self.source}: {self.log_span_s:.3f} s of log ({counts}) in "
+            f"{self.wall_s:.3f} s ({pace}; {self.speedup:.1f}x real time)",
+            f"  approach {self.approach}, filter config from {self.config_origin}",
+            f"  {self.estimates} estimates, {self.statuses} statuses"
+            + (f", {self.truth} truth copied" if self.truth else ""),
+        ]
+        if self.out is not None:
+            lines.append(f"  wrote {self.out}")
+        status = self.final_status
+        if status is not None:
+            lines.append(f"  final status: {status.status}")
+        return "\n".join(lines)
+
+
+def default_out_path(source: str | os.PathLike[str], approach: str | None = None) -> Path:
+    """``run.mcap`` → ``run.replay.mcap`` (``run.replay-open_loop.mcap`` with an approach)."""
+    path = Path(source)
+    stem = path.stem if path.suffix == ".mcap" else path.name
+    tag = "replay" if approach is None else f"replay-{approach}"
+    return path.with_name(f"{stem}.{tag}.mcap")
+
+
+def _metadata(log: LogSource, setup: FilterSetup, speed: float | None) -> dict[str, dict[str, str]]:
+    out = {name: dict(values) for name, values in log.metadata.items() if name != _WRITER_META}
+    out[REPLAY_METADATA] = {
+        "source": str(log.path),
+        "approach": setup.approach,
+        "filter_origin": setup.origin,
+        "filter_toml": setup.toml(),
+        "speed": "max" if speed is None else repr(float(speed)),
+        "navkf_version": __version__,
+    }
+    return out
+
+
+def replay_log(
+    source: str | os.PathLike[str],
+    out: str | os.PathLike[str] | None = None,
+    *,
+    setup: FilterSetup | None = None,
+    speed: float | None = None,
+    progress: Callable[[int, int], Progress] | None = None,
+    copy_truth: bool = True,
+) -> ReplaySummary:
+    """Replay the inputs of ``source`` into the log ``out`` (default :func:`default_out_path`).
+
+    ``setup`` defaults to :func:`~navkf.replay.settings.resolve_filter` of the
+    log's metadata. ``speed`` ``None`` runs as fast as possible, else paces
+    log time at ``speed`` × real time. ``progress(start_ns, end_ns)`` may
+    return a callback fed the log time reached. Raises :class:`LogError` for
+    a missing or unreadable file and :class:`ReplayError` if it has no inputs;
+    problems inside the file are counted in the summary.
+    """
+    source_path = Path(source)
+    with LogSource(source_path) as log:
+        log.require_inputs()
+        setup = setup or resolve_filter(metadata=log.metadata)
+        out_path = Path(out) if out is not None else default_out_path(source_path)
+        if out_path.exists() and out_path.resolve() == source_path.resolve():
+            raise ReplayError(f"{out_path}: the output would overwrite the log being replayed")
+        pacer = Pacer(speed)
+        span = log.time_range_ns()
+        tick: Progress | None = None
+        if progress is not None and span is not None:
+            tick = progress(*span)
+        summary = ReplaySummary(source_path, out_path, setup.approach, setup.origin, speed)
+        started = time.perf_counter()
+        try:
+            with LogWriter(out_path, metadata=_metadata(log, setup, speed)) as writer:
+                _run(log, writer, Replayer(setup.pipeline), pacer, summary, tick, copy_truth)
+        except BaseException:
+            out_path.unlink(missing_ok=True)  # never leave a half-written output behind
+            raise
+        summary.wall_s = time.perf_counter() - started
+        summary.max_late_s = pacer.max_late_ns * 1e-9
+        summary.paced_s = pacer.paced_ns * 1e-9
+        summary.problem_counts = log.problem_counts()
+        summary.problems = log.problems()
+    if not sum(summary.inputs.values()):
+        out_path.unlink(missing_ok=True)
+        raise ReplayError(f"{source_path}: the log has input channels but no readable inputs")
+    return summary
+
+
+def _run(
+    log: LogSource,
+    writer: LogWriter,
+    replayer: Replayer,
+    pacer: Pacer,
+    summary: ReplaySummary,
+    tick: Progress | None,
+    copy_truth: bool,
+) -> None:
+    """The hot loop: one pass over the log, one write per message."""
+    topics = set(INPUT_TOPICS)
+    if copy_truth:
+        topics.add(TRUTH_TOPIC)
+    write_raw = writer.write_raw
+    encode = wire.encode
+    decode = wire.decode
+    feed = replayer.feed
+    wait = pacer.wait if pacer.paced else None
+    counts = {ACCEL_TOPIC: 0, POSITION_TOPIC: 0}
+    truth = 0
+    first_ns: int | None = None
+    log_time = last_ns = 0
+    # the reader's raw iterator, decoded inline: this loop runs ~10^6 times per hour of log
+    for topic, log_time, data in log.reader.iter_raw(topics):
+        if topic == TRUTH_TOPIC:  # copied as recorded, never decoded
+            write_raw(topic, data, log_time)
+            truth += 1
+            continue
+        try:
+            sample = decode(topic, data)
+        except DecodeError as exc:
+            log.decode_failed(topic, log_time, exc)
+            continue
+        if wait is not None:
+            wait(log_time)
+        if first_ns is None:
+            first_ns = log_time
+        last_ns = log_time
+        counts[topic] += 1
+        write_raw(topic, data, log_time, sample.stamp_ns)
+        estimate, status = feed(sample)  # type: ignore[arg-type]
+        if estimate is not None:
+            write_raw(ESTIMATE_TOPIC, encode(estimate), log_time, estimate.stamp_ns)
+        if status is not None:
+            write_raw(STATUS_TOPIC, encode(status), log_time, status.stamp_ns)
+            summary.final_status = status
+            if tick is not None:
+                tick(log_time)
+    closing = replayer.finish()
+    if closing is not None:
+        write_raw(STATUS_TOPIC, encode(closing), log_time, closing.stamp_ns)
+        summary.final_status = closing
+    if tick is not None:
+        tick(log_time)
+    summary.inputs = {t: n for t, n in counts.items() if n}
+    summary.estimates = replayer.estimates
+    summary.statuses = replayer.statuses
+    summary.truth = truth
+    summary.log_span_s = 0.0 if first_ns is None else (last_ns - first_ns) * 1e-9

@@ -1,0 +1,115 @@
+"""Which filter configuration a replay runs, and where it came from.
+
+The ``[filter]`` table of ``navkf run``'s TOML is the single description of a
+:class:`~navkf.pipeline.PipelineConfig`; it is parsed and validated by
+:func:`navkf.service.config.filter_config` (so ``navkf run`` and
+``navkf replay`` accept exactly the same keys). The table is chosen as:
+
+1. ``--config FILE.toml`` (its ``[filter]``, merged over the defaults);
+2. else the log's own record of it: the ``navkf.replay`` metadata of a log
+   written by ``navkf replay``, or the ``navkf.service`` metadata (the
+   effective TOML) of a log written by ``navkf run``;
+3. else the defaults.
+
+``--approach`` then replaces ``approach``. The effective table is written into
+the output log, so replaying the output reproduces it bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navkf.errors import ConfigError
+from navkf.pipeline import PipelineConfig
+
+__all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
+
+REPLAY_METADATA = "navkf.replay"
+"""Metadata record of a log written by ``navkf replay`` (source, approach, filter TOML)."""
+SERVICE_METADATA = "navkf.service"
+"""Metadata record of a log written by ``navkf run`` (its effective ``config_toml``)."""
+
+
+@dataclass(frozen=True, slots=True)
+class FilterSetup:
+    """A validated pipeline configuration, its ``[filter]`` table and its origin."""
+
+    pipeline: PipelineConfig
+    table: dict[str, Any]
+    origin: str
+
+    @property
+    def approach(self) -> str:
+        return self.pipeline.approach
+
+    def toml(self) -> str:
+        """The ``[filter]`` table as TOML text (what the output log records)."""
+        from navkf.service.config import dump_toml
+
+        return dump_toml({"filter": self.table})
+
+
+def _filter_from_toml(text: str, where: str) -> dict[str, Any]:
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: invalid TOML: {exc}") from exc
+    section = table.get("filter", {})
+    if not isinstance(section, dict):
+        raise ConfigError(f"{where}: [filter] is not a table")
+    return dict(section)
+
+
+def _from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> tuple[dict[str, Any], str] | None:
+    for name, key in ((REPLAY_METADATA, "filter_toml"), (SERVICE_METADATA, "config_toml")):
+        text = metadata.get(name, {}).get(key)
+        if text:
+            where = f"log metadata {name}"
+            return _filter_from_toml(text, where), where
+    return None
+
+
+def _build(table: Mapping[str, Any], where: str) -> tuple[PipelineConfig, dict[str, Any]]:
+    """Validate a ``[filter]`` table with ``navkf run``'s parser."""
+    from navkf.service.config import filter_config
+
+    try:
+        return filter_config(table)
+    except ConfigError as exc:
+        raise ConfigError([f"{where}: {p}" for p in exc.problems]) from None
+
+
+def resolve_filter(
+    config_path: str | os.PathLike[str] | None = None,
+    metadata: Mapping[str, Mapping[str, str]] | None = None,
+    approach: str | None = None,
+    *,
+    approach_from: str = "--approach",
+) -> FilterSetup:
+    """The :class:`FilterSetup` of a replay (see the module docstring for the order).
+
+    ``approach_from`` names where ``approach`` came from, for :attr:`FilterSetup.origin`.
+    """
+    table: dict[str, Any]
+    if config_path is not None:
+        path = Path(config_path)
+        try:
+            text = path.read_text("utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path}: not UTF-8 text ({exc})") from exc
+        table, origin = _filter_from_toml(text, str(path)), f"--config {path}"
+    else:
+        found = _from_metadata(metadata or {})
+        table, origin = found if found is not None else ({}, "defaults")
+    if approach is not None and approach != table.get("approach"):
+        table["approach"] = approach
+        origin += f", approach {approach} from {approach_from}"
+    pipeline, effective = _build(table, origin)
+    return FilterSetup(pipeline, effective, origin)

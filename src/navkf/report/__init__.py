@@ -1,0 +1,105 @@
+"""Figures and accuracy tables from one MCAP log (``navkf report``).
+
+:func:`write_report` reads a log once (:func:`load_log`; a log without
+estimates is replayed in memory), writes PNG figures (states with ±1σ,
+innovations and NIS, health and counters) and, when the log holds simulator
+truth, the errors with ±1σ, the four approaches over the same inputs and the
+RMS table (``rms.md``, ``rms.csv``).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from navkf.demo import RmsRow
+from navkf.report.accuracy import format_rms_table, rms_rows, run_approaches, write_rms_table
+from navkf.report.figures import (
+    plot_approaches,
+    plot_errors,
+    plot_innovations,
+    plot_states,
+    plot_status,
+)
+from navkf.report.load import LoadedLog, load_log
+from navkf.report.series import EstimateSeries, LogSeries
+
+ZOOM_S = 60.0
+"""Logs longer than twice this also get ``states_zoom.png`` of their last ``ZOOM_S`` seconds."""
+
+__all__ = [
+    "EstimateSeries",
+    "LoadedLog",
+    "LogSeries",
+    "ReportResult",
+    "default_report_dir",
+    "load_log",
+    "write_report",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class ReportResult:
+    """What :func:`write_report` wrote; ``rms`` is empty without truth."""
+
+    log: LoadedLog
+    out_dir: Path
+    figures: list[Path]
+    tables: list[Path] = field(default_factory=list)
+    rms: list[RmsRow] = field(default_factory=list)
+    settle_s: float = 0.0
+
+    def table(self) -> str:
+        return format_rms_table(self.rms, self.settle_s) if self.rms else ""
+
+
+def default_report_dir(path: str | os.PathLike[str]) -> Path:
+    """``run.mcap`` → ``run_report/`` beside it."""
+    p = Path(path)
+    return p.with_name(f"{p.stem if p.suffix else p.name}_report")
+
+
+def write_report(
+    path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str] | None = None,
+    *,
+    settle_s: float = 20.0,
+) -> ReportResult:
+    """Render the report of ``path`` into ``out_dir`` (default :func:`default_report_dir`).
+
+    ``settle_s`` is where the RMS window starts (clamped to half the log).
+    """
+    log = load_log(path)
+    out = Path(out_dir) if out_dir is not None else default_report_dir(path)
+    out.mkdir(parents=True, exist_ok=True)
+    name = log.path.name
+    series = log.series
+    figures = [plot_states(series, name, out / "states.png", replayed=log.replayed)]
+    if series.duration_s > 2 * ZOOM_S:  # a whole long log is a blur: add the last minute
+        end = series.duration_s
+        figures.append(
+            plot_states(
+                series,
+                name,
+                out / "states_zoom.png",
+                replayed=log.replayed,
+                span_s=(end - ZOOM_S, end),
+            )
+        )
+    figures += [
+        plot_innovations(series, name, out / "innovations.png"),
+        plot_status(series, name, out / "status.png"),
+    ]
+    if series.truth is None:
+        return ReportResult(log, out, figures)
+    settle = min(settle_s, 0.5 * series.duration_s)
+    figures.append(plot_errors(series, name, out / "errors.png"))
+    by_approach = run_approaches(log.inputs, log.setup.pipeline)
+    window_s = max(2.0, series.duration_s / 300.0)  # ~300 independent windows across the log
+    figures.append(
+        plot_approaches(series, by_approach, name, out / "approaches.png", settle, window_s)
+    )
+    rows = rms_rows(by_approach, series, series.truth, settle)
+    tables = write_rms_table(rows, settle, out)
+    return ReportResult(log, out, figures, tables, rows, settle)

@@ -1,0 +1,60 @@
+"""Reading a log for a report: its samples, and estimates replayed when it has none.
+
+A log written by ``navkf run`` or ``navkf replay`` holds estimates: the report
+shows those. A raw input log (``navkf sim``) has none: its inputs are
+replayed in memory with the filter configuration of
+:func:`navkf.replay.resolve_filter`, and the report says so.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from navkf import wire
+from navkf.drivers.mcap_source import LogSource
+from navkf.replay.engine import replay_samples
+from navkf.replay.settings import FilterSetup, resolve_filter
+from navkf.report.series import LogSeries
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample
+
+__all__ = ["LoadedLog", "load_log"]
+
+
+@dataclass(frozen=True, slots=True)
+class LoadedLog:
+    """A log's series, its inputs (for re-running approaches) and what the reader found."""
+
+    path: Path
+    series: LogSeries
+    inputs: list[tuple[int, InputSample]]
+    setup: FilterSetup
+    replayed: bool
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    problem_counts: dict[str, int] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+
+
+def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> LoadedLog:
+    """Read every ``/navkf/...`` sample of ``path`` in log-time order (one pass)."""
+    source = Path(path)
+    with LogSource(source) as log:
+        log.require_inputs()
+        records: list[tuple[int, Sample]] = list(log.samples(wire.TOPICS))
+        has_estimates = any(type(s) is Estimate for _, s in records)
+        setup = setup or resolve_filter(metadata=log.metadata)
+        inputs: list[tuple[int, InputSample]] = [
+            (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix)
+        ]
+        stream = records if has_estimates else list(replay_samples(records, setup.pipeline))
+        return LoadedLog(
+            source,
+            LogSeries.from_records(stream),
+            inputs,
+            setup,
+            not has_estimates,
+            dict(log.metadata),
+            log.problem_counts(),
+            log.problems(),
+        )

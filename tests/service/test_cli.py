@@ -1,0 +1,147 @@
+"""`navkf run --check`, invalid configs and `navkf echo` edge cases, as real subprocesses."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from tests.conftest import free_port
+
+
+def navkf(*args: str) -> list[str]:
+    return [sys.executable, "-m", "navkf", *args]
+
+
+def test_invalid_config_exits_2_with_one_line_per_problem(tmp_path: Path) -> None:
+    log_dir = tmp_path / "never-created"
+    config = tmp_path / "bad.toml"
+    config.write_text(
+        f"""
+        [vehicle]
+        name = "has space"
+        [sources.sim]
+        driver = "sim"
+        rate_hz = -5
+        [log]
+        dir = "{log_dir}"
+        queue_size = 0
+        [bus]
+        size = "big"
+        [zenoh]
+        mode = "satellite"
+        """
+    )
+    done = subprocess.run(
+        navkf("run", "--config", str(config)), capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 5, done.stderr
+    assert all(line.startswith(f"navkf: config error: {config}: ") for line in lines)
+    for key in ("vehicle.name", "sources.sim", "log.queue_size", "bus.size", "zenoh.mode"):
+        assert sum(f": {key}" in line for line in lines) == 1, (key, lines)
+    assert "Traceback" not in done.stderr
+    assert not log_dir.exists(), "nothing may start before the config is valid"
+
+
+def test_check_prints_the_effective_config_and_exits_0(tmp_path: Path) -> None:
+    done = subprocess.run(
+        navkf(
+            "run",
+            "--check",
+            "--vehicle",
+            "car",
+            "--sim-seed",
+            "3",
+            "--listen",
+            "tcp/127.0.0.1:7999",
+        ),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    effective = tomllib.loads(done.stdout)
+    assert effective["vehicle"]["name"] == "car"
+    assert effective["sources"]["sim"]["seed"] == 3
+    assert effective["zenoh"]["listen"] == ["tcp/127.0.0.1:7999"]
+    assert "configuration OK" in done.stderr
+
+
+def test_echo_times_out_with_a_clear_error() -> None:
+    port = free_port()  # nothing listens there
+    done = subprocess.run(
+        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "0.5"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 1
+    assert "nothing on 'navkf/*/estimate'" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_echo_exits_cleanly_on_ctrl_c() -> None:
+    port = free_port()
+    proc = subprocess.Popen(
+        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        time.sleep(2.0)  # let it import and subscribe
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, err
+    assert b"Traceback" not in err
+
+
+def test_zenoh_port_in_use_is_one_clear_error() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        done = subprocess.run(
+            navkf("run", "--no-log", "--listen", f"tcp/127.0.0.1:{port}"),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert done.returncode == 1
+    errors = [line for line in done.stderr.splitlines() if line.startswith("navkf: error:")]
+    assert len(errors) == 1 and "cannot open zenoh session" in errors[0], done.stderr
+    assert "Address already in use" in errors[0]
+    assert "Traceback" not in done.stderr
+
+
+def test_sigint_stops_the_daemon_cleanly(tmp_path: Path) -> None:
+    port = free_port()
+    proc = subprocess.Popen(
+        navkf("run", "--listen", f"tcp/127.0.0.1:{port}", "--log-dir", str(tmp_path)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the log file exists once the service has started
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, err
+    assert "stop requested" in err and "log finished" in err
+    assert "Traceback" not in err

@@ -1,0 +1,223 @@
+"""`navkf run` configuration: defaults, layering, every problem reported, --check round trip."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from navkf.errors import ConfigError
+from navkf.estimator.model import STANDARD_GRAVITY_MPS2
+from navkf.pipeline import PipelineConfig
+from navkf.service.config import (
+    Overrides,
+    dump_toml,
+    filter_keys,
+    load_config,
+    pipeline_config_from_toml,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "navkf.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def problems_of(path: Path | None, overrides: Overrides | None = None) -> list[str]:
+    with pytest.raises(ConfigError) as info:
+        load_config(path, overrides)
+    return info.value.problems
+
+
+def test_embedded_default_is_the_live_simulator_on_loopback() -> None:
+    config = load_config()
+    assert config.vehicle == "demo"
+    assert [(s.name, s.driver) for s in config.sources] == [("sim", "sim")]
+    assert config.zenoh.listen == ("tcp/127.0.0.1:7447",)
+    assert config.zenoh.connect == ()
+    assert config.zenoh.config_file is None
+    assert config.log.enabled
+    # the embedded [filter] is the seed's model: the estimator's own defaults
+    assert config.pipeline == PipelineConfig()
+
+
+def test_filter_datasheet_units_are_converted_to_si(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        [filter]
+        vrw_mg_per_rthz = 2
+        bias_instability_mg = 3.5
+        bias_tau_s = 12.0
+        position_std_m = 1.5
+        discretization = "van_loan"
+        nis_gate = 9.0
+        """,
+    )
+    nav = load_config(path).pipeline.navigator
+    accel = nav.model.accel
+    assert math.isclose(accel.vrw_mps2_per_rthz, 2e-3 * STANDARD_GRAVITY_MPS2, rel_tol=1e-15)
+    assert math.isclose(accel.bias_instability_mps2, 3.5e-3 * STANDARD_GRAVITY_MPS2, rel_tol=1e-15)
+    assert accel.bias_tau_s == 12.0
+    assert nav.model.position_std_m == 1.5
+    assert nav.model.discretization == "van_loan"
+    assert nav.nis_gate == 9.0
+
+
+def test_user_sources_replace_the_default_and_other_sections_merge(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        [vehicle]
+        name = "rover-7"
+        [sources.left]
+        driver = "sim"
+        seed = 4
+        aid_latency_s = 0.2
+        [zenoh]
+        connect = ["tcp/127.0.0.1:7448"]
+        """,
+    )
+    config = load_config(path)
+    assert config.vehicle == "rover-7"
+    assert [s.name for s in config.sources] == ["left"]
+    assert config.sources[0].options == {"seed": 4, "aid_latency_s": 0.2}
+    assert config.zenoh.listen == ("tcp/127.0.0.1:7447",)  # default kept
+    assert config.zenoh.connect == ("tcp/127.0.0.1:7448",)
+    assert config.zenoh.explicit == frozenset({"connect"})
+
+
+def test_flags_override_the_file(tmp_path: Path) -> None:
+    path = write(tmp_path, '[vehicle]\nname = "a"\n[log]\ndir = "x"\n')
+    config = load_config(
+        path,
+        Overrides(
+            vehicle="b",
+            log_dir=str(tmp_path / "logs"),
+            no_log=True,
+            listen=("tcp/127.0.0.1:9000",),
+            sim={"profile": "static", "seed": 9},
+            duration_s=2.5,
+        ),
+    )
+    assert config.vehicle == "b"
+    assert config.log.dir == tmp_path / "logs"
+    assert not config.log.enabled
+    assert config.zenoh.listen == ("tcp/127.0.0.1:9000",)
+    assert config.sources[0].options["profile"] == "static"
+    assert config.sources[0].options["seed"] == 9
+    assert config.duration_s == 2.5
+
+
+def test_every_problem_is_reported_once_with_its_key(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        [vehicle]
+        name = "a/b"
+        [sources.s1]
+        driver = "sim"
+        seed = "x"
+        bogus = 1
+        [sources.s2]
+        driver = "nope"
+        [filter]
+        rate_hz = "fast"
+        gate = 3
+        [zenoh]
+        listen = ["garbage"]
+        [log]
+        rotate_mb = -1
+        color = "red"
+        [bus]
+        size = 0
+        [extra]
+        x = 1
+        """,
+    )
+    problems = problems_of(path)
+    expected_keys = [
+        "extra",
+        "vehicle.name",
+        "sources.s1.seed",
+        "sources.s1.bogus",
+        "sources.s2",
+        "filter.gate",
+        "filter.rate_hz",
+        "zenoh.listen[0]",
+        "log.color",
+        "log.rotate_mb",
+        "bus.size",
+    ]
+    assert len(problems) == len(expected_keys), problems
+    for key in expected_keys:
+        assert sum(p.startswith(f"{path}: {key}:") for p in problems) == 1, (key, problems)
+    assert any("unknown driver 'nope'" in p for p in problems)
+
+
+def test_wildcard_listen_addresses_are_refused(tmp_path: Path) -> None:
+    # Any protocol: an unspecified address would listen on every interface.
+    for endpoint in ("udp/0.0.0.0:7447", "tls/[::]:7447"):
+        problems = problems_of(None, Overrides(listen=(endpoint,)))
+        assert len(problems) == 1 and "every interface" in problems[0], problems
+
+
+def test_sim_flags_need_a_sim_source(tmp_path: Path) -> None:
+    path = write(tmp_path, '[sources.log]\ndriver = "sim"\n')
+    load_config(path, Overrides(sim={"seed": 1}))  # fine: a sim source
+    problems = problems_of(
+        write(tmp_path, '[sources.x]\ndriver = "nope"\n'),
+        Overrides(sim={"seed": 1}),
+    )
+    assert any(": --sim-seed: no [sources" in p for p in problems), problems
+
+
+def test_unreadable_and_malformed_files(tmp_path: Path) -> None:
+    assert "cannot read" in problems_of(tmp_path / "absent.toml")[0]
+    assert "invalid TOML" in problems_of(write(tmp_path, "[vehicle\n"))[0]
+
+
+def test_zenoh_config_file_must_exist_and_parse(tmp_path: Path) -> None:
+    problems = problems_of(None, Overrides(zenoh_config=str(tmp_path / "none.json5")))
+    assert any("zenoh.config_file" in p for p in problems), problems
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ nonsense_key: 1 }")
+    problems = problems_of(None, Overrides(zenoh_config=str(bad)))
+    assert len(problems) == 1 and "nonsense_key" in problems[0], problems
+
+
+def test_check_output_is_a_fixed_point(tmp_path: Path) -> None:
+    """The effective config printed by --check, fed back as --config, prints itself again."""
+    path = write(tmp_path, '[vehicle]\nname = "car"\n[filter]\nnis_gate = 25.0\n')
+    first = dump_toml(load_config(path).table)
+    parsed = tomllib.loads(first)
+    assert parsed["vehicle"]["name"] == "car"
+    assert parsed["filter"]["nis_gate"] == 25.0
+    again = write(tmp_path, first)
+    assert dump_toml(load_config(again).table) == first
+
+
+def test_every_key_is_documented() -> None:
+    doc = (REPO / "docs" / "service.md").read_text(encoding="utf-8")
+    keys = [f"filter.{k}" for k in filter_keys()]
+    table = load_config().table
+    for section in ("vehicle", "zenoh", "log", "bus"):
+        keys += [f"{section}.{k}" for k in table[section]]
+    keys += ["zenoh.config_file"]
+    keys += [f"sources.<name>.{k}" for k in ("driver", *table["sources"]["sim"])]
+    missing = [k for k in keys if f"`{k}`" not in doc]
+    assert not missing, f"docs/service.md lacks rows for {missing}"
+
+
+def test_pipeline_config_round_trips_through_the_effective_toml(tmp_path: Path) -> None:
+    """What a live log stores (config_toml) gives replay the same PipelineConfig."""
+    path = write(tmp_path, '[filter]\nnis_gate = 9.0\ndiscretization = "van_loan"\n')
+    config = load_config(path)
+    assert pipeline_config_from_toml(dump_toml(config.table)) == config.pipeline
+    with pytest.raises(ConfigError, match=r"filter\.nis_gate"):
+        pipeline_config_from_toml('[filter]\nnis_gate = "x"\n')

@@ -1,0 +1,236 @@
+"""The JSON wire contract: schemas match to_dict, exact round trips, clear decode errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import fields
+from typing import Any
+
+import jsonschema
+import numpy as np
+import orjson
+import pytest
+
+from navkf import wire
+from navkf.errors import DecodeError
+from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
+
+
+def _validator(topic: str) -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(wire.schema(topic))
+
+
+def _random_float(rng: np.random.Generator) -> float:
+    """A finite double from random bits: every exponent, subnormals, signed zeros."""
+    while True:
+        value = float(rng.integers(0, 2**64, dtype=np.uint64).view(np.float64))
+        if math.isfinite(value):
+            return value
+
+
+def _samples(rng: np.random.Generator, n: int = 60) -> list[Sample]:
+    out: list[Sample] = []
+    specials = [0.0, -0.0, 5e-324, -1.7976931348623157e308, 0.1, 1 / 3, math.nan, math.inf]
+    for i in range(n):
+        f = [_random_float(rng) if i % 3 else specials[(i + k) % len(specials)] for k in range(7)]
+        stamp = int(rng.integers(0, 2**62))
+        health = wire.HEALTH_STATES[i % len(wire.HEALTH_STATES)]
+        out += [
+            AccelSample(stamp, f[0], "sim"),
+            PositionFix(stamp + 1, f[1], abs(f[2]), f"gps{i}"),
+            Truth(stamp, *(_random_float(rng) for _ in range(4))),
+            Estimate(stamp, i, *f[:6], health, approach="closed_loop"),
+            Status(
+                stamp,
+                health,
+                {"accel_accepted": i, "aid_rejected_gate": 2 * i},
+                None if i % 2 else f[3],
+                f[4] if i % 2 else None,
+                None,
+                {"sim": {"rate_hz": 100.0, "age_s": 0.01}},
+                ["reset"] if i % 5 == 0 else [],
+            ),
+        ]
+    return out
+
+
+def _bits(value: float) -> bytes:
+    return struct.pack("<d", value)
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal, with floats compared bit for bit (NaN == NaN, -0.0 != 0.0)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return _bits(a) == _bits(b) or (math.isnan(a) and math.isnan(b))
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.parametrize("topic", sorted(wire.TOPICS))
+def test_schemas_are_draft_2020_12_and_closed(topic: str) -> None:
+    schema = wire.schema(topic)
+    assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    jsonschema.Draft202012Validator.check_schema(schema)
+    assert schema["title"] == wire.TOPICS[topic].schema_name
+    assert schema["additionalProperties"] is False
+    assert set(schema["required"]) == set(schema["properties"])
+    # the bytes that go into MCAP schema records are this same document
+    assert json.loads(wire.schema_bytes(topic)) == schema
+
+
+def test_every_to_dict_output_validates_and_has_exactly_the_schema_keys(
+    rng: np.random.Generator,
+) -> None:
+    samples = _samples(rng)
+    for sample in samples:
+        topic = wire.topic_of(sample)
+        message = orjson.loads(wire.encode(sample))
+        _validator(topic).validate(message)
+        assert set(message) == set(wire.schema(topic)["properties"])
+    assert {wire.topic_of(s) for s in samples} == set(wire.TOPICS)
+
+
+def test_status_enum_is_the_health_states() -> None:
+    for topic in ("/navkf/estimate", "/navkf/status"):
+        enum = wire.schema(topic)["properties"]["status"]["enum"]
+        assert tuple(enum) == wire.HEALTH_STATES
+
+
+def test_round_trip_is_bit_exact(rng: np.random.Generator) -> None:
+    checked = 0
+    for sample in _samples(rng, 200):
+        topic = wire.topic_of(sample)
+        back = wire.decode(topic, wire.encode(sample))
+        assert type(back) is type(sample)
+        for f in fields(sample):
+            sent, got = getattr(sample, f.name), getattr(back, f.name)
+            if isinstance(sent, float) and not math.isfinite(sent):
+                # null on the wire: NaN for measurements, None for Status's optional numbers
+                expected_none = isinstance(sample, Status)
+                assert (got is None) if expected_none else math.isnan(got), f"{topic}.{f.name}"
+            else:
+                assert _same(sent, got), f"{topic}.{f.name}: {sent!r} -> {got!r}"
+            checked += 1
+    assert checked > 1000
+
+
+def test_non_finite_values_are_null_on_the_wire() -> None:
+    message = orjson.loads(wire.encode(AccelSample(5, math.inf, "x")))
+    assert message["accel_mps2"] is None
+    message = orjson.loads(wire.encode(Estimate(5, 0, math.nan, 1, 2, 3, 4, 5, "invalid")))
+    assert message["position_m"] is None and message["velocity_mps"] == 1.0
+
+
+def test_stamp_splits_into_sec_and_nsec() -> None:
+    assert wire.stamp_from_ns(12_345_678_901) == {"sec": 12, "nsec": 345_678_901}
+    assert wire.stamp_to_ns({"sec": 12, "nsec": 345_678_901}) == 12_345_678_901
+
+
+def test_unknown_extra_keys_are_ignored_by_decode_but_rejected_by_the_schema() -> None:
+    message = orjson.loads(wire.encode(AccelSample(7, 1.5, "sim")))
+    message["future_field"] = 1
+    assert wire.from_dict("/navkf/accel", message) == AccelSample(7, 1.5, "sim")
+    assert not _validator("/navkf/accel").is_valid(message)
+
+
+def _good(topic: str) -> dict[str, Any]:
+    sample: Sample = {
+        "/navkf/accel": AccelSample(1_000_000_123, 0.5, "sim"),
+        "/navkf/position": PositionFix(1_000_000_123, 3.0, 2.5, "sim"),
+        "/navkf/truth": Truth(1_000_000_123, 1.0, 2.0, 3.0, 4.0),
+        "/navkf/estimate": Estimate(1_000_000_123, 3, 1, 2, 3, 4, 5, 6, "ok"),
+        "/navkf/status": Status(1_000_000_123, "degraded", {"accel_accepted": 4}),
+    }[topic]
+    out: dict[str, Any] = orjson.loads(wire.encode(sample))
+    return out
+
+
+def _with(topic: str, **changes: Any) -> dict[str, Any]:
+    message = _good(topic)
+    for key, value in changes.items():
+        if value is _DROP:
+            del message[key]
+        else:
+            message[key] = value
+    return message
+
+
+_DROP = object()
+
+MALFORMED: list[tuple[str, Any, str]] = [
+    ("/navkf/accel", _with("/navkf/accel", stamp=_DROP), "bad stamp"),
+    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": 1, "nsec": 10**9}), "nsec"),
+    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": 1.5, "nsec": 0}), "integer sec"),
+    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": True, "nsec": 0}), "integer sec"),
+    ("/navkf/accel", _with("/navkf/accel", stamp=[1, 2]), "bad stamp"),
+    ("/navkf/accel", _with("/navkf/accel", accel_mps2=_DROP), "missing field 'accel_mps2'"),
+    ("/navkf/accel", _with("/navkf/accel", accel_mps2="1.0"), "'accel_mps2' must be a number"),
+    ("/navkf/accel", _with("/navkf/accel", accel_mps2=True), "'accel_mps2' must be a number"),
+    ("/navkf/accel", _with("/navkf/accel", source=3), "'source' must be a string"),
+    ("/navkf/accel", _with("/navkf/accel", schema_version=2), "unsupported schema_version 2"),
+    ("/navkf/accel", _with("/navkf/accel", schema_version=_DROP), "unsupported schema_version"),
+    ("/navkf/position", _with("/navkf/position", std_m=_DROP), "missing field 'std_m'"),
+    ("/navkf/truth", _with("/navkf/truth", position_m=None), "'position_m' must be a number"),
+    ("/navkf/estimate", _with("/navkf/estimate", seq=-1), "'seq' must be an integer >= 0"),
+    ("/navkf/estimate", _with("/navkf/estimate", seq=1.5), "'seq' must be an integer"),
+    ("/navkf/estimate", _with("/navkf/estimate", status="great"), "'status' must be one of"),
+    ("/navkf/estimate", _with("/navkf/estimate", approach=_DROP), "missing field 'approach'"),
+    ("/navkf/status", _with("/navkf/status", counters={"a": -1}), "counter 'a'"),
+    ("/navkf/status", _with("/navkf/status", counters={"a": 1.5}), "counter 'a'"),
+    ("/navkf/status", _with("/navkf/status", counters=[1]), "'counters' must be an object"),
+    ("/navkf/status", _with("/navkf/status", sources={"s": 1}), "'sources'"),
+    ("/navkf/status", _with("/navkf/status", events="reset"), "'events'"),
+    ("/navkf/status", _with("/navkf/status", aid_age_s="old"), "'aid_age_s' must be a number"),
+    ("/navkf/status", _with("/navkf/status", status=_DROP), "missing field 'status'"),
+    ("/navkf/accel", [1, 2, 3], "not a JSON object"),
+]
+
+
+@pytest.mark.parametrize(("topic", "message", "reason"), MALFORMED)
+def test_malformed_messages_raise_decode_error_with_the_reason(
+    topic: str, message: Any, reason: str
+) -> None:
+    with pytest.raises(DecodeError, match=None) as info:
+        wire.decode(topic, orjson.dumps(message))
+    assert reason in str(info.value)
+    assert str(info.value).startswith(topic)
+    # the schema agrees that these are not valid messages
+    assert not _validator(topic).is_valid(message)
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"", "not valid JSON"),
+        (b'{"schema_version": 1, ', "not valid JSON"),
+        (b'{"accel_mps2": NaN}', "not valid JSON"),
+        (b"\xff\xfe", "not valid JSON"),
+    ],
+)
+def test_undecodable_bytes_raise_decode_error(data: bytes, reason: str) -> None:
+    with pytest.raises(DecodeError, match=reason):
+        wire.decode("/navkf/accel", data)
+
+
+def test_integers_must_be_json_integers() -> None:
+    # JSON Schema counts 1.0 as an integer; the contract asks for integer literals (no
+    # fraction, no exponent) so 64-bit stamps never pass through a double
+    for topic, key in [("/navkf/estimate", "seq"), ("/navkf/accel", "stamp")]:
+        value: Any = {"sec": 1.0, "nsec": 0} if key == "stamp" else 1.0
+        message = _with(topic, **{key: value})
+        with pytest.raises(DecodeError, match="integer"):
+            wire.from_dict(topic, message)
+
+
+def test_unknown_topic_is_a_decode_error() -> None:
+    with pytest.raises(DecodeError, match="unknown topic '/navkf/nope'"):
+        wire.decode("/navkf/nope", wire.encode(AccelSample(1, 1.0)))
+
+
+def test_the_good_messages_used_above_are_valid() -> None:
+    # guards the malformed table: each case differs from a valid message by one change
+    for topic in wire.TOPICS:
+        message = _good(topic)
+        _validator(topic).validate(message)
+        wire.from_dict(topic, message)
