@@ -97,14 +97,13 @@ def resolve_filter(
     """
     table: dict[str, Any]
     if config_path is not None:
+        from navkf.service.config import read_toml
+
         path = Path(config_path)
-        try:
-            text = path.read_text("utf-8")
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-        except UnicodeDecodeError as exc:
-            raise ConfigError(f"{path}: not UTF-8 text ({exc})") from exc
-        table, origin = _filter_from_toml(text, str(path)), f"--config {path}"
+        section = read_toml(path).get("filter", {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"{path}: [filter] is not a table")
+        table, origin = dict(section), f"--config {path}"
     else:
         found = _from_metadata(metadata or {})
         table, origin = found if found is not None else ({}, "defaults")

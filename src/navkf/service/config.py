@@ -50,6 +50,7 @@ __all__ = [
     "filter_keys",
     "load_config",
     "pipeline_config_from_toml",
+    "read_toml",
 ]
 
 SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus")
@@ -298,7 +299,8 @@ def _default_table() -> dict[str, Any]:
     return tomllib.loads(text)
 
 
-def _read_user(path: Path) -> dict[str, Any]:
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a table; :class:`ConfigError` naming the file if unreadable."""
     try:
         text = path.read_text("utf-8")
     except OSError as exc:
@@ -455,7 +457,7 @@ def load_config(
     """Merge default, ``path``, ``overrides``; validate. :class:`ConfigError` lists all problems."""
     ov = overrides or Overrides()
     problems: list[str] = []
-    user = _read_user(Path(path)) if path is not None else {}
+    user = read_toml(Path(path)) if path is not None else {}
     table = _merge(_default_table(), user, problems)
     _apply_overrides(table, ov, problems)
     prefix = f"{path}: " if path is not None else ""
