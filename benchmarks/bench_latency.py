@@ -136,6 +136,8 @@ def main() -> int:
     if args.peer is not None:
         run_peer(args.peer, args.peer_size, 100.0)
         return 0
+    if args.duration < 3:
+        parser.error("--duration: at least 3 s (CPU and RSS are sampled once a second)")
 
     daemon_port, peer_port = free_port(), free_port()
     tmp = Path(tempfile.mkdtemp(prefix="navkf-bench-"))

@@ -115,7 +115,8 @@ def main() -> None:
         for _ in range(args.repeats):
             for name, fn in cases:
                 runs.setdefault(name, []).append(timed(fn))
-        assert ours_read_raw(ours_file) == peer_read(peer_file) == n
+        # both files hold every message, and the mcap package reads ours too
+        assert ours_read_raw(ours_file) == peer_read(ours_file) == peer_read(peer_file) == n
         sizes = {"ours": ours_file.stat().st_size, "peer": peer_file.stat().st_size}
 
     median = {name: statistics.median(times) for name, times in runs.items()}

@@ -42,6 +42,7 @@ def test_close_wakes_a_blocked_consumer_after_the_backlog() -> None:
     assert not thread.is_alive()
     assert got == [_accel(0), _accel(1), _accel(2)]
     assert bus.put(_accel(9)) is False, "a closed bus accepts nothing"
+    assert bus.dropped == 1, "and counts what it refused"
     assert bus.get(0.01) is None
 
 

@@ -154,12 +154,28 @@ def test_slow_reader_keeps_the_newest(service: tuple[ServiceTransport, str]) -> 
         before = sub.received
         for seq in range(100, 150):
             transport.publish_estimate(wire.encode(estimate(seq)))
+            time.sleep(0.002)  # paced: a burst of express puts may be dropped by zenoh
         assert wait_until(lambda: sub.received >= before + 50)
         kept = []
         while (m := sub.get(0.2)) is not None:
             kept.append(m.sample.seq)
-        assert len(kept) == 5 and kept[-1] == 149
+        assert kept == list(range(145, 150))
         assert sub.dropped >= 45
+
+
+def test_close_wakes_a_reader_blocked_on_a_full_queue(
+    service: tuple[ServiceTransport, str],
+) -> None:
+    transport, endpoint = service
+    with Client(endpoint) as nk, nk.subscribe("car", maxsize=2) as sub:
+        assert wait_until(lambda: publish_once(transport) or sub.received >= 3)
+        got: list[Message | None] = []
+        reader = threading.Thread(target=lambda: got.extend([sub.get(), sub.get(), sub.get()]))
+        sub.close()  # the queue is full: close must still leave the end marker
+        reader.start()
+        reader.join(5)
+        assert not reader.is_alive(), "get() blocked after close"
+        assert got[-1] is None
 
 
 def publish_once(transport: ServiceTransport) -> bool:

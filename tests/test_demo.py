@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from navkf.demo import run_demo, write_figures, write_table
@@ -26,7 +27,11 @@ def test_demo_ranks_the_approaches_like_the_seed() -> None:
     # For this linear model open and closed loop are the same filter (see docs/estimator.md).
     assert closed == pytest.approx(rms["open_loop"].position_m, rel=1e-3)
     assert math.isnan(rms["direct"].accel_bias_mps2)
-    assert rms["closed_loop"].accel_bias_mps2 > 0
+    # A 1 Hz, 2.5 m aid barely observes the bias (filter σ_b ≈ 0.066 m/s² against the
+    # prior σ_BI = 0.069), so check the table's bias RMS against the filter's own σ_b.
+    window = result.block.time_s >= result.settle_s
+    sigma_b = math.sqrt(float(np.mean(result.trajectories["closed_loop"].std[window, 2] ** 2)))
+    assert 0.0 < rms["closed_loop"].accel_bias_mps2 < 1.5 * sigma_b  # measured 0.049 < 0.099
 
 
 def test_demo_writes_every_figure_and_the_table(tmp_path: Path) -> None:

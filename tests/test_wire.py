@@ -233,4 +233,4 @@ def test_the_good_messages_used_above_are_valid() -> None:
     for topic in wire.TOPICS:
         message = _good(topic)
         _validator(topic).validate(message)
-        wire.from_dict(topic, message)
+        assert type(wire.from_dict(topic, message)) is wire.TOPICS[topic].sample_type

@@ -36,9 +36,9 @@ class SampleBus:
 
     def put(self, sample: Sample) -> bool:
         """Offer a sample; ``False`` (and ``dropped`` += 1) if full or closed."""
-        if self._closed.is_set():
-            return False
         try:
+            if self._closed.is_set():
+                raise queue.Full
             self._queue.put_nowait(sample)
         except queue.Full:
             with self._lock:

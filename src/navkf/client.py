@@ -105,7 +105,22 @@ def decode_message(key: str, payload: bytes, received_ns: int) -> Message:
 _CLOSED = object()
 
 
-class Subscription:
+class _Closing:
+    """``with`` support for the client's objects: leaving the block calls ``close()``."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class Subscription(_Closing):
     """Messages on one key expression: iterate (blocking) or ``get(timeout_s)``.
 
     Without a callback, messages queue up to ``maxsize``; when full the *oldest*
@@ -155,9 +170,13 @@ class Subscription:
         if self._callback is not None:
             self._callback(message)
             return
+        self._put_newest(message)
+
+    def _put_newest(self, item: object) -> None:
+        """Queue ``item``, dropping (and counting) the oldest message while the queue is full."""
         while True:
             try:
-                self._queue.put_nowait(message)
+                self._queue.put_nowait(item)
                 return
             except queue.Full:
                 try:
@@ -192,19 +211,11 @@ class Subscription:
         self._closed = True
         with contextlib.suppress(zenoh.ZError):
             self._subscriber.undeclare()  # type: ignore[no-untyped-call]
-        with contextlib.suppress(queue.Full):
-            self._queue.put_nowait(_CLOSED)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
+        # even into a full queue: a reader blocked in get() must wake up
+        self._put_newest(_CLOSED)
 
 
-class Watch:
+class Watch(_Closing):
     """Liveliness of vehicles: ``alive`` is the set of vehicle names whose service runs."""
 
     def __init__(
@@ -243,16 +254,8 @@ class Watch:
         with contextlib.suppress(zenoh.ZError):
             self._subscriber.undeclare()  # type: ignore[no-untyped-call]
 
-    def __enter__(self) -> Self:
-        return self
 
-    def __exit__(
-        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-
-class Client:
+class Client(_Closing):
     """A Zenoh session connected to navkf services.
 
     ``connect`` lists endpoints of a daemon (or a zenohd router) to connect to;
@@ -340,11 +343,3 @@ class Client:
         self._owned.clear()
         with zenoh_errors("closing zenoh session"):
             self.session.close()  # type: ignore[no-untyped-call]
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()

@@ -183,7 +183,6 @@ class ApproachRunner:
 
     def _emit(self) -> Estimate:
         self.seq += 1
-        self._counts["estimates"] += 1
         est = self.estimator
         stamp: int = self.stamp_ns  # type: ignore[assignment]  # set before every call
         sp, sv, sb = est.stds()
@@ -202,7 +201,9 @@ class ApproachRunner:
 
     @property
     def counters(self) -> dict[str, int]:
-        return dict(self._counts)
+        out = dict(self._counts)
+        out["estimates"] = self.seq
+        return out
 
     def nis_mean(self) -> float | None:
         return sum(self._nis) / len(self._nis) if self._nis else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterable
 
@@ -103,3 +104,33 @@ def test_registry_imports_drivers_by_name_and_names_the_known_ones() -> None:
         assert cls.name == name
     with pytest.raises(ConfigError, match=r"unknown driver 'mavlnk' \(known: .*sim"):
         make_driver("mavlnk")
+
+
+def test_a_crashing_poll_ends_the_source_with_the_reason() -> None:
+    class Buggy(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            raise ZeroDivisionError("division by zero")
+
+    driver = Buggy([])
+    _run(driver, SampleBus(4))
+    assert driver.counters["errors"] == 1
+    assert driver.last_error == "ZeroDivisionError: division by zero"
+
+
+def test_stop_reports_a_reader_thread_that_does_not_end() -> None:
+    release = threading.Event()
+
+    class Stuck(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            release.wait(5.0)
+            return None
+
+    driver = Stuck([])
+    driver.start(SampleBus(4))
+    try:
+        with pytest.raises(DriverError, match="did not end"):
+            driver.stop(timeout_s=0.05)
+        assert driver.closed, "the source is closed even so"
+    finally:
+        release.set()
+    assert driver.finished.wait(5.0)

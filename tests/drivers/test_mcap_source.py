@@ -72,8 +72,10 @@ def test_driver_options_are_checked(tmp_path: Path) -> None:
     sim_log(path, 1.0)
     with pytest.raises(ConfigError, match="speed"):
         make_driver("mcap", path=str(path), speed=-1.0)
-    with pytest.raises(ConfigError, match="unexpected keyword"):
+    with pytest.raises(ConfigError, match=r"sped: unknown key \(known: path, speed, truth\)"):
         make_driver("mcap", path=str(path), sped=2.0)
+    with pytest.raises(ConfigError, match=r"path: required"):
+        make_driver("mcap")
     assert make_driver("mcap", path=str(path)).effective_options() == {
         "path": str(path),
         "speed": 1.0,

@@ -238,8 +238,8 @@ def test_closed_loop_kf_equals_oracle_with_jittered_steps(rng: np.random.Generat
     model = ErrorStateModel(discretization="van_loan")
     n = 1500
     dt = np.asarray(0.01 + rng.integers(-200_000, 200_000, n) * 1e-9, dtype=np.float64)
+    dt[:250] = 0.01  # a regular stretch, lifted between aids
     dt[[300, 301, 900]] = [0.5, 0.01, 2.0]  # gaps in the accelerometer stream
-    dt[:600] = 0.01  # and a regular stretch, lifted between aids
     accel = 0.3 * np.sin(np.arange(n) * 0.01) + rng.normal(0.0, 0.1, n)
     aid = np.full(n, np.nan)
     aid[::50] = rng.normal(0.0, 2.5, len(aid[::50]))

@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
+import struct
 import time
+import zlib
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 import orjson
 import pytest
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk, Message, MessageIndex
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
 from navkf import wire
 from navkf.errors import ConfigError, LogError
 from navkf.logs import LogReader, LogWriter, rotated_path
+from navkf.logs.writer import MAGIC
 from navkf.samples import AccelSample, Estimate, PositionFix, Status
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
@@ -51,6 +59,67 @@ def test_written_file_reads_back_identically_with_the_mcap_package(
             )
         )
     assert count == len(samples)
+
+
+def _record_at(data: bytes, offset: int) -> tuple[object, int]:
+    """The record at ``offset`` as the mcap package parses it, and its length with opcode/prefix."""
+    record = next(
+        StreamReader(io.BytesIO(data[offset:]), skip_magic=True, emit_chunks=True).records
+    )
+    (length,) = struct.unpack_from("<Q", data, offset + 1)
+    return record, 1 + 8 + length
+
+
+def test_hand_built_indexes_and_footer_crc_are_what_the_spec_says(tmp_path: Path) -> None:
+    """Message index records (built here, not by the mcap package) and the footer CRC.
+
+    The mcap package's readers never look at message indexes nor check the
+    footer CRC, so each entry is followed to its message and the CRC recomputed.
+    """
+    path = tmp_path / "i.mcap"
+    samples = sim_samples(3.0)
+    with LogWriter(path, chunk_size=8 * 1024) as writer:
+        for sample in samples:
+            writer.write(sample)
+        writer.write(AccelSample(1, 0.0))  # out of order: index entries need not be sorted
+    data = path.read_bytes()
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 3
+    indexed = 0
+    for ci in summary.chunk_indexes:
+        chunk, chunk_length = _record_at(data, ci.chunk_start_offset)
+        assert isinstance(chunk, Chunk) and chunk_length == ci.chunk_length
+        messages = [r for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message)]
+        assert (chunk.message_start_time, chunk.message_end_time) == (
+            min(m.log_time for m in messages),
+            max(m.log_time for m in messages),
+        )
+        chunk_data, _ = get_chunk_data_stream(chunk)
+        uncompressed = chunk_data.read(chunk.uncompressed_size)
+        # the indexes follow the chunk back to back, one per channel that has messages in it
+        at = ci.chunk_start_offset + ci.chunk_length
+        entries = []
+        for channel_id, offset in sorted(ci.message_index_offsets.items(), key=lambda kv: kv[1]):
+            assert offset == at
+            index, length = _record_at(data, offset)
+            assert isinstance(index, MessageIndex) and index.channel_id == channel_id
+            at += length
+            for log_time, inner in index.records:
+                stream = ReadDataStream(io.BytesIO(uncompressed[inner:]))
+                assert stream.read1() == Opcode.MESSAGE
+                message = Message.read(stream, stream.read8())
+                assert (message.channel_id, message.log_time) == (channel_id, log_time)
+                entries.append((inner, channel_id))
+        assert at - ci.chunk_start_offset - ci.chunk_length == ci.message_index_length
+        assert len(entries) == len(set(entries)) == len(messages)  # each message exactly once
+        indexed += len(entries)
+    assert indexed == len(samples) + 1
+    # footer: summary_crc covers the summary and the footer up to the CRC field
+    footer_at = len(data) - len(MAGIC) - (1 + 8 + 8 + 8 + 4)
+    opcode, _, summary_start, _, crc = struct.unpack_from("<BQQQI", data, footer_at)
+    assert opcode == Opcode.FOOTER and data[-len(MAGIC) :] == MAGIC
+    assert crc == zlib.crc32(data[summary_start : len(data) - len(MAGIC) - 4])
 
 
 def test_sim_log_opens_and_plots_per_the_contract(tmp_path: Path) -> None:

@@ -1,25 +1,7 @@
-"""Real MCAP logs written by the simulator into tmp_path."""
+"""Real MCAP logs written by the simulator into tmp_path (the replay tests' fixture)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from pathlib import Path
+from tests.replay.conftest import SimLog, sim_log
 
-import pytest
-
-from navkf.sim import SimConfig
-from navkf.sim.stream import write_sim_log
-
-SimLog = Callable[..., Path]
-
-
-@pytest.fixture
-def sim_log(tmp_path: Path) -> SimLog:
-    """``sim_log(duration_s, name=..., **SimConfig fields)`` → path of a finished sim log."""
-
-    def make(duration_s: float = 20.0, name: str = "sim.mcap", **config: object) -> Path:
-        path = tmp_path / name
-        write_sim_log(path, duration_s, SimConfig(**config))  # type: ignore[arg-type]
-        return path
-
-    return make
+__all__ = ["SimLog", "sim_log"]

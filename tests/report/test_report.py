@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from navkf.cli import cli
 from navkf.logs import LogReader
-from navkf.replay import replay_log, resolve_filter
+from navkf.replay import ReplayError, replay_log, resolve_filter
 from navkf.report import default_report_dir, load_log, write_report
 from navkf.samples import Estimate, PositionFix, Truth
 from tests.report.conftest import SimLog
@@ -135,3 +135,19 @@ def test_cli_report_bad_input(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["report", str(bad)])
     assert exc.value.code == 1
+
+
+def test_report_of_a_log_without_readable_inputs_is_one_error(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    from navkf.cli import main
+
+    whole = sim_log(5.0).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole[: len(whole) // 2])  # inside the only chunk: channels, no messages
+    with pytest.raises(ReplayError, match="no readable inputs"):
+        load_log(cut)
+    with pytest.raises(SystemExit) as exc:
+        main(["report", str(cut), "-o", str(tmp_path / "r")])
+    assert exc.value.code == 1
+    assert not (tmp_path / "r").exists()  # nothing written for a log that says nothing

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import signal
 import socket
 import subprocess
@@ -10,11 +11,21 @@ import time
 import tomllib
 from pathlib import Path
 
+from navkf import wire
+from navkf.samples import Estimate
+from navkf.service.config import ZenohSettings
+from navkf.service.zenoh_io import ServiceTransport, open_session
 from tests.conftest import free_port
 
 
 def navkf(*args: str) -> list[str]:
     return [sys.executable, "-m", "navkf", *args]
+
+
+def kill(proc: subprocess.Popen[bytes] | subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=10)
 
 
 def test_invalid_config_exits_2_with_one_line_per_problem(tmp_path: Path) -> None:
@@ -88,19 +99,32 @@ def test_echo_times_out_with_a_clear_error() -> None:
 
 def test_echo_exits_cleanly_on_ctrl_c() -> None:
     port = free_port()
+    transport = ServiceTransport(
+        open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",))), "car"
+    )
     proc = subprocess.Popen(
-        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}"),
+        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--json"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
     try:
-        time.sleep(2.0)  # let it import and subscribe
+        # publish until echo prints a line: it is then past start-up, in its receive loop
+        assert proc.stdout is not None
+        printed = False
+        deadline = time.monotonic() + 30
+        seq = 0
+        while not printed and time.monotonic() < deadline and proc.poll() is None:
+            seq += 1
+            transport.publish_estimate(
+                wire.encode(Estimate(seq, seq, 0.0, 1.0, 0.0, 1.0, 0.0, 0.1, "ok"))
+            )
+            printed = bool(select.select([proc.stdout], [], [], 0.05)[0])
+        assert printed, "echo printed nothing"
         proc.send_signal(signal.SIGINT)
         _out, err = proc.communicate(timeout=20)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        kill(proc)
+        transport.close()
     assert proc.returncode == 0, err
     assert b"Traceback" not in err
 
@@ -135,13 +159,24 @@ def test_sigint_stops_the_daemon_cleanly(tmp_path: Path) -> None:
         deadline = time.monotonic() + 30
         while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
             time.sleep(0.05)  # the log file exists once the service has started
+        assert list(tmp_path.glob("*.mcap")), "the service did not start"
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        kill(proc)
     assert proc.returncode == 0, err
     assert "stop requested" in err and "log finished" in err
     assert "Traceback" not in err
+
+
+def test_daemon_stops_by_itself_when_its_source_ends() -> None:
+    done = subprocess.run(
+        navkf("run", "--no-log", "--listen", f"tcp/127.0.0.1:{free_port()}", "--sim-duration", "1"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "every source has ended" in done.stderr
+    assert "Traceback" not in done.stderr

@@ -160,7 +160,7 @@ def test_every_problem_is_reported_once_with_its_key(tmp_path: Path) -> None:
     assert any("unknown driver 'nope'" in p for p in problems)
 
 
-def test_wildcard_listen_addresses_are_refused(tmp_path: Path) -> None:
+def test_wildcard_listen_addresses_are_refused() -> None:
     # Any protocol: an unspecified address would listen on every interface.
     for endpoint in ("udp/0.0.0.0:7447", "tls/[::]:7447"):
         problems = problems_of(None, Overrides(listen=(endpoint,)))
@@ -221,3 +221,12 @@ def test_pipeline_config_round_trips_through_the_effective_toml(tmp_path: Path) 
     assert pipeline_config_from_toml(dump_toml(config.table)) == config.pipeline
     with pytest.raises(ConfigError, match=r"filter\.nis_gate"):
         pipeline_config_from_toml('[filter]\nnis_gate = "x"\n')
+
+
+def test_replay_filter_parser_reports_each_problem_once() -> None:
+    with pytest.raises(ConfigError) as info:
+        pipeline_config_from_toml('[filter]\nvrw_mg_per_rthz = "x"\nnis_gate = "y"\n')
+    problems = info.value.problems
+    assert len(problems) == 2, problems
+    assert problems[0].startswith("filter.vrw_mg_per_rthz: expected a number")
+    assert problems[1].startswith("filter.nis_gate: expected a number")

@@ -149,3 +149,28 @@ def test_bad_configs_are_rejected() -> None:
         SimConfig(trials=0)
     with pytest.raises(ValueError, match="must divide"):
         SimConfig(aid_rate_hz=200.0)  # faster than the accelerometer
+
+
+@pytest.mark.parametrize(
+    ("key", "bad"),
+    [
+        ("rate_hz", math.inf),  # round(inf) used to raise OverflowError, not ValueError
+        ("rate_hz", math.nan),
+        ("rate_hz", 3e9),  # period below 1 ns
+        ("aid_rate_hz", math.inf),
+        ("position_std_m", -1.0),  # numpy used to fail only when drawing
+        ("position_std_m", math.nan),
+        ("position_std_m", 0.0),
+        ("trials", 2.5),
+        ("seed", -1),
+    ],
+)
+def test_bad_values_are_value_errors_naming_the_key(key: str, bad: object) -> None:
+    with pytest.raises(ValueError, match=key):
+        SimConfig(**{key: bad})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.inf, math.nan])
+def test_simulate_rejects_a_bad_duration(bad: float) -> None:
+    with pytest.raises(ValueError, match="duration_s"):
+        simulate(bad)

@@ -91,8 +91,9 @@ def test_write_sim_log_matches_one_block_simulation(tmp_path: Path) -> None:
 
 
 def test_write_sim_log_rejects_bad_arguments(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="duration_s"):
-        write_sim_log(tmp_path / "x.mcap", -1.0)
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="duration_s"):
+            write_sim_log(tmp_path / "x.mcap", bad)
     with pytest.raises(ValueError, match="one trial"):
         write_sim_log(tmp_path / "x.mcap", 1.0, SimConfig(trials=2))
 
@@ -127,6 +128,7 @@ def test_navkf_sim_writes_the_channels_and_prints_one_line(tmp_path: Path) -> No
     [
         (["--duration", "0"], "must be > 0"),
         (["--duration", "nan"], "must be > 0"),
+        (["--duration", "inf"], "must be > 0 and finite"),
         (["--duration", "ten"], "is not a valid float"),
         (["--duration", "1", "--aid-rate", "7"], "must divide rate_hz"),
         (["--duration", "1", "--aid-rate", "-1"], "must be > 0"),
@@ -153,6 +155,10 @@ def test_navkf_sim_refuses_to_overwrite_or_write_into_a_missing_directory(tmp_pa
     missing = tmp_path / "nope" / "x.mcap"
     result = CliRunner().invoke(sim_command, ["--duration", "1", "--out", str(missing)])
     assert result.exit_code == 2 and "does not exist" in result.output
+    assert not missing.parent.exists()  # no folder is created for a mistyped path
+    under_a_file = out / "x.mcap"
+    result = CliRunner().invoke(sim_command, ["--duration", "1", "--out", str(under_a_file)])
+    assert result.exit_code == 2 and "is not a directory" in result.output
 
 
 def test_sim_log_values_are_the_simulator_arrays(tmp_path: Path) -> None:

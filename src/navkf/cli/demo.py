@@ -86,7 +86,11 @@ def demo(
         )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        message = f"cannot create {out_dir}: {exc.strerror}"
+        raise click.BadParameter(message, param_hint="--out") from exc
     figures = write_figures(result, out_dir)
     tables = write_table(result, out_dir)
     click.echo(

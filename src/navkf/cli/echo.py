@@ -96,8 +96,10 @@ def echo(
     """
     from navkf.client import Client, key_for
 
-    if vehicle and key_expr:
+    if vehicle is not None and key_expr is not None:
         raise click.UsageError("give --vehicle or --key, not both")
+    if key_expr is not None and not key_expr.strip():
+        raise click.BadParameter("must not be empty", param_hint="--key")
     key = key_expr or key_for(vehicle, "status" if want_status else "estimate")
     live = sys.stdout.isatty() and not as_json
     out = sys.stdout

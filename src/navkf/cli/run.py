@@ -7,11 +7,14 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from navkf.samples import Estimate, Status
+
+if TYPE_CHECKING:
+    from navkf.service.daemon import Service
 
 __all__ = ["run"]
 
@@ -141,19 +144,29 @@ def run(
     logging.basicConfig(
         stream=sys.stderr, format="%(message)s", level=logging.WARNING if quiet else logging.INFO
     )
-    from navkf.service.daemon import Service
-
-    live = _LiveLine(config.vehicle) if sys.stderr.isatty() and not quiet else None
-    service = Service(config, on_status=live)
-    if live is not None:
-        for log_handler in logging.getLogger().handlers:
-            log_handler.addFilter(live)
+    # Handlers before the slow part (importing Zenoh, building the service): a SIGTERM
+    # from systemd or a Ctrl-C there is a clean stop too, not a kill or "aborted".
+    stop_requested = False
+    service: Service | None = None
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        service.request_stop()
+        nonlocal stop_requested
+        stop_requested = True
+        if service is not None:
+            service.request_stop()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    live = _LiveLine(config.vehicle) if sys.stderr.isatty() and not quiet else None
     try:
+        from navkf.service.daemon import Service
+
+        service = Service(config, on_status=live)
+        if stop_requested:
+            logging.getLogger("navkf.service").info("navkf run: stopped before it started")
+            return
+        if live is not None:
+            for log_handler in logging.getLogger().handlers:
+                log_handler.addFilter(live)
         service.run()
     finally:
         if live is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
@@ -14,8 +15,8 @@ __all__ = ["sim"]
 
 
 def _positive(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
-    if value is not None and not value > 0:
-        raise click.BadParameter(f"must be > 0, got {value:g}")
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise click.BadParameter(f"must be > 0 and finite, got {value:g}")
     return value
 
 
@@ -62,8 +63,10 @@ def sim(
     """
     if out.exists() and not force:
         raise click.UsageError(f"{out} already exists (use --force to overwrite)")
+    # no parent folders are created: a mistyped path should fail, not grow a directory tree
     if not out.parent.is_dir():
-        raise click.UsageError(f"directory {out.parent} does not exist")
+        why = "is not a directory" if out.parent.exists() else "does not exist"
+        raise click.UsageError(f"directory {out.parent} {why}")
     try:
         config = SimConfig(profile=profile, aid_rate_hz=aid_rate_hz, seed=seed)
     except ValueError as exc:

@@ -14,6 +14,7 @@ not decode, by reason in ``rejected_by_reason``), ``dropped`` (bus full) and
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -26,6 +27,8 @@ from navkf.errors import DecodeError, DriverError
 from navkf.samples import Sample
 
 __all__ = ["Driver"]
+
+log = logging.getLogger("navkf.drivers")
 
 
 class Driver(ABC):
@@ -72,11 +75,19 @@ class Driver(ABC):
         self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        """Ask the reader thread to end, join it and close the source."""
+        """Ask the reader thread to end, join it (at most ``timeout_s``) and close the source.
+
+        :class:`DriverError` if the thread is still running after ``timeout_s``
+        (the source is closed anyway: that may unblock a read stuck in I/O).
+        """
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
         self.close()
+        if self._thread is not None and self._thread.is_alive():
+            raise DriverError(
+                f"source {self.source!r}: reader thread did not end in {timeout_s:g} s"
+            )
 
     @property
     def stopping(self) -> bool:
@@ -107,6 +118,12 @@ class Driver(ABC):
                     self.last_error = str(exc)
                     time.sleep(0.1)
                     continue
+                except Exception as exc:
+                    # a bug in the driver ends this source only; the status says why
+                    self.counters["errors"] += 1
+                    self.last_error = f"{type(exc).__name__}: {exc}"
+                    log.exception("source %s failed and has ended", self.source)
+                    break
                 if samples is None:
                     break
                 produced = False

@@ -203,12 +203,14 @@ class McapDriver(Driver):
 
     def __init__(self, *, source: str | None = None, **options: Any) -> None:
         super().__init__(source=source, **options)
-        try:
-            self.settings = McapOptions(**options)
-        except TypeError as exc:
-            raise ConfigError(f"mcap driver: {exc}") from None
-        except ValueError as exc:
-            raise ConfigError(f"mcap driver: {exc}") from None
+        from navkf.service.options import build
+
+        where = f"sources.{self.source}"
+        problems: list[str] = []
+        settings = build(McapOptions, options, where, problems)
+        if problems or settings is None:
+            raise ConfigError(problems or [f"{where}: invalid options"])
+        self.settings = settings
         if not Path(self.settings.path).expanduser().is_file():
             raise ConfigError(f"mcap driver: path {self.settings.path!r} is not a readable file")
         self._log: LogSource | None = None

@@ -365,10 +365,11 @@ class OpenLoopKF(_ErrorStateKF):
 class ClosedLoopKF(_ErrorStateKF):
     """Approach 3: the closed-loop error-state KF of the seed, one sample at a time.
 
-    ``propagate`` runs the INS on ``â = ã - b̂`` and predicts ``P``; ``correct``
-    computes ``z = p_aid - p̂``, the error estimate ``K z``, feeds it back into
-    ``p̂, v̂, b̂`` and resets the error state to zero. ``snapshot``/``restore``
-    copy the whole state, for re-processing delayed aids.
+    ``propagate`` runs the INS on ``â = ã - b̂`` (``P`` is predicted lazily, see
+    :class:`_ErrorStateKF`); ``correct`` computes ``z = p_aid - p̂``, the error
+    estimate ``K z``, feeds it back into ``p̂, v̂, b̂`` and resets the error state
+    to zero. ``snapshot``/``restore`` copy the whole state, for re-processing
+    delayed aids.
     """
 
     name: ClassVar[str] = "closed_loop"

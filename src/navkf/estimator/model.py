@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from navkf.estimator.discretize import discretize
+
 __all__ = [
     "STANDARD_GRAVITY_MPS2",
     "AccelErrorModel",
@@ -166,8 +168,6 @@ class ErrorStateModel:
         self, dt_s: float | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Φ, Q_d)`` for a step of ``dt_s`` (default 1/F_s), both shape (3, 3)."""
-        from navkf.estimator.discretize import discretize
-
         return discretize(
             self.F(),
             self.G(),

@@ -272,13 +272,13 @@ class Navigator:
         self._counts: dict[str, int] = dict.fromkeys(ACCEL_COUNTERS + AID_COUNTERS, 0)
         self.accel_in = 0
         self.accel_accepted = 0
-        self.steps = 0
         self.events: list[str] = []
         """Short texts (resets, re-initialisations, rejections...) since the last drain."""
         self.released: list[AidOutcome] = []
         """Final outcomes of buffered aids fused by the last call (only ``on_accel`` fuses them)."""
         self.seq = 0
-        """Sequence number of the last emitted estimate (+1 per filter step, never reset)."""
+        """Sequence number of the last emitted estimate (+1 per filter step, never reset):
+        also the ``estimates`` counter."""
         self.stamp_ns: int | None = None
         """Filter time: the end of the last filter step [ns]; None before the first sample."""
         self.last_accel_ns: int | None = None
@@ -409,7 +409,7 @@ class Navigator:
         out = dict(self._counts)
         out["accel_in"] = self.accel_in
         out["accel_accepted"] = self.accel_accepted
-        out["estimates"] = self.steps
+        out["estimates"] = self.seq
         out["resets"] = out["aid_reset"]
         return out
 
@@ -475,7 +475,6 @@ class Navigator:
     def _emit(self) -> Estimate:
         """The estimate of the step just taken (``seq`` +1); records status changes."""
         self.seq += 1
-        self.steps += 1
         stamp: int = self.stamp_ns  # type: ignore[assignment]  # set by every caller
         health = self.health(stamp)
         if health is not self._health:

@@ -510,7 +510,7 @@ class LogReader:
             topic = self._topic_of.get(cid)
             if topic is None:
                 if report:
-                    self._missing(cid, pos, 0)
+                    self._missing(cid, pos)
                 continue
             if selected is not None and topic not in selected:
                 continue
@@ -523,8 +523,8 @@ class LogReader:
         out.sort()
         return out
 
-    def _missing(self, channel_id: int, pos: int, inner: int) -> None:
-        where = f" (uncompressed offset {inner} in the chunk)" if inner else ""
+    def _missing(self, channel_id: int, pos: int, inner: int | None = None) -> None:
+        where = "" if inner is None else f" (uncompressed offset {inner} in the chunk)"
         self._problem(
             "missing_channel",
             f"message on channel id {channel_id}, which has no channel record{where}",

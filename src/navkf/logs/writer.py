@@ -573,8 +573,9 @@ class LogWriter:
 
     def _emit(self, data: bytes | bytearray) -> None:
         """Data-section bytes: counted in the data section CRC (DataEnd)."""
-        self._crc = zlib.crc32(data, self._crc)
         self._file_write(data)
+        # after the write: bytes a failed write dropped must not enter the CRC
+        self._crc = zlib.crc32(data, self._crc)
 
     def _file_write(self, data: bytes | bytearray) -> None:
         if self._file is None:

@@ -55,7 +55,7 @@ class Pacer:
             self._log0_ns = log_time_ns
             self._wall0_ns = self._clock()
         assert self.speed is not None
-        # Integer arithmetic from the anchor: no float error accumulates over an hour.
+        # from the anchor, not the previous deadline: rounding never accumulates over an hour
         return self._wall0_ns + round((log_time_ns - self._log0_ns) / self.speed)
 
     def due_in_ns(self, log_time_ns: int) -> int:

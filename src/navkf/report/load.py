@@ -14,7 +14,7 @@ from pathlib import Path
 
 from navkf import wire
 from navkf.drivers.mcap_source import LogSource
-from navkf.replay.engine import replay_samples
+from navkf.replay.engine import ReplayError, replay_samples
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.report.series import LogSeries
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample
@@ -37,7 +37,10 @@ class LoadedLog:
 
 
 def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> LoadedLog:
-    """Read every ``/navkf/...`` sample of ``path`` in log-time order (one pass)."""
+    """Read every ``/navkf/...`` sample of ``path`` in log-time order (one pass).
+
+    :class:`~navkf.replay.ReplayError` if the log has no readable inputs.
+    """
     source = Path(path)
     with LogSource(source) as log:
         log.require_inputs()
@@ -47,6 +50,8 @@ def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> 
         inputs: list[tuple[int, InputSample]] = [
             (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix)
         ]
+        if not inputs:  # e.g. truncated inside the first chunk: empty plots would say nothing
+            raise ReplayError(f"{source}: the log has input channels but no readable inputs")
         stream = records if has_estimates else list(replay_samples(records, setup.pipeline))
         return LoadedLog(
             source,

@@ -41,32 +41,33 @@ class SourceMeter:
     """Input counts of one source; ``snapshot`` reports and restarts the rate window."""
 
     count: int = 0
-    accel: int = 0
-    position: int = 0
     last_mono_ns: int | None = None
-    _window: dict[str, int] = field(default_factory=lambda: {"all": 0, "accel": 0, "position": 0})
+    _window_accel: int = 0
+    _window_position: int = 0
     _window_start_ns: int = field(default_factory=time.monotonic_ns)
 
-    def add(self, kind: str, mono_ns: int) -> None:
+    def add(self, is_accel: bool, mono_ns: int) -> None:
+        """Count one input (accelerometer sample or position fix) arriving at ``mono_ns``."""
         self.count += 1
-        self._window["all"] += 1
-        if kind in ("accel", "position"):
-            setattr(self, kind, getattr(self, kind) + 1)
-            self._window[kind] += 1
+        if is_accel:
+            self._window_accel += 1
+        else:
+            self._window_position += 1
         self.last_mono_ns = mono_ns
 
     def snapshot(self, mono_ns: int) -> dict[str, Any]:
         """``rate_hz`` (all inputs), ``accel_rate_hz``, ``position_rate_hz``, ``age_s``, totals."""
         span_s = max((mono_ns - self._window_start_ns) * 1e-9, 1e-9)
+        accel, position = self._window_accel, self._window_position
         out: dict[str, Any] = {
-            "rate_hz": round(self._window["all"] / span_s, 3),
-            "accel_rate_hz": round(self._window["accel"] / span_s, 3),
-            "position_rate_hz": round(self._window["position"] / span_s, 3),
+            "rate_hz": round((accel + position) / span_s, 3),
+            "accel_rate_hz": round(accel / span_s, 3),
+            "position_rate_hz": round(position / span_s, 3),
             "age_s": None
             if self.last_mono_ns is None
             else round((mono_ns - self.last_mono_ns) * 1e-9, 6),
             "samples": self.count,
         }
-        self._window = {"all": 0, "accel": 0, "position": 0}
+        self._window_accel = self._window_position = 0
         self._window_start_ns = mono_ns
         return out

@@ -198,7 +198,10 @@ def filter_keys() -> list[str]:
     return sorted(k for _, keys in _filter_levels() for k in keys)
 
 
-def _build_pipeline(table: Mapping[str, Any], problems: list[str]) -> PipelineConfig | None:
+def _build_pipeline(
+    table: Mapping[str, Any], problems: list[str]
+) -> tuple[PipelineConfig, _AccelDatasheet] | None:
+    """The pipeline config and the datasheet it was built from; ``None`` after a problem."""
     levels = _filter_levels()
     known = {k for _, keys in levels for k in keys}
     ok = True
@@ -221,10 +224,10 @@ def _build_pipeline(table: Mapping[str, Any], problems: list[str]) -> PipelineCo
         extra = {inner: built} if built is not None else {}
         result = build(cls, part, "filter", problems, exclude=exclude, extra=extra)
         built = result if built is not None else None
-    if not ok or built is None:
+    if not ok or built is None or sheet is None:
         return None
     pipeline: PipelineConfig = built
-    return pipeline
+    return pipeline, sheet
 
 
 def filter_config(table: Mapping[str, Any]) -> tuple[PipelineConfig, dict[str, Any]]:
@@ -234,15 +237,10 @@ def filter_config(table: Mapping[str, Any]) -> tuple[PipelineConfig, dict[str, A
     same keys, the same checks, every problem in one :class:`ConfigError`.
     """
     problems: list[str] = []
-    pipeline = _build_pipeline(table, problems)
-    sheet = build(
-        _AccelDatasheet,
-        {k: v for k, v in table.items() if k in field_types(_AccelDatasheet)},
-        "filter",
-        problems,
-    )
-    if problems or pipeline is None or sheet is None:
+    built = _build_pipeline(table, problems)
+    if problems or built is None:
         raise ConfigError(problems or ["[filter]: invalid"])
+    pipeline, sheet = built
     return pipeline, _filter_table(sheet, pipeline)
 
 
@@ -323,7 +321,7 @@ def _merge(default: dict[str, Any], user: dict[str, Any], problems: list[str]) -
             problems.append(f"{key}: expected a table [{key}], got {type(value).__name__}")
             continue
         if key == "sources":
-            merged[key] = {name: v for name, v in value.items()}
+            merged[key] = dict(value)
         else:
             merged[key] = {**merged.get(key, {}), **value}
     return merged
@@ -468,8 +466,7 @@ def load_config(
 
     specs, sources_eff = _check_sources(table.get("sources"), problems)
 
-    filter_table = table.get("filter", {})
-    pipeline = _build_pipeline(filter_table, problems)
+    filter_built = _build_pipeline(table.get("filter", {}), problems)
 
     zt = build(_ZenohTable, table.get("zenoh", {}), "zenoh", problems)
     zenoh: ZenohSettings | None = None
@@ -510,16 +507,9 @@ def load_config(
 
     if problems:
         raise ConfigError([prefix + p for p in problems])
-    assert vehicle is not None and pipeline is not None and zenoh is not None
+    assert vehicle is not None and filter_built is not None and zenoh is not None
     assert log is not None and bus is not None
-
-    sheet = build(
-        _AccelDatasheet,
-        {k: v for k, v in filter_table.items() if k in field_types(_AccelDatasheet)},
-        "filter",
-        problems,
-    )
-    assert sheet is not None
+    pipeline, sheet = filter_built
     effective: dict[str, Any] = {
         "vehicle": {"name": vehicle.name},
         "sources": sources_eff,

@@ -49,7 +49,6 @@ log = logging.getLogger("navkf.service")
 STATUS_PERIOD_S = 1.0
 _TOPIC_ESTIMATE = "/navkf/estimate"
 _TOPIC_STATUS = "/navkf/status"
-_DRAIN_LIMIT = 100_000  # samples processed after stop: bounded, the bus holds fewer
 
 StatusHook = Callable[[Status, Estimate | None], None]
 
@@ -107,22 +106,28 @@ class Service:
         try:
             session = open_session(self.config.zenoh)
             self.transport = ServiceTransport(session, self.config.vehicle)
-            if self.config.log.enabled:
-                self.sink = self._open_log()
-                self._log_paths = self.sink.paths
-            for driver in self.drivers:
-                driver.start(self.bus)
+            # a signal during the (slow) Zenoh open: create no log, start no source
+            if not self._stop.is_set():
+                if self.config.log.enabled:
+                    self.sink = self._open_log()
+                for driver in self.drivers:
+                    driver.start(self.bus)
         except BaseException:
             self._shutdown()
             raise
         self._started = True
         systemd.notify("READY=1")
         where = ", ".join(str(p) for p in self.sink.paths) if self.sink else "off"
+        zenoh = self.config.zenoh
+        if zenoh.config_file is not None and "listen" not in zenoh.explicit:
+            listen = f"(listen from {zenoh.config_file})"
+        else:
+            listen = ", ".join(zenoh.listen) or "(listening on nothing)"
         log.info(
             "navkf run: vehicle %r, sources %s, zenoh %s, log %s",
             self.config.vehicle,
             ", ".join(f"{d.source} ({self._driver_kinds[d.source]})" for d in self.drivers),
-            ", ".join(self.config.zenoh.listen) or "(from config file)",
+            listen,
             where,
         )
 
@@ -184,7 +189,9 @@ class Service:
             now = time.monotonic_ns()
             if now >= next_status:
                 self._publish_status(now)
-                next_status = max(next_status + period_ns, now + 1)
+                next_status += period_ns
+                if next_status <= now:  # after a stall: one status, then back to 1 Hz
+                    next_status = now + period_ns
             if watchdog_ns is not None and now >= next_watchdog:
                 systemd.notify("WATCHDOG=1")  # from this loop: a stalled loop misses it
                 next_watchdog = now + watchdog_ns
@@ -206,7 +213,8 @@ class Service:
                 log.warning("stopping source %s: %s", driver.source, exc)
         if self._started:
             # what the sources pushed before they stopped is accepted input: process it
-            for _ in range(_DRAIN_LIMIT):
+            # (bounded: the bus holds at most bus_size samples)
+            for _ in range(self.config.bus_size):
                 sample = self.bus.get(0)
                 if sample is None:
                     break
@@ -242,7 +250,7 @@ class Service:
             meter = self.meters.get(sample.source)
             if meter is None:
                 meter = self.meters[sample.source] = SourceMeter()
-            meter.add("accel" if isinstance(sample, AccelSample) else "position", mono)
+            meter.add(isinstance(sample, AccelSample), mono)
             self.clock.observe(sample.stamp_ns, mono)
             self.counters["inputs"] += 1
             if sink is not None:

@@ -42,6 +42,15 @@ def field_defaults(cls: type) -> dict[str, Any]:
     return out
 
 
+def _required(cls: type) -> list[str]:
+    """The ``init`` fields of a dataclass without a default."""
+    return [
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.init and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+
+
 def _describe(value: Any) -> str:
     return f"{type(value).__name__} {value!r}"
 
@@ -154,7 +163,10 @@ def build(
             bad_value = True
         else:
             kwargs[key] = out
-    if bad_value:
+    missing = [name for name in _required(cls) if name in allowed and name not in kwargs]
+    for name in missing:
+        problems.append(f"{where}.{name}: required" if where else f"{name}: required")
+    if bad_value or missing:
         return None
     try:
         return cls(**kwargs)

@@ -116,7 +116,7 @@ class ServiceTransport:
     """The daemon's Zenoh side: two publishers, two queryables, one liveliness token.
 
     ``publish_*`` never raise: a failed put is counted in ``counters`` (the
-    estimation loop must not stop because a network hiccup).
+    estimation loop must not stop because of a network hiccup).
     """
 
     def __init__(self, session: zenoh.Session, vehicle: str) -> None:
@@ -128,18 +128,17 @@ class ServiceTransport:
             "zenoh_put_errors": 0,
             "zenoh_queries": 0,
         }
-        self._latest: dict[str, bytes | None] = {
-            estimate_key(vehicle): None,
-            status_key(vehicle): None,
-        }
+        self._estimate_key = estimate_key(vehicle)
+        self._status_key = status_key(vehicle)
+        self._latest: dict[str, bytes | None] = {self._estimate_key: None, self._status_key: None}
         self._lock = threading.Lock()
         self._closed = False
         with zenoh_errors("cannot declare zenoh publishers"):
             # express: no batching, each estimate leaves at once (latency over throughput)
             self._estimate_pub = session.declare_publisher(
-                estimate_key(vehicle), encoding=JSON, express=True
+                self._estimate_key, encoding=JSON, express=True
             )
-            self._status_pub = session.declare_publisher(status_key(vehicle), encoding=JSON)
+            self._status_pub = session.declare_publisher(self._status_key, encoding=JSON)
             # Queryables before the token: a client that waits for liveliness and
             # then queries should find the queryable declared (zenoh#588).
             self._queryables = [
@@ -161,8 +160,7 @@ class ServiceTransport:
                     query.reply(own, payload, encoding=JSON)
 
     def publish_estimate(self, payload: bytes) -> None:
-        key = estimate_key(self.vehicle)
-        self._latest[key] = payload
+        self._latest[self._estimate_key] = payload
         try:
             self._estimate_pub.put(payload)
             self.counters["zenoh_estimates_put"] += 1
@@ -170,7 +168,7 @@ class ServiceTransport:
             self.counters["zenoh_put_errors"] += 1
 
     def publish_status(self, payload: bytes) -> None:
-        self._latest[status_key(self.vehicle)] = payload
+        self._latest[self._status_key] = payload
         try:
             self._status_pub.put(payload)
             self.counters["zenoh_status_put"] += 1

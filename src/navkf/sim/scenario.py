@@ -15,6 +15,7 @@ draw it block by block; :func:`simulate` is one block from t = 0.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,14 @@ from navkf.sim.profiles import profile
 __all__ = ["SimBlock", "SimConfig", "Simulator", "simulate"]
 
 Array = NDArray[np.float64]
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,15 +51,23 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         profile(self.profile)  # raises on an unknown name
-        if not (self.rate_hz > 0 and self.aid_rate_hz > 0):
-            raise ValueError("rate_hz and aid_rate_hz must be > 0")
+        # Checked here, not when drawing: drivers build this from user config and map
+        # ValueError to a config error; numpy would fail later, in a reader thread.
+        for name in ("rate_hz", "aid_rate_hz", "position_std_m"):
+            value = getattr(self, name)
+            if not (_is_number(value) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.period_ns < 1:
+            raise ValueError(f"rate_hz {self.rate_hz!r} gives a period below 1 ns")
         ratio = self.rate_hz / self.aid_rate_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
                 f"aid_rate_hz ({self.aid_rate_hz:g}) must divide rate_hz ({self.rate_hz:g})"
             )
-        if self.trials < 1:
-            raise ValueError("trials must be >= 1")
+        if not (_is_int(self.trials) and self.trials >= 1):
+            raise ValueError(f"trials must be an integer >= 1, got {self.trials!r}")
+        if not (_is_int(self.seed) and self.seed >= 0):
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
 
     @property
     def period_ns(self) -> int:
@@ -146,5 +163,7 @@ class Simulator:
 
 def simulate(duration_s: float, config: SimConfig | None = None) -> SimBlock:
     """``duration_s`` seconds of the scenario from t = 0 (inclusive of t = 0)."""
+    if not (duration_s >= 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
     sim = Simulator(config)
     return sim.generate(round(duration_s * sim.config.rate_hz) + 1)

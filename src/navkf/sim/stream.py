@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from collections.abc import Iterator
@@ -105,8 +106,8 @@ def write_sim_log(
     simulation ``block_s`` at a time, so memory stays bounded. Extra keyword
     arguments go to :class:`~navkf.logs.LogWriter`.
     """
-    if not duration_s >= 0:
-        raise ValueError(f"duration_s must be >= 0, got {duration_s!r}")
+    if not (duration_s >= 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
     config = config or SimConfig()
     if config.trials != 1:
         raise ValueError("a log holds one trial: config.trials must be 1")
