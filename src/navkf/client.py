@@ -31,12 +31,12 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any, Literal
 
 import zenoh
 
 from navkf import wire
+from navkf.closing import Closing
 from navkf.errors import DecodeError, TransportError
 from navkf.samples import Estimate, Status
 from navkf.service.config import ZenohSettings
@@ -105,22 +105,7 @@ def decode_message(key: str, payload: bytes, received_ns: int) -> Message:
 _CLOSED = object()
 
 
-class _Closing:
-    """``with`` support for the client's objects: leaving the block calls ``close()``."""
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-
-class Subscription(_Closing):
+class Subscription(Closing):
     """Messages on one key expression: iterate (blocking) or ``get(timeout_s)``.
 
     Without a callback, messages queue up to ``maxsize``; when full the *oldest*
@@ -215,7 +200,7 @@ class Subscription(_Closing):
         self._put_newest(_CLOSED)
 
 
-class Watch(_Closing):
+class Watch(Closing):
     """Liveliness of vehicles: ``alive`` is the set of vehicle names whose service runs."""
 
     def __init__(
@@ -255,7 +240,7 @@ class Watch(_Closing):
             self._subscriber.undeclare()  # type: ignore[no-untyped-call]
 
 
-class Client(_Closing):
+class Client(Closing):
     """A Zenoh session connected to navkf services.
 
     ``connect`` lists endpoints of a daemon (or a zenohd router) to connect to;

@@ -21,8 +21,8 @@ class ScriptedDriver(Driver):
     name = "scripted"
     idle_sleep_s = 0.0
 
-    def __init__(self, script: list[object], **options: object) -> None:
-        super().__init__(**options)
+    def __init__(self, script: list[object], source: str | None = None) -> None:
+        super().__init__(source=source)
         self.script = list(script)
         self.closed = False
 

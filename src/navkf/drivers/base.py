@@ -38,9 +38,12 @@ class Driver(ABC):
     #: seconds the loop sleeps when ``poll`` returns nothing (and is not blocking)
     idle_sleep_s: ClassVar[float] = 0.001
 
-    def __init__(self, *, source: str | None = None, **options: Any) -> None:
+    def __init__(self, *, source: str | None = None) -> None:
+        """``source`` names the samples and the status entry (default: the driver name).
+
+        Subclasses take their own options as keywords and validate them.
+        """
         self.source = source or self.name
-        self.options = options
         self.counters: Counter[str] = Counter()
         self.rejected_by_reason: Counter[str] = Counter()
         self.last_error: str = ""

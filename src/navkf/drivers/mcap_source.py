@@ -17,10 +17,10 @@ from collections import Counter
 from collections.abc import Collection, Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from navkf import wire
+from navkf.closing import Closing
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError, DecodeError, DriverError, LogError
 from navkf.logs import LogReader
@@ -55,7 +55,7 @@ Record = tuple[int, str, bytes, Sample | None]
 """``(log_time_ns, topic, data, sample)``; ``sample`` is None for topics not decoded."""
 
 
-class LogSource:
+class LogSource(Closing):
     """An open log read as a stream of records in log-time order.
 
     Raises :class:`~navkf.errors.LogError` if the file cannot be opened and
@@ -156,17 +156,6 @@ class LogSource:
     def close(self) -> None:
         self.reader.close()
 
-    def __enter__(self) -> LogSource:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
 
 @dataclass(frozen=True, slots=True)
 class McapOptions:
@@ -202,7 +191,7 @@ class McapDriver(Driver):
     batch: ClassVar[int] = 256
 
     def __init__(self, *, source: str | None = None, **options: Any) -> None:
-        super().__init__(source=source, **options)
+        super().__init__(source=source)
         from navkf.service.options import build
 
         where = f"sources.{self.source}"

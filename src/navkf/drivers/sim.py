@@ -82,7 +82,7 @@ class SimDriver(Driver):
     idle_sleep_s: ClassVar[float] = 0.0  # poll() sleeps until the next sample is due
 
     def __init__(self, *, source: str | None = None, **options: Any) -> None:
-        super().__init__(source=source, **options)
+        super().__init__(source=source)
         problems: list[str] = []
         opts = build(SimOptions, options, f"sources.{self.source}", problems)
         sim_config = None

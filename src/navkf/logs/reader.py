@@ -34,7 +34,6 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
-from types import TracebackType
 from typing import Any, BinaryIO
 
 import lz4.frame  # type: ignore[import-untyped]
@@ -53,6 +52,7 @@ from mcap.records import (
 )
 
 from navkf import wire
+from navkf.closing import Closing
 from navkf.errors import DecodeError, LogError, LogFormatError
 from navkf.logs.writer import MAGIC
 from navkf.samples import AccelSample, PositionFix, Sample
@@ -138,7 +138,7 @@ class _Scan:
     loose: list[tuple[int, bytes]] = field(default_factory=list)  # (offset, message body)
 
 
-class LogReader:
+class LogReader(Closing):
     """An open MCAP log. The structure is scanned on open; messages on iteration.
 
     Raises :class:`~navkf.errors.LogError` if the file cannot be opened and
@@ -652,17 +652,6 @@ class LogReader:
 
     def close(self) -> None:
         self._file.close()
-
-    def __enter__(self) -> LogReader:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         state = "finished" if self.finished else "unfinished"

@@ -30,7 +30,6 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import BinaryIO
 
 import lz4.frame  # type: ignore[import-untyped]
@@ -53,6 +52,7 @@ from mcap.records import (
 )
 
 from navkf import __version__, wire
+from navkf.closing import Closing
 from navkf.errors import ConfigError, LogError
 from navkf.samples import Sample
 
@@ -115,7 +115,7 @@ def _navkf_topics() -> dict[str, _TopicDef]:
     }
 
 
-class LogWriter:
+class LogWriter(Closing):
     """Writes samples (or pre-encoded wire messages) to an MCAP log.
 
     ``path`` is the file; with ``rotate_bytes`` or ``rotate_s`` the files are
@@ -345,17 +345,6 @@ class LogWriter:
             # every later write_raw misses the channel lookup and lands in _check_open
             self._channels = {}
             self._rotate_at_ns = None
-
-    def __enter__(self) -> LogWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
