@@ -24,6 +24,7 @@ from navkf.closing import Closing
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError, DecodeError, DriverError, LogError
 from navkf.logs import LogReader
+from navkf.options import build
 from navkf.samples import Sample
 
 if TYPE_CHECKING:
@@ -192,8 +193,6 @@ class McapDriver(Driver):
 
     def __init__(self, *, source: str | None = None, **options: Any) -> None:
         super().__init__(source=source)
-        from navkf.service.options import build
-
         where = f"sources.{self.source}"
         problems: list[str] = []
         settings = build(McapOptions, options, where, problems)

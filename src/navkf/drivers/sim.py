@@ -29,8 +29,8 @@ from typing import Any, ClassVar, Literal
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError
 from navkf.estimator.model import AccelErrorModel
+from navkf.options import build
 from navkf.samples import PositionFix, Sample, Truth
-from navkf.service.options import build
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

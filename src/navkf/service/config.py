@@ -35,8 +35,8 @@ from typing import Any, Literal
 from navkf.errors import ConfigError
 from navkf.estimator.model import AccelErrorModel, ErrorStateModel
 from navkf.estimator.navigator import NavigatorConfig
+from navkf.options import build, field_types
 from navkf.pipeline import PipelineConfig
-from navkf.service.options import build, field_types
 
 __all__ = [
     "LogSettings",
