@@ -3,40 +3,62 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# The compiled hot path (setup.py: mypyc where a C compiler exists, else pure Python) is
+# rebuilt in place whenever the estimator's source changes, so it never runs stale code.
+NATIVE := $(VENV)/.native
+NATIVE_SRC := setup.py src/navkf/samples.py $(wildcard src/navkf/estimator/*.py)
+PURE   := build/pure
 
-.PHONY: demo test lint typecheck unit bench bench-latency clean venv
+.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv
 
-venv: $(STAMP)
+venv: $(NATIVE)
 
-$(STAMP): pyproject.toml requirements.lock
+$(STAMP): pyproject.toml requirements.lock setup.py
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (or make PYTHON=python3)"; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet --upgrade pip "setuptools>=77"
 	$(BIN)/python -m pip install --quiet -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
 
-demo: $(STAMP)
-	$(BIN)/navkf demo
+native: $(NATIVE)
+
+$(NATIVE): $(STAMP) $(NATIVE_SRC)
+	find src -name '*.so' -delete
+	$(BIN)/python setup.py --quiet build_ext --inplace
+	@# mypyc leaves an unchanged library untouched: mark it built from today's source
+	find src -maxdepth 1 -name '*__mypyc*.so' -exec touch {} +
+	touch $(NATIVE)
+
+demo: $(NATIVE)
+	$(BIN)/navkf demo --force
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks setup.py
+	$(BIN)/ruff format --check src tests benchmarks setup.py
 
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-unit: $(STAMP)
+unit: $(NATIVE)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-test: lint typecheck unit
+# The same suite on the pure-Python fallback: a copy of src/ without the compiled modules,
+# first on the path (NAVKF_EXPECT_PURE makes the suite check that it really runs pure).
+unit-pure: $(NATIVE)
+	rm -rf $(PURE) && mkdir -p $(PURE) && cp -r src/navkf $(PURE)/
+	find $(PURE) \( -name '*.so' -o -name '__pycache__' \) -prune -exec rm -rf {} +
+	NAVKF_EXPECT_PURE=1 PYTHONPATH=$(CURDIR)/$(PURE) $(BIN)/python -m pytest $(PYTEST_ARGS)
 
-bench: $(STAMP)
+test: lint typecheck unit unit-pure
+
+bench: $(NATIVE)
 	$(BIN)/python benchmarks/bench_estimator.py
 	$(BIN)/python benchmarks/bench_logs.py
 	$(BIN)/python benchmarks/bench_replay.py
 
-bench-latency: $(STAMP)
+bench-latency: $(NATIVE)
 	$(BIN)/python benchmarks/bench_latency.py --duration 600
 
 clean:
 	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache
+	find src -name '*.so' -delete

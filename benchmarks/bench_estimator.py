@@ -1,136 +1,134 @@
-"""Per-sample cost of the streaming closed-loop filter against FilterPy, same model, same run.
+"""Per-sample cost of the product path, ``Pipeline.feed``, against FilterPy, same run.
 
-Streaming step = ``ClosedLoopKF.propagate`` on every 100 Hz accelerometer sample
-plus ``correct`` when an aid arrives (1 Hz or 100 Hz). The peer is FilterPy's
-``KalmanFilter`` with the same Φ, Q_d, H, R, P₀: ``predict`` every sample,
-``update`` at the aid (covariance only, no INS: the comparison favours FilterPy).
-Repetitions are interleaved (ours, FilterPy, ours, ...) and the medians are
-reported. Also shown: ours when ``stds()`` is read every sample (as
-``Navigator.estimate`` does) and the generic NumPy ``KalmanFilter``.
+Ours is what ``navkf run`` and ``navkf replay`` execute per input: ``Pipeline.feed``
+on every :class:`AccelSample` (100 Hz) and :class:`PositionFix` (1 Hz or 10 Hz) of a
+simulated stream — validation, resampling, the closed-loop step with its covariance,
+the history ring for delayed aids, gating, health and one ``Estimate`` per step with
+its σ. The peer is FilterPy's ``KalmanFilter`` with the same Φ, Q_d, H, R, P₀:
+``predict`` per accelerometer sample and ``update`` per aid (covariance and error
+state only: no INS, no checks, no output records — the comparison favours FilterPy).
+Repetitions are interleaved (ours, FilterPy, ...) and medians reported; the final
+covariances are compared so that both did the same work.
+
+The hot path is compiled by mypyc where a C compiler exists (``setup.py``); run it
+pure with ``make unit-pure``'s tree: ``PYTHONPATH=build/pure python benchmarks/...``.
 
 Run: ``.venv/bin/python benchmarks/bench_estimator.py [--seconds 60] [--repeats 9]
-[--json PATH]``. Not a test: nothing is asserted, the goal (ratio >= 10) is printed.
+[--json PATH]``. Not a test: nothing is asserted, the goal (ratio >= 5) is printed.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from filterpy.kalman import KalmanFilter as FilterPyKF
 
-from navkf.estimator import ClosedLoopKF, ErrorStateModel, KalmanFilter
+from navkf.estimator import ErrorStateModel, navigator
+from navkf.pipeline import Pipeline
+from navkf.samples import AccelSample, InputSample, PositionFix
 from navkf.sim import SimConfig, simulate
 
-GOAL_RATIO = 10.0
-DT_S = 0.01
+GOAL_RATIO = 5.0
 
 
-def ours(model: ErrorStateModel, accel: list[float], aid: list[float]) -> tuple[float, Any]:
-    kf = ClosedLoopKF(model)
-    propagate, correct = kf.propagate, kf.correct
+def stream(seconds: float, aid_rate_hz: float) -> list[InputSample]:
+    """The simulator's samples as a driver puts them on the bus (aid after its accel)."""
+    block = simulate(seconds, SimConfig(seed=0, aid_rate_hz=aid_rate_hz))
+    out: list[InputSample] = []
+    for stamp, accel, aid, has_aid in zip(
+        block.stamp_ns.tolist(),
+        block.accel_meas_mps2.tolist(),
+        block.aid_position_m.tolist(),
+        block.aid_mask.tolist(),
+        strict=True,
+    ):
+        out.append(AccelSample(stamp, accel, "sim"))
+        if has_aid:
+            out.append(PositionFix(stamp, aid, block.position_std_m, "sim"))
+    return out
+
+
+def pipeline(samples: list[InputSample]) -> tuple[float, np.ndarray, int]:
+    pipe = Pipeline()
+    feed = pipe.feed
+    estimates = 0
     start = time.perf_counter()
-    for a, z in zip(accel, aid, strict=True):
-        propagate(a, DT_S)
-        if z == z:  # not NaN: an aid at this sample
-            correct(z, 2.5)
+    for sample in samples:
+        if feed(sample) is not None:
+            estimates += 1
     elapsed = time.perf_counter() - start
-    return elapsed, kf.covariance()
+    last = pipe.navigator.estimate() if pipe.navigator else None
+    assert last is not None
+    sigma = np.array([last.position_std_m, last.velocity_std_mps, last.accel_bias_std_mps2])
+    return elapsed, sigma, estimates
 
 
-def ours_with_stds(
-    model: ErrorStateModel, accel: list[float], aid: list[float]
-) -> tuple[float, Any]:
-    kf = ClosedLoopKF(model)
-    propagate, correct, stds = kf.propagate, kf.correct, kf.stds
-    start = time.perf_counter()
-    for a, z in zip(accel, aid, strict=True):
-        propagate(a, DT_S)
-        if z == z:
-            correct(z, 2.5)
-        stds()
-    elapsed = time.perf_counter() - start
-    return elapsed, kf.covariance()
-
-
-def generic(model: ErrorStateModel, accel: list[float], aid: list[float]) -> tuple[float, Any]:
-    Phi, Qd = model.discrete()
-    H, R = model.H(), model.R()
-    kf = KalmanFilter(np.zeros(3), model.P0())
-    start = time.perf_counter()
-    for _a, z in zip(accel, aid, strict=True):
-        kf.predict(Phi, Qd)
-        if z == z:
-            kf.update(z, H, R)
-    elapsed = time.perf_counter() - start
-    return elapsed, kf.P
-
-
-def filterpy(model: ErrorStateModel, accel: list[float], aid: list[float]) -> tuple[float, Any]:
+def filterpy(samples: list[InputSample]) -> tuple[float, np.ndarray, int]:
+    model = ErrorStateModel()
     Phi, Qd = model.discrete()
     f = FilterPyKF(dim_x=3, dim_z=1)
     f.F, f.Q, f.H, f.R, f.P = Phi, Qd, model.H(), model.R(), model.P0()
     f.x = np.zeros((3, 1))
     predict, update = f.predict, f.update
+    # the same work list as ours: predict per accelerometer sample, update per aid
+    work = [(type(s) is PositionFix, getattr(s, "position_m", 0.0)) for s in samples[1:]]
+    steps = 0
     start = time.perf_counter()
-    for _a, z in zip(accel, aid, strict=True):
-        predict()
-        if z == z:
+    for is_aid, z in work:
+        if is_aid:
             update(z)
+        else:
+            predict()
+            steps += 1
     elapsed = time.perf_counter() - start
-    return elapsed, f.P
+    return elapsed, np.sqrt(np.diag(f.P)), steps
 
 
-Runner = Callable[[ErrorStateModel, list[float], list[float]], tuple[float, Any]]
-RUNNERS: dict[str, Runner] = {
-    "closed_loop": ours,
-    "filterpy": filterpy,
-    "closed_loop+stds": ours_with_stds,
-    "generic_numpy": generic,
-}
+RUNNERS = {"pipeline": pipeline, "filterpy": filterpy}
 
 
 def bench(seconds: float, repeats: int) -> dict[str, Any]:
-    model = ErrorStateModel()
     results: dict[str, Any] = {}
-    for aid_rate_hz in (1.0, 100.0):
-        block = simulate(seconds, SimConfig(seed=0, aid_rate_hz=aid_rate_hz))
-        accel = [float(a) for a in block.accel_meas_mps2[1:]]
-        aid = [float(z) for z in block.aid_position_m[1:]]
-        n = len(accel)
+    for aid_rate_hz in (1.0, 10.0):
+        samples = stream(seconds, aid_rate_hz)
+        n_accel = sum(1 for s in samples if type(s) is AccelSample)
         for runner in RUNNERS.values():  # warm up caches and the interpreter
-            runner(model, accel[:200], aid[:200])
+            runner(samples[:300])
         times: dict[str, list[float]] = {name: [] for name in RUNNERS}
-        finals: dict[str, Any] = {}
+        finals: dict[str, np.ndarray] = {}
         for _ in range(repeats):  # interleaved
             for name, runner in RUNNERS.items():
-                elapsed, P = runner(model, accel, aid)
-                times[name].append(elapsed / n * 1e6)
-                finals[name] = np.asarray(P, dtype=float)
+                elapsed, sigma, _ = runner(samples)
+                times[name].append(elapsed / n_accel * 1e6)
+                finals[name] = sigma
         medians = {name: statistics.median(v) for name, v in times.items()}
-        reference = finals["filterpy"]
         results[f"aid_{aid_rate_hz:g}Hz"] = {
-            "samples": n,
-            "aids": sum(1 for z in aid if z == z),
-            "median_us_per_sample": medians,
-            "all_us_per_sample": times,
-            "ratio_filterpy_over_closed_loop": medians["filterpy"] / medians["closed_loop"],
-            "ratio_filterpy_over_closed_loop_with_stds": medians["filterpy"]
-            / medians["closed_loop+stds"],
-            "final_P_max_rel_diff_vs_filterpy": {
-                name: float(np.max(np.abs(P - reference) / np.abs(reference)))
-                for name, P in finals.items()
-            },
+            "accel_samples": n_accel,
+            "aids": len(samples) - n_accel,
+            "median_us_per_accel_sample": medians,
+            "min_us_per_accel_sample": {name: min(v) for name, v in times.items()},
+            "all_us_per_accel_sample": times,
+            "ratio_filterpy_over_pipeline": medians["filterpy"] / medians["pipeline"],
+            # both reach the same steady-state Riccati solution from their own start
+            "final_sigma_max_rel_diff": float(
+                np.max(np.abs(finals["pipeline"] - finals["filterpy"]) / finals["filterpy"])
+            ),
         }
     return results
+
+
+def hot_path_mode() -> str:
+    path = str(navigator.__file__)
+    return "compiled (mypyc)" if not path.endswith(".py") else "pure Python"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,25 +138,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args(argv)
     results = bench(args.seconds, args.repeats)
+    mode = hot_path_mode()
     print(
-        f"python {platform.python_version()} on {platform.machine()}, {args.seconds:g} s "
-        f"at 100 Hz, {args.repeats} interleaved repetitions, medians"
+        f"python {platform.python_version()} on {platform.machine()}, hot path {mode}; "
+        f"{args.seconds:g} s at 100 Hz, {args.repeats} interleaved repetitions, medians"
     )
     for case, r in results.items():
-        print(f"\n{case}: {r['samples']} samples, {r['aids']} aids")
-        for name, us in r["median_us_per_sample"].items():
-            diff = r["final_P_max_rel_diff_vs_filterpy"][name]
-            print(f"  {name:<18} {us:8.3f} µs/sample   (final P vs FilterPy: {diff:.1e})")
-        ratio = r["ratio_filterpy_over_closed_loop"]
+        print(f"\n{case}: {r['accel_samples']} accelerometer samples, {r['aids']} aids")
+        for name, us in r["median_us_per_accel_sample"].items():
+            low = r["min_us_per_accel_sample"][name]
+            print(f"  {name:<9} {us:7.3f} µs per accelerometer sample (min {low:.3f})")
+        ratio = r["ratio_filterpy_over_pipeline"]
         verdict = "meets" if ratio >= GOAL_RATIO else "MISSES"
-        with_stds = r["ratio_filterpy_over_closed_loop_with_stds"]
+        diff = r["final_sigma_max_rel_diff"]
         print(
-            f"  FilterPy / closed_loop = {ratio:.1f}x ({verdict} the {GOAL_RATIO:g}x goal); "
-            f"with stds() per sample {with_stds:.1f}x"
+            f"  FilterPy / Pipeline.feed = {ratio:.1f}x ({verdict} the {GOAL_RATIO:g}x goal); "
+            f"final σ agree to {diff:.1e}"
         )
+        if not math.isfinite(diff) or diff > 1e-3:
+            print("  WARNING: the two filters did not reach the same covariance")
     if args.json:
         payload = {
             "python": platform.python_version(),
+            "hot_path": mode,
             "seconds": args.seconds,
             "repeats": args.repeats,
             "results": results,

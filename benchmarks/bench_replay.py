@@ -8,11 +8,17 @@ then times, each as a fresh subprocess pinned to one CPU core:
   decode, estimate, encode, MCAP write, interpreter start-up included;
 * ``copy`` (the peer, the ceiling): the same file read with
   :class:`navkf.logs.LogReader` and every message written back unchanged with
-  :class:`navkf.logs.LogWriter` — the MCAP I/O a replay cannot avoid, with
+  :class:`navkf.logs.LogWriter` (the writer settings ``navkf replay --max``
+  uses: chunks closed by size only) — the MCAP I/O a replay cannot avoid, with
   nothing decoded or estimated.
 
-Runs are interleaved (replay, copy, replay, ...); medians are reported as
-× real time (log seconds / wall seconds; goal ≥ 500) and replay/copy.
+Runs are interleaved (replay, copy, replay, ...); min and median are reported
+as replay/copy (the goal: ≤ 2.5; a replay also writes the estimates, half as
+much again as it reads, so ~1.5 is the floor) and × real time (log seconds /
+wall seconds; ≥ 1000 where the copy runs at ~2500×). The load average before
+and after says how shared the machine was. ``Pipeline.feed`` alone (the
+decoded inputs fed in-process, unprofiled, min of the runs) separates the
+estimator's share from the replay machinery's (read, decode, encode, write).
 ``--stages`` adds an unprofiled in-process ablation (read, + write, + decode,
 + estimate, + encode) that attributes the time to each component;
 ``--profile`` a cProfile of one in-process replay, grouped by package;
@@ -40,12 +46,16 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-GOAL_X_REAL_TIME = 500.0
+GOAL_X_REAL_TIME = 1000.0
+GOAL_RATIO = 2.5
+"""replay / copy, both end to end from the same file"""
 
 COPY_SCRIPT = """
 import sys
 from navkf.logs import LogReader, LogWriter
-with LogReader(sys.argv[1]) as reader, LogWriter(sys.argv[2], metadata=reader.metadata) as writer:
+with LogReader(sys.argv[1]) as reader, LogWriter(
+    sys.argv[2], metadata=reader.metadata, flush_interval_s=None
+) as writer:
     write = writer.write_raw
     for topic, log_time, data in reader.iter_raw():
         write(topic, data, log_time)
@@ -103,6 +113,30 @@ def profile_replay(source: Path, out: Path, top: int = 14) -> dict[str, float]:
     for own, cum, calls, name in sorted(rows, reverse=True)[:top]:
         print(f"    {own:6.2f} s own {cum:6.2f} s cum {calls:>9} calls  {name}")
     return {k: v / total for k, v in groups.items()}
+
+
+def feed_only(source: Path, repeats: int) -> float:
+    """Seconds of ``Pipeline.feed`` alone over the log's decoded inputs (min of ``repeats``)."""
+    from navkf.logs.source import LogSource
+    from navkf.pipeline import Pipeline
+    from navkf.replay import resolve_filter
+
+    setup = resolve_filter()
+    with LogSource(source) as log:
+        inputs = [sample for _, sample in log.samples()]
+    best = float("inf")
+    for _ in range(repeats):
+        feed = Pipeline(setup.pipeline).feed
+        started = time.perf_counter()
+        for sample in inputs:
+            feed(sample)  # type: ignore[arg-type]
+        best = min(best, time.perf_counter() - started)
+    return best
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"{one:.2f} (1 min), {five:.2f} (5 min)"
 
 
 def stages(source: Path, folder: Path, repeats: int) -> dict[str, float]:
@@ -225,13 +259,18 @@ def main() -> None:
         replay_s: list[float] = []
         copy_s: list[float] = []
         startup_s: list[float] = []
+        load_before = _load()
         for _ in range(args.repeats):
             replay_s.append(timed(replay_argv))
             copy_s.append(timed(copy_argv))
             startup_s.append(timed(startup_argv))
-        replay_med = statistics.median(replay_s)
-        copy_med = statistics.median(copy_s)
-        x_real = args.seconds / replay_med
+        load_after = _load()
+        _pin_one_core()
+        feed_s = feed_only(log, args.repeats)
+        replay_med, copy_med = statistics.median(replay_s), statistics.median(copy_s)
+        replay_min, copy_min = min(replay_s), min(copy_s)
+        ratio_med, ratio_min = replay_med / copy_med, replay_min / copy_min
+        x_real, x_real_best = args.seconds / replay_med, args.seconds / replay_min
         result: dict[str, Any] = {
             "log_seconds": args.seconds,
             "messages": summary.messages,
@@ -239,24 +278,44 @@ def main() -> None:
             "replay_s": replay_s,
             "copy_s": copy_s,
             "startup_s": startup_s,
+            "feed_only_s": feed_s,
             "replay_x_real_time": x_real,
+            "replay_x_real_time_best": x_real_best,
             "copy_x_real_time": args.seconds / copy_med,
-            "replay_over_copy": replay_med / copy_med,
+            "replay_over_copy": ratio_med,
+            "replay_over_copy_min": ratio_min,
+            "load_before": load_before,
+            "load_after": load_after,
             "python": platform.python_version(),
             "machine": platform.machine(),
             "cpus": os.cpu_count(),
         }
-        print(f"\none core, {args.repeats} interleaved runs (medians), {args.seconds:g} s of log:")
+
+        def verdict(ok: bool) -> str:
+            return "met" if ok else "NOT met"
+
         print(
-            f"  navkf replay --max : {replay_med:6.2f} s  -> {x_real:6.0f}x real time "
-            f"(goal >= {GOAL_X_REAL_TIME:g}x: {'met' if x_real >= GOAL_X_REAL_TIME else 'NOT met'})"
+            f"\none core, {args.repeats} interleaved runs, {args.seconds:g} s of log "
+            f"(load average before {load_before}; after {load_after}):"
         )
         print(
-            f"  raw MCAP copy (peer): {copy_med:6.2f} s  -> "
-            f"{args.seconds / copy_med:6.0f}x real time"
+            f"  navkf replay --max  : min {replay_min:6.2f} s, median {replay_med:6.2f} s "
+            f"-> {x_real_best:5.0f}x / {x_real:5.0f}x real time "
+            f"(goal >= {GOAL_X_REAL_TIME:g}x: {verdict(x_real >= GOAL_X_REAL_TIME)})"
+        )
+        print(
+            f"  raw MCAP copy (peer): min {copy_min:6.2f} s, median {copy_med:6.2f} s "
+            f"-> {args.seconds / copy_min:5.0f}x / {args.seconds / copy_med:5.0f}x real time"
+        )
+        print(
+            f"  replay / copy       : {ratio_min:.2f} (min/min), {ratio_med:.2f} (median) "
+            f"(goal <= {GOAL_RATIO:g}: {verdict(ratio_med <= GOAL_RATIO)}; floor ~1.5)"
+        )
+        print(
+            f"  of which Pipeline.feed alone: {feed_s:5.2f} s in-process; replay without it "
+            f"{(replay_min - feed_s) / copy_min:.2f}x the copy (min/min)"
         )
         print(f"  interpreter + imports: {statistics.median(startup_s):5.2f} s (included above)")
-        print(f"  replay / copy = {replay_med / copy_med:.2f}")
         print(
             f"  runs: replay {[round(s, 2) for s in replay_s]}, "
             f"copy {[round(s, 2) for s in copy_s]}"
@@ -264,7 +323,6 @@ def main() -> None:
         if args.pacing:
             result["pacing"] = pacing(folder)
         if args.stages:
-            _pin_one_core()
             result["stages_s"] = stages(log, folder, args.repeats)
         if args.profile:
             result["profile_share"] = profile_replay(log, folder / "profiled.mcap")

@@ -1,7 +1,13 @@
-"""Shared fixtures: the public test data folder, free loopback ports, seeded RNG."""
+"""Shared fixtures: the public test data folder, free loopback ports, seeded RNG.
+
+Also says which estimator hot path the suite runs (compiled by mypyc, or pure Python:
+``setup.py``), and refuses to run a compiled module older than its source.
+"""
 
 from __future__ import annotations
 
+import ast
+import importlib
 import os
 import socket
 from pathlib import Path
@@ -21,6 +27,50 @@ def _shared_data_dir() -> Path:
 
 
 SHARED_DATA = _shared_data_dir()
+
+
+def _hot_path_modules() -> list[str]:
+    """The module names setup.py compiles (its HOT_PATH list, read without running it)."""
+    tree = ast.parse((REPO / "setup.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "HOT_PATH":
+            paths: list[str] = ast.literal_eval(node.value)
+            return [p.removeprefix("src/").removesuffix(".py").replace("/", ".") for p in paths]
+    raise AssertionError("setup.py has no HOT_PATH")
+
+
+def _hot_path() -> tuple[str, list[str]]:
+    """``("compiled"|"pure"|"mixed", problems)`` of the imported hot-path modules."""
+    files = [Path(str(importlib.import_module(m).__file__)) for m in _hot_path_modules()]
+    compiled = [f for f in files if f.suffix != ".py"]
+    problems = []
+    if compiled:
+        # the modules are shims: the code is in one shared library beside the package
+        # (src/navkf/estimator/x.so → src/<hash>__mypyc.so)
+        root = compiled[0].parents[2]
+        built = max((lib.stat().st_mtime for lib in root.glob("*__mypyc*.so")), default=0.0)
+        problems = [
+            f"the compiled hot path is older than {f.with_suffix('').stem}.py: run `make native`"
+            for f in compiled
+            if f.with_name(f.name.split(".")[0] + ".py").stat().st_mtime > built
+        ]
+    mode = "pure" if not compiled else "compiled" if len(compiled) == len(files) else "mixed"
+    if mode == "mixed":
+        problems.append("only some hot-path modules are compiled: run `make native`")
+    if os.environ.get("NAVKF_EXPECT_PURE") and mode != "pure":
+        problems.append(f"NAVKF_EXPECT_PURE is set but {[f.name for f in compiled]} are compiled")
+    return mode, problems
+
+
+def pytest_report_header() -> str:
+    mode, _ = _hot_path()
+    return f"navkf estimator hot path: {mode} ({'mypyc' if mode == 'compiled' else 'Python'})"
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    _, problems = _hot_path()
+    if problems:
+        pytest.exit("; ".join(problems), returncode=3)
 
 
 @pytest.fixture

@@ -7,18 +7,21 @@ to it. (The daemon process itself is exercised in tests/service/test_daemon.py.)
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
 
 import pytest
+import zenoh
 
 from navkf import wire
 from navkf.client import Client, Message, key_for
-from navkf.errors import TransportError
+from navkf.errors import ConfigError, DecodeError, TransportError
 from navkf.samples import Estimate, Status
-from navkf.service.config import ZenohSettings
-from navkf.service.zenoh_io import ServiceTransport, open_session
+from navkf.service.zenoh_io import ServiceTransport
+from navkf.zenoh_config import ZenohSettings, endpoint_problems, open_session, session_config
 from tests.conftest import free_port
 
 
@@ -217,8 +220,70 @@ def test_client_config_never_listens_nor_scouts(service: tuple[ServiceTransport,
     _, endpoint = service
     with Client(endpoint) as nk:
         assert wait_until(lambda: bool(nk.session.info.peers_zid()))
-    from navkf.service.zenoh_io import session_config
-
     config = session_config(ZenohSettings(listen=(), connect=(endpoint,)))
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("listen/endpoints") == "[]"
+
+
+# -- one endpoint validation for run and echo/client ----------------------------------------------
+@pytest.mark.parametrize(
+    ("endpoint", "why"),
+    [
+        ("bogus", "'bogus' is not an endpoint like 'tcp/127.0.0.1:7447'"),
+        ("tcp/127.0.0.1", "is not an endpoint like"),
+        ("tcp/127.0.0.1:0", "port must be in 1..65535"),
+        ("tcp/127.0.0.1:65536", "port must be in 1..65535"),
+    ],
+)
+def test_bad_endpoint_is_one_config_problem_before_any_session(endpoint: str, why: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        Client(endpoint)
+    assert len(info.value.problems) == 1, info.value.problems
+    assert info.value.problems[0].startswith(f"connect[0]: {endpoint!r}")
+    assert why in info.value.problems[0]
+    # the daemon's [zenoh] check is the same function: the same sentence
+    problems = endpoint_problems([endpoint], "zenoh.connect", listen=False)
+    assert problems == ["zenoh." + info.value.problems[0]]
+
+
+def test_good_endpoints_pass_the_shared_check() -> None:
+    assert endpoint_problems(["tcp/127.0.0.1:1", "tcp/localhost:65535"], "c", listen=False) == []
+    assert endpoint_problems(["tcp/[::1]:7447#iface=lo"], "c", listen=True) == []
+    assert len(endpoint_problems(["tcp/0.0.0.0:7447"], "l", listen=True)) == 1
+    assert endpoint_problems(["tcp/0.0.0.0:7447"], "c", listen=False) == []  # connect: fine
+
+
+def test_echo_connect_bogus_prints_one_clean_line_and_exits_2() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "navkf", "echo", "--connect", "bogus", "--timeout", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [
+        "navkf: config error: connect[0]: 'bogus' is not an endpoint like 'tcp/127.0.0.1:7447'"
+    ], proc.stderr
+    assert proc.stdout == ""
+
+
+def test_latest_whose_reply_does_not_decode_is_a_transport_error() -> None:
+    """The docs promise TransportError for every failure of a get, a garbled reply included."""
+    port = free_port()
+    session = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+
+    def answer(query: zenoh.Query) -> None:
+        with query:
+            query.reply("navkf/car/estimate", b'{"not": "an estimate"}')
+
+    queryable = session.declare_queryable("navkf/car/estimate", answer, complete=True)
+    try:
+        with Client(f"tcp/127.0.0.1:{port}") as nk, pytest.raises(TransportError) as info:
+            nk.latest("car", timeout_s=5.0)
+        assert "get navkf/car/estimate: reply does not decode" in str(info.value)
+        assert isinstance(info.value.__cause__, DecodeError)
+    finally:
+        queryable.undeclare()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]

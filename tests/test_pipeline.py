@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from navkf import wire
-from navkf.estimator.navigator import AccelOutcome, AidOutcome, NavigatorConfig
+from navkf.estimator.config import AccelOutcome, AidOutcome, NavigatorConfig
 from navkf.estimator.run import run_arrays
 from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Truth
@@ -153,6 +153,7 @@ def test_faster_imus_are_resampled_to_the_filter_rate(imu_rate_hz: float) -> Non
     err = np.array([e.position_m for e in estimates[1:]]) - truth_m
     std = np.array([e.position_std_m for e in estimates[1:]])
     assert np.mean(np.abs(err) < 3 * std) >= 0.97  # as in tests/estimator/test_faults.py
+    assert 0.45 <= np.mean(np.abs(err) < std) <= 0.90  # two-sided, as there
     assert pipeline.counters["aid_accepted"] == int(blk.aid_mask.sum()) - 1
 
 
@@ -202,3 +203,121 @@ def test_real_px4_vertical_channel_agrees_with_ekf2(shared_data: Path) -> None:
     # measured: altitude rms 0.15 m (max 0.38), vertical velocity rms 0.11 m/s (max 0.31)
     assert np.max(np.abs([e.position_m for e in ok] - alt_ekf)) < 1.0
     assert np.max(np.abs([e.velocity_mps for e in ok] - vup_ekf)) < 0.5
+
+
+# -- numerical failures and implausible aids ---------------------------------------------
+
+
+@pytest.mark.parametrize("approach", ["closed_loop", "open_loop"])
+def test_a_numerical_failure_is_contained_counted_and_recovers(
+    block: SimBlock, approach: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # No configuration the range checks accept overflows the filter, so the failure is
+    # injected: the discretization raises OverflowError for every step while t in [10, 12) s.
+    from navkf.estimator.approaches import DiscreteModelCache
+
+    real_get = DiscreteModelCache.get
+    clock = {"now": 0}
+
+    def failing_get(self: DiscreteModelCache, dt_s: float) -> Any:
+        if 10 * S <= clock["now"] < 12 * S:
+            raise OverflowError("injected: Q_d overflows")
+        return real_get(self, dt_s)
+
+    monkeypatch.setattr(DiscreteModelCache, "get", failing_get)
+    pipeline = Pipeline(PipelineConfig(approach=approach))
+    estimates: list[Estimate] = []
+    outcomes = []
+    status_after_failure: set[str] = set()
+    events: list[str] = []
+    for sample in stream(block):
+        clock["now"] = sample.stamp_ns
+        if 10 * S <= sample.stamp_ns < 12 * S and isinstance(sample, AccelSample):
+            # every new filter must rediscretize: drop the step cache of the current one
+            runner = pipeline.runner
+            kf = getattr(runner, "kf", None) or getattr(runner, "estimator", None)
+            cache = getattr(kf, "cache", None) or getattr(kf, "discrete", None)
+            if cache is not None:
+                cache._cache.clear()
+                if hasattr(kf, "_dt_s"):
+                    kf._dt_s = -1.0
+        estimate = pipeline.feed(sample)  # never raises
+        outcomes.append(pipeline.last_outcome)
+        if pipeline.last_outcome is AccelOutcome.FAILED:
+            status = pipeline.status(sample.stamp_ns)  # drains the events
+            status_after_failure.add(status.status)
+            events += status.events
+        if estimate is not None:
+            estimates.append(estimate)
+    c = pipeline.counters
+    assert c["filter_failures"] >= 100  # each accelerometer step in the window, counted
+    assert AccelOutcome.FAILED in outcomes
+    # while failing, only the first sample of each restart emits, and says it knows nothing
+    inside = [e for e in estimates if 10 * S <= e.stamp_ns < 12 * S]
+    assert 0 < len(inside) <= 101
+    if approach == "closed_loop":
+        assert all(math.isnan(e.position_m) and e.status == "initializing" for e in inside)
+    else:
+        assert {e.status for e in inside} == {"invalid"}
+    after = [e for e in estimates if e.stamp_ns >= 20 * S]
+    assert len(after) == 2001 and all(math.isfinite(e.velocity_mps) for e in after)
+    assert status_after_failure == {"invalid"}
+    if approach == "closed_loop":
+        assert {e.status for e in after[-100:]} == {"ok"}  # recovered
+        events += pipeline.status(40 * S).events
+        failures = [e for e in events if "filter failure" in e]
+        assert len(failures) == 1 and "OverflowError" in failures[0]  # one per run of failures
+
+
+def test_an_implausible_first_aid_is_rejected_not_adopted(block: SimBlock) -> None:
+    samples = stream(block)
+    first_aid = next(i for i, s in enumerate(samples) if isinstance(s, PositionFix))
+    bad = PositionFix(samples[first_aid].stamp_ns, 1e308, 2.5)
+    pipeline, estimates = run([*samples[:first_aid], bad, *samples[first_aid:]], PipelineConfig())
+    c = pipeline.counters
+    assert c["aid_rejected_invalid"] == 1 and c["resets"] == 0
+    assert c["aid_accepted"] == int(block.aid_mask.sum()) - 1  # the real first aid initializes
+    final = estimates[-1]
+    assert final.status == "ok" and abs(final.position_m - block.position_m[-1]) < 10.0
+    events = pipeline.status(final.stamp_ns).events
+    rejected = [e for e in events if "aid rejected" in e]
+    assert rejected and "1e+308 m" in rejected[0] and len(rejected[0]) < 120
+
+
+@pytest.mark.parametrize(
+    ("position_m", "std_m", "valid"),
+    [
+        (1e7, 2.5, True),  # on the limit
+        (-1e7, 2.5, True),
+        (1.0000001e7, 2.5, False),  # just beyond
+        (0.0, 1e7, True),
+        (0.0, 1.0000001e7, False),
+        (0.0, 0.0, False),
+        (0.0, -1.0, False),
+        (math.nan, 2.5, False),
+        (0.0, math.inf, False),
+    ],
+)
+def test_aid_plausibility_limits_on_both_sides(
+    position_m: float, std_m: float, valid: bool
+) -> None:
+    for approach in ("closed_loop", "direct"):  # one check for every runner
+        pipeline = Pipeline(PipelineConfig(approach=approach))
+        pipeline.feed(AccelSample(0, 0.0))
+        pipeline.feed(PositionFix(0, position_m, std_m))
+        assert (pipeline.last_outcome is AidOutcome.REJECTED_INVALID) is (not valid)
+        assert pipeline.counters["aid_rejected_invalid"] == (0 if valid else 1)
+
+
+def test_every_approach_shares_the_timeline_checks() -> None:
+    # a future-dated stamp is one rejected sample for the seed's approaches too
+    for approach in ("closed_loop", "open_loop", "direct"):
+        pipeline = Pipeline(PipelineConfig(approach=approach))
+        for k in range(50):
+            pipeline.feed(AccelSample(k * 10_000_000, 0.1))
+        pipeline.feed(AccelSample(10**18, 0.1))
+        assert pipeline.last_outcome is AccelOutcome.REJECTED_JUMP
+        estimate = pipeline.feed(AccelSample(50 * 10_000_000, 0.1))
+        assert estimate is not None and estimate.stamp_ns == 50 * 10_000_000
+        c = pipeline.counters
+        assert (c["accel_rejected_jump"], c["reinitialisations"]) == (1, 0)

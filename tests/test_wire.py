@@ -35,7 +35,7 @@ def _samples(rng: np.random.Generator, n: int = 60) -> list[Sample]:
     specials = [0.0, -0.0, 5e-324, -1.7976931348623157e308, 0.1, 1 / 3, math.nan, math.inf]
     for i in range(n):
         f = [_random_float(rng) if i % 3 else specials[(i + k) % len(specials)] for k in range(7)]
-        stamp = int(rng.integers(0, 2**62))
+        stamp = int(rng.integers(0, wire.STAMP_MAX_NS))  # +1 below: still in range
         health = wire.HEALTH_STATES[i % len(wire.HEALTH_STATES)]
         out += [
             AccelSample(stamp, f[0], "sim"),
@@ -58,6 +58,13 @@ def _samples(rng: np.random.Generator, n: int = 60) -> list[Sample]:
 
 def _bits(value: float) -> bytes:
     return struct.pack("<d", value)
+
+
+def _field_names(sample: Sample) -> tuple[str, ...]:
+    """Field names of a sample record (dataclass or named tuple)."""
+    if isinstance(sample, tuple):
+        return sample._fields
+    return tuple(f.name for f in fields(sample))
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -103,14 +110,14 @@ def test_round_trip_is_bit_exact(rng: np.random.Generator) -> None:
         topic = wire.topic_of(sample)
         back = wire.decode(topic, wire.encode(sample))
         assert type(back) is type(sample)
-        for f in fields(sample):
-            sent, got = getattr(sample, f.name), getattr(back, f.name)
+        for name in _field_names(sample):
+            sent, got = getattr(sample, name), getattr(back, name)
             if isinstance(sent, float) and not math.isfinite(sent):
                 # null on the wire: NaN for measurements, None for Status's optional numbers
                 expected_none = isinstance(sample, Status)
-                assert (got is None) if expected_none else math.isnan(got), f"{topic}.{f.name}"
+                assert (got is None) if expected_none else math.isnan(got), f"{topic}.{name}"
             else:
-                assert _same(sent, got), f"{topic}.{f.name}: {sent!r} -> {got!r}"
+                assert _same(sent, got), f"{topic}.{name}: {sent!r} -> {got!r}"
             checked += 1
     assert checked > 1000
 
@@ -158,43 +165,152 @@ def _with(topic: str, **changes: Any) -> dict[str, Any]:
 
 _DROP = object()
 
-MALFORMED: list[tuple[str, Any, str]] = [
-    ("/navkf/accel", _with("/navkf/accel", stamp=_DROP), "bad stamp"),
-    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": 1, "nsec": 10**9}), "nsec"),
-    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": 1.5, "nsec": 0}), "integer sec"),
-    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": True, "nsec": 0}), "integer sec"),
-    ("/navkf/accel", _with("/navkf/accel", stamp=[1, 2]), "bad stamp"),
-    ("/navkf/accel", _with("/navkf/accel", accel_mps2=_DROP), "missing field 'accel_mps2'"),
-    ("/navkf/accel", _with("/navkf/accel", accel_mps2="1.0"), "'accel_mps2' must be a number"),
-    ("/navkf/accel", _with("/navkf/accel", accel_mps2=True), "'accel_mps2' must be a number"),
-    ("/navkf/accel", _with("/navkf/accel", source=3), "'source' must be a string"),
-    ("/navkf/accel", _with("/navkf/accel", schema_version=2), "unsupported schema_version 2"),
-    ("/navkf/accel", _with("/navkf/accel", schema_version=_DROP), "unsupported schema_version"),
-    ("/navkf/position", _with("/navkf/position", std_m=_DROP), "missing field 'std_m'"),
-    ("/navkf/truth", _with("/navkf/truth", position_m=None), "'position_m' must be a number"),
-    ("/navkf/estimate", _with("/navkf/estimate", seq=-1), "'seq' must be an integer >= 0"),
-    ("/navkf/estimate", _with("/navkf/estimate", seq=1.5), "'seq' must be an integer"),
-    ("/navkf/estimate", _with("/navkf/estimate", status="great"), "'status' must be one of"),
-    ("/navkf/estimate", _with("/navkf/estimate", approach=_DROP), "missing field 'approach'"),
-    ("/navkf/status", _with("/navkf/status", counters={"a": -1}), "counter 'a'"),
-    ("/navkf/status", _with("/navkf/status", counters={"a": 1.5}), "counter 'a'"),
-    ("/navkf/status", _with("/navkf/status", counters=[1]), "'counters' must be an object"),
-    ("/navkf/status", _with("/navkf/status", sources={"s": 1}), "'sources'"),
-    ("/navkf/status", _with("/navkf/status", events="reset"), "'events'"),
-    ("/navkf/status", _with("/navkf/status", aid_age_s="old"), "'aid_age_s' must be a number"),
-    ("/navkf/status", _with("/navkf/status", status=_DROP), "missing field 'status'"),
-    ("/navkf/accel", [1, 2, 3], "not a JSON object"),
+MALFORMED: list[tuple[str, Any, str, str]] = [
+    ("/navkf/accel", _with("/navkf/accel", stamp=_DROP), "bad stamp", "bad_stamp"),
+    ("/navkf/accel", _with("/navkf/accel", stamp={"sec": 1, "nsec": 10**9}), "nsec", "bad_stamp"),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", stamp={"sec": 1.5, "nsec": 0}),
+        "integer sec",
+        "bad_stamp",
+    ),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", stamp={"sec": True, "nsec": 0}),
+        "integer sec",
+        "bad_stamp",
+    ),
+    ("/navkf/accel", _with("/navkf/accel", stamp=[1, 2]), "bad stamp", "bad_stamp"),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", accel_mps2=_DROP),
+        "missing field 'accel_mps2'",
+        "bad_field",
+    ),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", accel_mps2="1.0"),
+        "'accel_mps2' must be a number",
+        "bad_field",
+    ),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", accel_mps2=True),
+        "'accel_mps2' must be a number",
+        "bad_field",
+    ),
+    ("/navkf/accel", _with("/navkf/accel", source=3), "'source' must be a string", "bad_field"),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", schema_version=2),
+        "unsupported schema_version 2",
+        "schema_version",
+    ),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", schema_version=_DROP),
+        "unsupported schema_version",
+        "schema_version",
+    ),
+    (
+        "/navkf/position",
+        _with("/navkf/position", std_m=_DROP),
+        "missing field 'std_m'",
+        "bad_field",
+    ),
+    (
+        "/navkf/truth",
+        _with("/navkf/truth", position_m=None),
+        "'position_m' must be a number",
+        "bad_field",
+    ),
+    (
+        "/navkf/estimate",
+        _with("/navkf/estimate", seq=-1),
+        "'seq' must be an integer >= 0",
+        "bad_field",
+    ),
+    ("/navkf/estimate", _with("/navkf/estimate", seq=1.5), "'seq' must be an integer", "bad_field"),
+    (
+        "/navkf/estimate",
+        _with("/navkf/estimate", status="great"),
+        "'status' must be one of",
+        "bad_field",
+    ),
+    (
+        "/navkf/estimate",
+        _with("/navkf/estimate", approach=_DROP),
+        "missing field 'approach'",
+        "bad_field",
+    ),
+    ("/navkf/status", _with("/navkf/status", counters={"a": -1}), "counter 'a'", "bad_field"),
+    ("/navkf/status", _with("/navkf/status", counters={"a": 1.5}), "counter 'a'", "bad_field"),
+    (
+        "/navkf/status",
+        _with("/navkf/status", counters=[1]),
+        "'counters' must be an object",
+        "bad_field",
+    ),
+    ("/navkf/status", _with("/navkf/status", sources={"s": 1}), "'sources'", "bad_field"),
+    ("/navkf/status", _with("/navkf/status", events="reset"), "'events'", "bad_field"),
+    (
+        "/navkf/status",
+        _with("/navkf/status", aid_age_s="old"),
+        "'aid_age_s' must be a number",
+        "bad_field",
+    ),
+    ("/navkf/status", _with("/navkf/status", status=_DROP), "missing field 'status'", "bad_field"),
+    ("/navkf/accel", [1, 2, 3], "not a JSON object", "not_object"),
+    # stamps outside the plausible range: well-formed, but no sensor time
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", stamp={"sec": 10**12, "nsec": 0}),
+        "out of range",
+        "stamp_out_of_range",
+    ),
+    (
+        "/navkf/accel",
+        _with("/navkf/accel", stamp={"sec": -1, "nsec": 999_999_999}),
+        "out of range",
+        "stamp_out_of_range",
+    ),
+    (
+        "/navkf/position",
+        _with("/navkf/position", stamp={"sec": 2**32, "nsec": 0}),
+        "out of range",
+        "stamp_out_of_range",
+    ),
+    (
+        "/navkf/truth",
+        _with("/navkf/truth", stamp={"sec": 2**64, "nsec": 0}),
+        "out of range",
+        "stamp_out_of_range",
+    ),
+    (
+        "/navkf/estimate",
+        _with("/navkf/estimate", stamp={"sec": -(2**40), "nsec": 0}),
+        "out of range",
+        "stamp_out_of_range",
+    ),
+    (
+        "/navkf/status",
+        _with("/navkf/status", stamp={"sec": 10**12, "nsec": 5}),
+        "out of range",
+        "stamp_out_of_range",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("topic", "message", "reason"), MALFORMED)
+@pytest.mark.parametrize(("topic", "message", "reason", "code"), MALFORMED)
 def test_malformed_messages_raise_decode_error_with_the_reason(
-    topic: str, message: Any, reason: str
+    topic: str, message: Any, reason: str, code: str
 ) -> None:
     with pytest.raises(DecodeError, match=None) as info:
-        wire.decode(topic, orjson.dumps(message))
+        wire.decode(topic, json.dumps(message).encode())  # json: integers past 64 bits too
     assert reason in str(info.value)
     assert str(info.value).startswith(topic)
+    assert info.value.reason == code  # what the counters are keyed by
+    assert code in wire.DECODE_REASONS
     # the schema agrees that these are not valid messages
     assert not _validator(topic).is_valid(message)
 
@@ -209,8 +325,9 @@ def test_malformed_messages_raise_decode_error_with_the_reason(
     ],
 )
 def test_undecodable_bytes_raise_decode_error(data: bytes, reason: str) -> None:
-    with pytest.raises(DecodeError, match=reason):
+    with pytest.raises(DecodeError, match=reason) as info:
         wire.decode("/navkf/accel", data)
+    assert info.value.reason == "not_json"
 
 
 def test_integers_must_be_json_integers() -> None:
@@ -224,8 +341,35 @@ def test_integers_must_be_json_integers() -> None:
 
 
 def test_unknown_topic_is_a_decode_error() -> None:
-    with pytest.raises(DecodeError, match="unknown topic '/navkf/nope'"):
+    with pytest.raises(DecodeError, match="unknown topic '/navkf/nope'") as info:
         wire.decode("/navkf/nope", wire.encode(AccelSample(1, 1.0)))
+    assert info.value.reason == "unknown_topic"
+
+
+@pytest.mark.parametrize("topic", sorted(wire.TOPICS))
+def test_stamp_range_bounds_are_inclusive_and_shared_by_every_topic(topic: str) -> None:
+    # the two ends of the range decode; one nanosecond past either end does not
+    for stamp_ns in (0, 1, wire.STAMP_MAX_NS):
+        message = _with(topic, stamp=wire.stamp_from_ns(stamp_ns))
+        assert _validator(topic).is_valid(message)
+        assert wire.from_dict(topic, message).stamp_ns == stamp_ns
+    assert wire.STAMP_MAX_NS == 4_294_967_295_999_999_999 < 2**63
+    for stamp_ns in (-1, wire.STAMP_MAX_NS + 1):
+        message = _with(topic, stamp=wire.stamp_from_ns(stamp_ns))
+        assert not _validator(topic).is_valid(message)
+        with pytest.raises(DecodeError, match="out of range") as info:
+            wire.decode(topic, orjson.dumps(message))
+        assert info.value.reason == "stamp_out_of_range"
+
+
+def test_stamp_to_ns_is_the_one_range_check() -> None:
+    assert wire.stamp_to_ns({"sec": wire.STAMP_MAX_SEC, "nsec": 999_999_999}) == wire.STAMP_MAX_NS
+    with pytest.raises(DecodeError) as info:
+        wire.stamp_to_ns({"sec": wire.STAMP_MAX_SEC + 1, "nsec": 0})
+    assert info.value.reason == "stamp_out_of_range"
+    with pytest.raises(DecodeError) as info:
+        wire.stamp_to_ns({"sec": 1})
+    assert info.value.reason == "bad_stamp"
 
 
 def test_the_good_messages_used_above_are_valid() -> None:

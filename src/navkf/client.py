@@ -19,7 +19,11 @@ A :class:`Message` carries the Zenoh key, the decoded
 :class:`~navkf.samples.Estimate` or :class:`~navkf.samples.Status`, the raw
 JSON payload and the local arrival time. The client's session listens on
 nothing and never scouts by multicast; it only connects to the given
-endpoints. Errors are :class:`~navkf.errors.TransportError`.
+endpoints. An endpoint or config file that is not valid raises
+:class:`~navkf.errors.ConfigError` before anything opens (the same checks as
+``navkf run``'s ``[zenoh]``); everything that fails afterwards —
+the session, a subscription, a get, a reply that does not decode — raises
+:class:`~navkf.errors.TransportError`.
 """
 
 from __future__ import annotations
@@ -39,13 +43,12 @@ from navkf import wire
 from navkf.closing import Closing
 from navkf.errors import DecodeError, TransportError
 from navkf.samples import Estimate, Status
-from navkf.service.config import ZenohSettings
-from navkf.service.zenoh_io import (
-    KEY_ROOT,
-    alive_key,
-    estimate_key,
+from navkf.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
+from navkf.zenoh_config import (
+    DEFAULT_ENDPOINT,
+    ZenohSettings,
+    check_settings,
     open_session,
-    status_key,
     zenoh_errors,
 )
 
@@ -57,19 +60,6 @@ __all__ = [
     "Watch",
     "key_for",
 ]
-
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-Kind = Literal["estimate", "status"]
-_TOPIC_OF_KIND = {"estimate": "/navkf/estimate", "status": "/navkf/status"}
-
-
-def key_for(vehicle: str | None, kind: Kind = "estimate") -> str:
-    """``navkf/<vehicle>/<kind>``; every vehicle (``navkf/*/<kind>``) when ``vehicle`` is None."""
-    if kind not in _TOPIC_OF_KIND:
-        raise ValueError(f"kind must be 'estimate' or 'status', got {kind!r}")
-    if vehicle is None:
-        return f"{KEY_ROOT}/*/{kind}"
-    return estimate_key(vehicle) if kind == "estimate" else status_key(vehicle)
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,7 +84,7 @@ class Message:
 def decode_message(key: str, payload: bytes, received_ns: int) -> Message:
     """Decode a payload published on a navkf key; :class:`DecodeError` if it is not one."""
     kind = key.rsplit("/", 1)[-1]
-    topic = _TOPIC_OF_KIND.get(kind)
+    topic = TOPIC_OF_KIND.get(kind)
     if topic is None:
         raise DecodeError(f"{key}: not a navkf estimate or status key")
     sample = wire.decode(topic, payload)
@@ -266,6 +256,8 @@ class Client(Closing):
             connect=endpoints,
             explicit=frozenset(explicit),
         )
+        # the same checks as `navkf run`'s [zenoh]: a bad endpoint is one clear line
+        check_settings(settings, where="")
         self.endpoints = endpoints
         self.session = open_session(settings)
         self._owned: list[Subscription | Watch] = []
@@ -291,7 +283,8 @@ class Client(Closing):
 
         Retries until ``timeout_s``: right after connecting, the service's
         queryable may not be known to this session yet, and a get then ends with
-        no reply at once. ``None`` if nothing was answered in time.
+        no reply at once. ``None`` if nothing was answered in time;
+        :class:`TransportError` if the get fails or its reply does not decode.
         """
         key = key_for(vehicle, kind)
         deadline = time.monotonic() + timeout_s
@@ -303,9 +296,13 @@ class Client(Closing):
                 replies = list(self.session.get(key, timeout=max(remaining, 0.01)))
             for reply in replies:
                 if reply.ok is not None:
-                    message = decode_message(
-                        str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()
-                    )
+                    try:
+                        message = decode_message(
+                            str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()
+                        )
+                    except DecodeError as exc:
+                        # the docs promise TransportError for everything a get can hit
+                        raise TransportError(f"get {key}: reply does not decode: {exc}") from exc
                     return message.sample
             time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
 

@@ -3,7 +3,9 @@
 :func:`build` turns ``{"seed": 3, "rate_hz": 100}`` into ``SimOptions(seed=3, rate_hz=100.0)``
 by the dataclass's own type hints: unknown keys, wrong types and the dataclass's
 ``__post_init__`` ``ValueError`` each become one message ``"<where>.<key>: ..."``
-appended to ``problems``. Drivers use it for their options, the service for ``[filter]``.
+appended to ``problems``; a numeric key named in :data:`navkf.validation.RANGES`
+is checked against its range here, so every key out of range is its own line.
+Drivers use it for their options, the service for ``[filter]``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
+
+from navkf.validation import RANGES
 
 __all__ = ["build", "coerce", "field_defaults", "field_types"]
 
@@ -159,7 +163,10 @@ def build(
             problems.append(f"{path}: unknown key (known: {known})")
             continue  # the rest can still be checked: build without it
         out = coerce(value, hints[key], path, problems)
-        if out is _MISSING:
+        why = None if out is _MISSING or key not in RANGES else RANGES[key].problem(out)
+        if why is not None:
+            problems.append(f"{path}: {why}")  # one line per key, before __post_init__
+        if out is _MISSING or why is not None:
             bad_value = True
         else:
             kwargs[key] = out

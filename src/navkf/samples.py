@@ -3,8 +3,13 @@
 Every driver (simulator, MAVLink, CAN, MCAP log) produces these records and
 every sink (estimator pipeline, MCAP writer, Zenoh publisher) consumes them.
 Times are integer nanoseconds of *sensor* time (``stamp_ns``); quantities are
-SI with the unit in the field name. Records are frozen, slotted dataclasses:
-cheap to create at 100 Hz and safe to share between threads.
+SI with the unit in the field name. :class:`AccelSample`, :class:`PositionFix`,
+:class:`Truth` (frozen, slotted dataclasses) and :class:`Estimate` (a named
+tuple) hold only numbers and strings: immutable, cheap to create at 100 Hz and
+safe to share between threads. :class:`Status` is frozen at the top level
+only: its ``counters`` and ``sources`` are dicts and ``events`` a list, built
+fresh for every status and never changed after it is handed on; a consumer
+must treat them as read-only (copy before changing) — nothing stops a write.
 
 The JSON wire form of each record (``/navkf/...`` MCAP topics and Zenoh keys)
 is defined in :mod:`navkf.wire` and documented in ``docs/wire-contract.md``.
@@ -13,7 +18,7 @@ is defined in :mod:`navkf.wire` and documented in ``docs/wire-contract.md``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 __all__ = [
     "AccelSample",
@@ -61,14 +66,18 @@ class Truth:
     accel_bias_mps2: float
 
 
-@dataclass(frozen=True, slots=True)
-class Estimate:
+class Estimate(NamedTuple):
     """One corrected navigation solution, emitted once per filter step.
 
     ``status`` is one short word: ``ok``, ``degraded``, ``dead_reckoning``,
     ``initializing``, ``invalid`` (see :mod:`navkf.estimator.navigator`);
     ``approach`` names the estimator that produced it. What each aid did
     (``accepted``, ``rejected_gate``...) goes to the status counters and events.
+
+    A named tuple rather than a frozen dataclass: it is made 100 times a second
+    on the hot path, and a frozen dataclass costs ~1 µs to build (~0.15 µs here).
+    Immutable all the same; ``_replace`` and ``_fields`` stand in for
+    ``dataclasses.replace``/``fields``.
     """
 
     stamp_ns: int
@@ -89,6 +98,7 @@ class Status:
 
     ``counters`` maps a counter name (``accel_in``, ``aid_rejected_gate``...)
     to its running total; ``sources`` maps a source name to its rate and age.
+    Frozen fields, mutable containers: read-only by contract (module docstring).
     """
 
     stamp_ns: int

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -19,14 +20,18 @@ from typing import Any
 
 import orjson
 
+from navkf import topics
 from navkf.errors import DecodeError
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 
 __all__ = [
+    "DECODE_REASONS",
     "HEALTH_STATES",
     "MESSAGE_ENCODING",
     "SCHEMA_ENCODING",
     "SCHEMA_VERSION",
+    "STAMP_MAX_NS",
+    "STAMP_MAX_SEC",
     "TOPICS",
     "TopicSpec",
     "decode",
@@ -62,11 +67,11 @@ class TopicSpec:
 TOPICS: dict[str, TopicSpec] = {
     spec.topic: spec
     for spec in (
-        TopicSpec("/navkf/accel", "accel", "navkf.AccelSample", AccelSample),
-        TopicSpec("/navkf/position", "position", "navkf.PositionFix", PositionFix),
-        TopicSpec("/navkf/estimate", "estimate", "navkf.Estimate", Estimate),
-        TopicSpec("/navkf/status", "status", "navkf.Status", Status),
-        TopicSpec("/navkf/truth", "truth", "navkf.Truth", Truth),
+        TopicSpec(topics.ACCEL_TOPIC, "accel", "navkf.AccelSample", AccelSample),
+        TopicSpec(topics.POSITION_TOPIC, "position", "navkf.PositionFix", PositionFix),
+        TopicSpec(topics.ESTIMATE_TOPIC, "estimate", "navkf.Estimate", Estimate),
+        TopicSpec(topics.STATUS_TOPIC, "status", "navkf.Status", Status),
+        TopicSpec(topics.TRUTH_TOPIC, "truth", "navkf.Truth", Truth),
     )
 }
 _TOPIC_BY_TYPE: dict[type, str] = {spec.sample_type: t for t, spec in TOPICS.items()}
@@ -91,19 +96,66 @@ def schema(topic: str) -> dict[str, Any]:
     return loaded
 
 
+STAMP_MAX_SEC = 2**32 - 1
+"""Largest ``stamp.sec`` accepted: Foxglove/ROS 1 time (``uint32`` seconds).
+
+Unix time up to 2106 or 136 years of uptime; ``stamp_ns`` then always fits in
+a signed 64-bit integer (and an MCAP time). Negative seconds are rejected too.
+"""
+STAMP_MAX_NS = (STAMP_MAX_SEC + 1) * 1_000_000_000 - 1
+"""Largest ``stamp_ns`` a decoded sample can carry."""
+
+DECODE_REASONS: tuple[str, ...] = (
+    "not_json",
+    "not_object",
+    "unknown_topic",
+    "schema_version",
+    "bad_stamp",
+    "stamp_out_of_range",
+    "bad_field",
+)
+"""The ``reason`` of every :class:`DecodeError` raised here (a counter name)."""
+
+_NS = 1_000_000_000
+_loads = orjson.loads
+_dumps = orjson.dumps
+_JSONDecodeError = orjson.JSONDecodeError
+
+
 def stamp_from_ns(stamp_ns: int) -> dict[str, int]:
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    sec, nsec = divmod(int(stamp_ns), _NS)
     return {"sec": sec, "nsec": nsec}
 
 
 def stamp_to_ns(stamp: Any) -> int:
-    try:
-        sec, nsec = stamp["sec"], stamp["nsec"]
-    except (TypeError, KeyError):
-        raise DecodeError(f"bad stamp {stamp!r}: need {{'sec', 'nsec'}}") from None
-    if type(sec) is not int or type(nsec) is not int or not 0 <= nsec < 1_000_000_000:
-        raise DecodeError(f"bad stamp {stamp!r}: integer sec and 0 <= nsec < 1e9")
-    return sec * 1_000_000_000 + nsec
+    """Nanoseconds of a wire ``stamp``: the one check every decoded sample's time passes.
+
+    :class:`DecodeError` (reason ``bad_stamp``) unless ``stamp`` is
+    ``{"sec": int, "nsec": int}`` with ``0 <= nsec < 1e9``; reason
+    ``stamp_out_of_range`` unless ``0 <= sec <=`` :data:`STAMP_MAX_SEC`.
+    """
+    if type(stamp) is dict:
+        sec = stamp.get("sec")
+        nsec = stamp.get("nsec")
+        if type(sec) is int and type(nsec) is int and 0 <= nsec < _NS:
+            if 0 <= sec <= STAMP_MAX_SEC:
+                return sec * _NS + nsec
+            raise DecodeError(
+                f"stamp {stamp!r} out of range: sec must be in 0..{STAMP_MAX_SEC}",
+                reason="stamp_out_of_range",
+            )
+        if sec is None or nsec is None:
+            raise DecodeError(f"bad stamp {stamp!r}: need {{'sec', 'nsec'}}", reason="bad_stamp")
+        # orjson reads integers past 64 bits as floats: those are out of range, not malformed
+        if type(sec) in (int, float) and not 0 <= sec <= STAMP_MAX_SEC:
+            raise DecodeError(
+                f"stamp {stamp!r} out of range: sec must be in 0..{STAMP_MAX_SEC}",
+                reason="stamp_out_of_range",
+            )
+        raise DecodeError(
+            f"bad stamp {stamp!r}: integer sec and 0 <= nsec < 1e9", reason="bad_stamp"
+        )
+    raise DecodeError(f"bad stamp {stamp!r}: need {{'sec', 'nsec'}}", reason="bad_stamp")
 
 
 def _num(value: float | None) -> float | None:
@@ -111,63 +163,124 @@ def _num(value: float | None) -> float | None:
     return float(value) if value is not None and math.isfinite(value) else None
 
 
-def to_dict(sample: Sample) -> dict[str, Any]:
-    """The wire dictionary of a sample."""
-    out: dict[str, Any] = {
+def _f(value: float) -> float | None:
+    # the common case first: a finite Python float goes out as it is
+    if type(value) is float and value - value == 0.0:
+        return value
+    return _num(value)
+
+
+# -- sample -> wire dictionary: one builder per type, keys in the contract's order ----------
+
+
+def _accel_dict(s: AccelSample) -> dict[str, Any]:
+    sec, nsec = divmod(s.stamp_ns, _NS)
+    return {
         "schema_version": SCHEMA_VERSION,
-        "stamp": stamp_from_ns(sample.stamp_ns),
+        "stamp": {"sec": sec, "nsec": nsec},
+        "accel_mps2": _f(s.accel_mps2),
+        "source": s.source,
     }
-    if isinstance(sample, AccelSample):
-        out["accel_mps2"] = _num(sample.accel_mps2)
-        out["source"] = sample.source
-    elif isinstance(sample, PositionFix):
-        out.update(
-            position_m=_num(sample.position_m), std_m=_num(sample.std_m), source=sample.source
-        )
-    elif isinstance(sample, Estimate):
-        out.update(
-            seq=sample.seq,
-            position_m=_num(sample.position_m),
-            velocity_mps=_num(sample.velocity_mps),
-            accel_bias_mps2=_num(sample.accel_bias_mps2),
-            position_std_m=_num(sample.position_std_m),
-            velocity_std_mps=_num(sample.velocity_std_mps),
-            accel_bias_std_mps2=_num(sample.accel_bias_std_mps2),
-            status=sample.status,
-            approach=sample.approach,
-        )
-    elif isinstance(sample, Truth):
-        out.update(
-            position_m=float(sample.position_m),
-            velocity_mps=float(sample.velocity_mps),
-            accel_mps2=float(sample.accel_mps2),
-            accel_bias_mps2=float(sample.accel_bias_mps2),
-        )
-    elif isinstance(sample, Status):
-        out.update(
-            status=sample.status,
-            counters=dict(sample.counters),
-            aid_age_s=_num(sample.aid_age_s),
-            accel_age_s=_num(sample.accel_age_s),
-            nis_mean=_num(sample.nis_mean),
-            sources=sample.sources,
-            events=list(sample.events),
-        )
-    else:  # pragma: no cover - the Sample union is closed
-        raise TypeError(f"not a sample: {sample!r}")
-    return out
+
+
+def _position_dict(s: PositionFix) -> dict[str, Any]:
+    sec, nsec = divmod(s.stamp_ns, _NS)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "stamp": {"sec": sec, "nsec": nsec},
+        "position_m": _f(s.position_m),
+        "std_m": _f(s.std_m),
+        "source": s.source,
+    }
+
+
+def _estimate_dict(s: Estimate) -> dict[str, Any]:
+    sec, nsec = divmod(s.stamp_ns, _NS)
+    # _f inlined (a finite float goes out as it is): one estimate per filter step
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "stamp": {"sec": sec, "nsec": nsec},
+        "seq": s.seq,
+        "position_m": v if type(v := s.position_m) is float and v - v == 0.0 else _num(v),
+        "velocity_mps": v if type(v := s.velocity_mps) is float and v - v == 0.0 else _num(v),
+        "accel_bias_mps2": (
+            v if type(v := s.accel_bias_mps2) is float and v - v == 0.0 else _num(v)
+        ),
+        "position_std_m": v if type(v := s.position_std_m) is float and v - v == 0.0 else _num(v),
+        "velocity_std_mps": (
+            v if type(v := s.velocity_std_mps) is float and v - v == 0.0 else _num(v)
+        ),
+        "accel_bias_std_mps2": (
+            v if type(v := s.accel_bias_std_mps2) is float and v - v == 0.0 else _num(v)
+        ),
+        "status": s.status,
+        "approach": s.approach,
+    }
+
+
+def _truth_dict(s: Truth) -> dict[str, Any]:
+    sec, nsec = divmod(s.stamp_ns, _NS)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "stamp": {"sec": sec, "nsec": nsec},
+        "position_m": float(s.position_m),
+        "velocity_mps": float(s.velocity_mps),
+        "accel_mps2": float(s.accel_mps2),
+        "accel_bias_mps2": float(s.accel_bias_mps2),
+    }
+
+
+def _status_dict(s: Status) -> dict[str, Any]:
+    sec, nsec = divmod(s.stamp_ns, _NS)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "stamp": {"sec": sec, "nsec": nsec},
+        "status": s.status,
+        "counters": dict(s.counters),
+        "aid_age_s": _num(s.aid_age_s),
+        "accel_age_s": _num(s.accel_age_s),
+        "nis_mean": _num(s.nis_mean),
+        "sources": s.sources,
+        "events": list(s.events),
+    }
+
+
+_TO_DICT: dict[type, Callable[[Any], dict[str, Any]]] = {
+    AccelSample: _accel_dict,
+    PositionFix: _position_dict,
+    Estimate: _estimate_dict,
+    Truth: _truth_dict,
+    Status: _status_dict,
+}
+
+
+def to_dict(sample: Sample) -> dict[str, Any]:
+    """The wire dictionary of a sample (non-finite numbers as ``None``)."""
+    try:
+        build = _TO_DICT[type(sample)]
+    except KeyError:
+        raise TypeError(f"not a sample: {sample!r}") from None
+    return build(sample)
 
 
 def encode(sample: Sample) -> bytes:
     """Compact UTF-8 JSON of a sample."""
-    return orjson.dumps(to_dict(sample))
+    try:
+        build = _TO_DICT[type(sample)]
+    except KeyError:
+        raise TypeError(f"not a sample: {sample!r}") from None
+    return _dumps(build(sample))
 
 
-def _float(msg: dict[str, Any], key: str, *, nullable: bool = False) -> float:
+# -- wire dictionary -> sample: one checked builder per topic --------------------------------
+
+
+def _number(msg: dict[str, Any], key: str, nullable: bool) -> float:
+    """The slow path of a number field: ints, null, missing keys, wrong types."""
     try:
         value = msg[key]
     except KeyError:
-        raise DecodeError(f"missing field {key!r}") from None
+        raise DecodeError(f"missing field {key!r}", reason="bad_field") from None
     if value is None and nullable:
         return math.nan
     # bool is an int subclass: refuse it explicitly
@@ -176,104 +289,122 @@ def _float(msg: dict[str, Any], key: str, *, nullable: bool = False) -> float:
     if type(value) is int:
         return float(value)
     raise DecodeError(
-        f"field {key!r} must be a number{' or null' if nullable else ''}, got {value!r}"
+        f"field {key!r} must be a number{' or null' if nullable else ''}, got {value!r}",
+        reason="bad_field",
     )
 
 
+def _nullable(msg: dict[str, Any], key: str) -> float:
+    value = msg.get(key)
+    return value if type(value) is float else _number(msg, key, True)
+
+
+def _float(msg: dict[str, Any], key: str) -> float:
+    value = msg.get(key)
+    return value if type(value) is float else _number(msg, key, False)
+
+
 def _str(msg: dict[str, Any], key: str, choices: tuple[str, ...] = ()) -> str:
-    try:
-        value = msg[key]
-    except KeyError:
-        raise DecodeError(f"missing field {key!r}") from None
+    value = msg.get(key)
     if type(value) is not str:
-        raise DecodeError(f"field {key!r} must be a string, got {value!r}")
+        if key not in msg:
+            raise DecodeError(f"missing field {key!r}", reason="bad_field")
+        raise DecodeError(f"field {key!r} must be a string, got {value!r}", reason="bad_field")
     if choices and value not in choices:
-        raise DecodeError(f"field {key!r} must be one of {', '.join(choices)}; got {value!r}")
+        raise DecodeError(
+            f"field {key!r} must be one of {', '.join(choices)}; got {value!r}", reason="bad_field"
+        )
     return value
 
 
 def _opt(msg: dict[str, Any], key: str) -> float | None:
     if msg.get(key, 0) is None:
         return None
-    return _float(msg, key)
+    return _number(msg, key, False)
 
 
-def _status_extras(
-    msg: dict[str, Any],
-) -> tuple[dict[str, int], dict[str, dict[str, Any]], list[str]]:
-    counters = msg.get("counters")
-    if not isinstance(counters, dict):
-        raise DecodeError(f"field 'counters' must be an object, got {counters!r}")
-    for name, count in counters.items():
-        if type(count) is not int or count < 0:
-            raise DecodeError(f"counter {name!r} must be an integer >= 0, got {count!r}")
-    sources = msg.get("sources")
-    if not isinstance(sources, dict) or not all(isinstance(v, dict) for v in sources.values()):
-        raise DecodeError(f"field 'sources' must be an object of objects, got {sources!r}")
-    events = msg.get("events")
-    if not isinstance(events, list) or not all(type(e) is str for e in events):
-        raise DecodeError(f"field 'events' must be an array of strings, got {events!r}")
-    return counters, sources, events
-
-
-def from_dict(topic: str, msg: Any) -> Sample:
-    """Build a sample from its wire dictionary; :class:`DecodeError` names what is wrong.
-
-    Checks what the JSON Schema requires of each field that the sample keeps
-    (presence, type, nullability, enum); unknown extra keys are ignored so a
-    reader stays tolerant of additive changes.
-    """
-    if not isinstance(msg, dict):
-        raise DecodeError(f"{topic}: message is not a JSON object")
-    try:
-        spec = TOPICS[topic]
-    except KeyError:
-        raise DecodeError(f"unknown topic {topic!r}") from None
-    try:
-        return _from_dict(spec.sample_type, msg)
-    except DecodeError as exc:
-        raise DecodeError(f"{topic}: {exc}") from None
-
-
-def _from_dict(kind: type, msg: dict[str, Any]) -> Sample:
+def _stamp_ns(msg: dict[str, Any]) -> int:
+    """What every message starts with: the schema version, then the stamp (checked)."""
     version = msg.get("schema_version")
     if version != SCHEMA_VERSION or type(version) is not int:
-        raise DecodeError(f"unsupported schema_version {version!r} (this reader: {SCHEMA_VERSION})")
+        raise DecodeError(
+            f"unsupported schema_version {version!r} (this reader: {SCHEMA_VERSION})",
+            reason="schema_version",
+        )
+    return stamp_to_ns(msg.get("stamp"))
+
+
+def _accel(msg: dict[str, Any]) -> AccelSample:
+    # _stamp_ns, _nullable and _str inlined: this runs for every accelerometer sample
+    if msg.get("schema_version") != SCHEMA_VERSION or type(msg["schema_version"]) is not int:
+        _stamp_ns(msg)  # raises the schema_version error
     stamp_ns = stamp_to_ns(msg.get("stamp"))
-    if kind is AccelSample:
-        return AccelSample(stamp_ns, _float(msg, "accel_mps2", nullable=True), _str(msg, "source"))
-    if kind is PositionFix:
-        return PositionFix(
-            stamp_ns,
-            _float(msg, "position_m", nullable=True),
-            _float(msg, "std_m", nullable=True),
-            _str(msg, "source"),
+    accel = msg.get("accel_mps2")
+    if type(accel) is not float:
+        accel = _number(msg, "accel_mps2", True)
+    source = msg.get("source")
+    if type(source) is not str:
+        source = _str(msg, "source")
+    return AccelSample(stamp_ns, accel, source)
+
+
+def _position(msg: dict[str, Any]) -> PositionFix:
+    return PositionFix(
+        _stamp_ns(msg), _nullable(msg, "position_m"), _nullable(msg, "std_m"), _str(msg, "source")
+    )
+
+
+def _truth(msg: dict[str, Any]) -> Truth:
+    return Truth(
+        _stamp_ns(msg),
+        _float(msg, "position_m"),
+        _float(msg, "velocity_mps"),
+        _float(msg, "accel_mps2"),
+        _float(msg, "accel_bias_mps2"),
+    )
+
+
+def _estimate(msg: dict[str, Any]) -> Estimate:
+    stamp_ns = _stamp_ns(msg)
+    seq = msg.get("seq")
+    if type(seq) is not int or seq < 0:
+        raise DecodeError(f"field 'seq' must be an integer >= 0, got {seq!r}", reason="bad_field")
+    return Estimate(
+        stamp_ns,
+        seq,
+        _nullable(msg, "position_m"),
+        _nullable(msg, "velocity_mps"),
+        _nullable(msg, "accel_bias_mps2"),
+        _nullable(msg, "position_std_m"),
+        _nullable(msg, "velocity_std_mps"),
+        _nullable(msg, "accel_bias_std_mps2"),
+        status=_str(msg, "status", HEALTH_STATES),
+        approach=_str(msg, "approach"),
+    )
+
+
+def _status(msg: dict[str, Any]) -> Status:
+    stamp_ns = _stamp_ns(msg)
+    counters = msg.get("counters")
+    if not isinstance(counters, dict):
+        raise DecodeError(
+            f"field 'counters' must be an object, got {counters!r}", reason="bad_field"
         )
-    if kind is Truth:
-        return Truth(
-            stamp_ns,
-            _float(msg, "position_m"),
-            _float(msg, "velocity_mps"),
-            _float(msg, "accel_mps2"),
-            _float(msg, "accel_bias_mps2"),
+    for name, count in counters.items():
+        if type(count) is not int or count < 0:
+            raise DecodeError(
+                f"counter {name!r} must be an integer >= 0, got {count!r}", reason="bad_field"
+            )
+    sources = msg.get("sources")
+    if not isinstance(sources, dict) or not all(isinstance(v, dict) for v in sources.values()):
+        raise DecodeError(
+            f"field 'sources' must be an object of objects, got {sources!r}", reason="bad_field"
         )
-    if kind is Estimate:
-        seq = msg.get("seq")
-        if type(seq) is not int or seq < 0:
-            raise DecodeError(f"field 'seq' must be an integer >= 0, got {seq!r}")
-        return Estimate(
-            stamp_ns,
-            seq,
-            _float(msg, "position_m", nullable=True),
-            _float(msg, "velocity_mps", nullable=True),
-            _float(msg, "accel_bias_mps2", nullable=True),
-            _float(msg, "position_std_m", nullable=True),
-            _float(msg, "velocity_std_mps", nullable=True),
-            _float(msg, "accel_bias_std_mps2", nullable=True),
-            status=_str(msg, "status", HEALTH_STATES),
-            approach=_str(msg, "approach"),
+    events = msg.get("events")
+    if not isinstance(events, list) or not all(type(e) is str for e in events):
+        raise DecodeError(
+            f"field 'events' must be an array of strings, got {events!r}", reason="bad_field"
         )
-    counters, sources, events = _status_extras(msg)
     return Status(
         stamp_ns,
         _str(msg, "status", HEALTH_STATES),
@@ -286,10 +417,49 @@ def _from_dict(kind: type, msg: dict[str, Any]) -> Sample:
     )
 
 
+_FROM_DICT: dict[str, Callable[[dict[str, Any]], Sample]] = {
+    "/navkf/accel": _accel,
+    "/navkf/position": _position,
+    "/navkf/truth": _truth,
+    "/navkf/estimate": _estimate,
+    "/navkf/status": _status,
+}
+assert set(_FROM_DICT) == set(TOPICS)
+
+
+def from_dict(topic: str, msg: Any) -> Sample:
+    """Build a sample from its wire dictionary; :class:`DecodeError` names what is wrong.
+
+    Checks what the JSON Schema requires of each field that the sample keeps
+    (presence, type, nullability, enum, the stamp's range); unknown extra keys
+    are ignored so a reader stays tolerant of additive changes. The error's
+    ``reason`` is one of :data:`DECODE_REASONS`.
+    """
+    if type(msg) is not dict:
+        raise DecodeError(f"{topic}: message is not a JSON object", reason="not_object")
+    try:
+        build = _FROM_DICT[topic]
+    except KeyError:
+        raise DecodeError(f"unknown topic {topic!r}", reason="unknown_topic") from None
+    try:
+        return build(msg)
+    except DecodeError as exc:
+        raise DecodeError(f"{topic}: {exc}", reason=exc.reason) from None
+
+
 def decode(topic: str, data: bytes | bytearray | memoryview) -> Sample:
     """Parse one wire message of ``topic``; :class:`DecodeError` if it is not valid."""
     try:
-        msg = orjson.loads(data)
-    except orjson.JSONDecodeError as exc:
-        raise DecodeError(f"{topic}: not valid JSON ({exc})") from exc
-    return from_dict(topic, msg)
+        msg = _loads(data)
+    except _JSONDecodeError as exc:
+        raise DecodeError(f"{topic}: not valid JSON ({exc})", reason="not_json") from exc
+    if type(msg) is not dict:
+        raise DecodeError(f"{topic}: message is not a JSON object", reason="not_object")
+    try:
+        build = _FROM_DICT[topic]
+    except KeyError:
+        raise DecodeError(f"unknown topic {topic!r}", reason="unknown_topic") from None
+    try:
+        return build(msg)
+    except DecodeError as exc:
+        raise DecodeError(f"{topic}: {exc}", reason=exc.reason) from None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -10,12 +11,14 @@ import pytest
 from navkf import wire
 from navkf.bus import SampleBus
 from navkf.drivers import DRIVERS, driver_class, make_driver
-from navkf.drivers.mcap_source import INPUT_TOPICS, LogSource, McapDriver
+from navkf.drivers.mcap_source import McapDriver
 from navkf.errors import ConfigError, LogError
 from navkf.logs import LogWriter
+from navkf.logs.source import LogSource
 from navkf.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples, write_sim_log
+from navkf.topics import INPUT_TOPICS
 
 
 def sim_log(path: Path, duration_s: float, seed: int = 0) -> list[Sample]:
@@ -72,6 +75,14 @@ def test_driver_options_are_checked(tmp_path: Path) -> None:
     sim_log(path, 1.0)
     with pytest.raises(ConfigError, match="speed"):
         make_driver("mcap", path=str(path), speed=-1.0)
+    # the range of navkf.validation: 0 (unpaced) .. 1e6; inf is no "never" here
+    for bad in (1e6 * (1 + 1e-9), math.inf, math.nan):
+        with pytest.raises(ConfigError) as info:
+            make_driver("mcap", source="m", path=str(path), speed=bad)
+        assert info.value.problems == [
+            f"sources.m.speed: must be >= 0 and <= 1e+06 × recorded, got {bad:g}"
+        ]
+    assert make_driver("mcap", path=str(path), speed=1e6).effective_options()["speed"] == 1e6
     with pytest.raises(ConfigError, match=r"sped: unknown key \(known: path, speed, truth\)"):
         make_driver("mcap", path=str(path), sped=2.0)
     with pytest.raises(ConfigError, match=r"path: required"):

@@ -105,7 +105,7 @@ def test_bad_options_report_every_problem() -> None:
     assert any(p.startswith("sources.a.epoch:") for p in problems)
     with pytest.raises(ConfigError, match="must divide"):
         SimDriver(aid_rate_hz=3.0)
-    with pytest.raises(ConfigError, match="duration_s must be > 0"):
+    with pytest.raises(ConfigError, match="duration_s: must be > 0"):
         SimDriver(duration_s=0)
     with pytest.raises(ConfigError, match="profile"):
         SimDriver(profile="teleport")

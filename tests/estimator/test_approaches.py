@@ -177,7 +177,10 @@ def test_closed_loop_resets_the_error_and_decays_the_bias() -> None:
     kf = ClosedLoopKF(model, accel_bias_mps2=0.05)
     kf.propagate(0.05, 0.01)  # the bias is removed from the accelerometer before use
     assert kf.velocity_mps == 0.0 and kf.position_m == 0.0
-    assert kf.accel_bias_mps2 == pytest.approx(0.05 * (1.0 - 0.01 / 6.0), rel=1e-12)
+    assert kf.accel_bias_mps2 == pytest.approx(0.05 * math.exp(-0.01 / 6.0), rel=1e-12)
+    seed = ClosedLoopKF(ErrorStateModel(discretization="first_order"), accel_bias_mps2=0.05)
+    seed.propagate(0.05, 0.01)
+    assert seed.accel_bias_mps2 == pytest.approx(0.05 * (1.0 - 0.01 / 6.0), rel=1e-12)
     kf.set_covariance(np.diag([1.0, 1.0, 1.0]))
     np.testing.assert_array_equal(kf.covariance(), np.eye(3))
 
@@ -207,26 +210,27 @@ def test_open_loop_ins_integrates_the_raw_accelerometer() -> None:
 
 
 @pytest.mark.parametrize("discretization", ["first_order", "van_loan"])
-def test_discrete_cache_lifts_n_steps(discretization: str) -> None:
+def test_discrete_cache_is_the_model_flat_and_bounded(discretization: str) -> None:
     model = ErrorStateModel(discretization=discretization)
     cache = DiscreteModelCache(model, max_entries=4)
     Phi, Qd = model.discrete(0.01)
-    Phi_n, Q_n = np.eye(3), np.zeros((3, 3))
-    for _ in range(250):
-        Phi_n, Q_n = Phi @ Phi_n, Phi @ Q_n @ Phi.T + Qd
-    phi_flat, q_flat = cache.lifted(0.01, 250)
+    phi_flat, q_flat = cache.get(0.01)
     upper = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
-    np.testing.assert_allclose(phi_flat, [Phi_n[i, j] for i, j in upper], rtol=1e-12, atol=1e-18)
-    np.testing.assert_allclose(q_flat, [Q_n[i, j] for i, j in upper], rtol=1e-11, atol=1e-20)
-    assert cache.lifted(0.01, 1) == cache.get(0.01)
-    with pytest.raises(ValueError, match="steps"):
-        cache.lifted(0.01, 0)
+    assert phi_flat == tuple(Phi[i, j] for i, j in upper)
+    assert q_flat == tuple(Qd[i, j] for i, j in upper)
+    assert cache.get(0.01 + 1e-10) is cache.get(0.01)  # keyed to the nanosecond
     for k in range(6):  # bounded: the fifth new step length clears the cache
         cache.get(0.01 + k * 1e-6)
-    assert len(cache._cache) <= 4
-    for k in range(20):
-        cache.lifted(0.02 + k * 1e-6, 3)
-    assert 1 <= len(cache._lifted) <= DiscreteModelCache._MAX_LIFTED_KEYS
+    assert 1 <= len(cache._cache) <= 4
+
+
+def test_discrete_cache_refuses_a_model_that_overflows() -> None:
+    class Overflowing:  # Q_d = inf, as a VRW beyond 1e154 m/s²/√Hz would give
+        def discrete(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+            return np.eye(3), np.diag([0.0, math.inf, 1.0])
+
+    with pytest.raises(ArithmeticError, match="not finite"):
+        DiscreteModelCache(Overflowing()).get(0.01)  # type: ignore[arg-type]
 
 
 def test_discrete_cache_rejects_a_non_triangular_model() -> None:

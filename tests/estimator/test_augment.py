@@ -112,9 +112,7 @@ def test_the_seeds_model_is_eq_11_applied_to_a_gauss_markov_bias() -> None:
     for method in ("first_order", "van_loan"):
         np.testing.assert_allclose(
             aug.discrete(DT, method),
-            model.discrete(DT)
-            if method == "first_order"
-            else ErrorStateModel(discretization="van_loan").discrete(DT),
+            ErrorStateModel(discretization=method).discrete(DT),
             rtol=1e-13,
             atol=1e-20,
         )

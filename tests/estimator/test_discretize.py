@@ -82,7 +82,7 @@ def test_van_loan_on_a_generic_system_matches_expm_quadrature(rng: np.random.Gen
 
 
 def test_first_order_agrees_with_van_loan_at_100_hz() -> None:
-    Phi1, Qd1 = MODEL.discrete()  # first order, the default
+    Phi1, Qd1 = ErrorStateModel(discretization="first_order").discrete()
     Phi2, Qd2 = van_loan(MODEL.F(), MODEL.G(), MODEL.Qc(), 0.01)
     # Measured 2.9e-5 for both: ‖½F²Δt²‖, i.e. the ½Δt² bias-to-position term.
     assert rel_err(Phi1, Phi2) < 5e-5
@@ -141,7 +141,7 @@ def test_model_discrete_uses_its_method_and_step() -> None:
     vl = ErrorStateModel(discretization="van_loan")
     Phi, _ = vl.discrete(2.0)
     np.testing.assert_allclose(Phi, phi_closed_form(2.0), rtol=1e-12, atol=1e-15)
-    Phi_fo, _ = MODEL.discrete()
+    Phi_fo, _ = ErrorStateModel(discretization="first_order").discrete()
     np.testing.assert_array_equal(Phi_fo, np.eye(3) + MODEL.F() * 0.01)
 
 
@@ -153,3 +153,19 @@ def test_discretize_rejects_bad_arguments() -> None:
         discretize(F, G, Q, 0.01, method="tustin")
     Phi, _ = discretize(F, G, Q, 0.5, method="van_loan")
     np.testing.assert_array_equal(Phi, van_loan(F, G, Q, 0.5)[0])
+
+
+@pytest.mark.parametrize("dt_s", [0.01, 0.0125, 0.1, 0.2, 0.5, 1.0])
+def test_the_default_is_exact_for_every_step_the_pipeline_takes(dt_s: float) -> None:
+    # steps of the filter period, of slower sensors, and dropouts up to max_time_jump_s (1 s)
+    default = ErrorStateModel()
+    assert default.discretization == "van_loan"
+    Phi, Qd = default.discrete(dt_s)
+    assert rel_err(Phi, phi_closed_form(dt_s)) < 1e-12
+    assert rel_err(Qd, qd_quadrature(dt_s)) < 1e-9
+    # the seed's first order, for contrast: fine at 100 Hz, far off over the longest step
+    Phi1, _ = ErrorStateModel(discretization="first_order").discrete(dt_s)
+    err = rel_err(Phi1, phi_closed_form(dt_s))  # ‖ΔΦ‖/‖Φ‖, measured 2.9e-5 at 0.01 s
+    assert (err < 1e-4) if dt_s <= 0.0125 else (err > 2e-3)
+    if dt_s == 1.0:
+        assert 0.2 < err < 0.25  # the 22 % of docs/estimator.md

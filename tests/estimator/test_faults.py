@@ -13,7 +13,9 @@ Oracles, strongest first:
   correlated over seconds, so one 120 s run holds only a few dozen
   independent draws: over 20 clean seeds the fractions ranged 97.4–100 %
   (position) and 95.8–100 % (velocity). Fusing one 100 m outlier, or an aid at
-  the wrong time, breaks these bounds.
+  the wrong time, breaks these bounds. Two-sided: within 1σ on 45–90 % of the
+  steps (expected 68 %; measured 52–82 % over 20 clean seeds), so a σ twice
+  too large (95 % within 1σ) fails as surely as one too small.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import pytest
 
-from navkf.estimator.navigator import NavigatorConfig
+from navkf.estimator.config import NavigatorConfig
 from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix
 from navkf.sim import SimBlock, SimConfig, profile, simulate
@@ -80,34 +82,46 @@ def run(samples: Iterable[InputSample], config: PipelineConfig | None = None) ->
     return Run(pipeline, estimates, outcomes)
 
 
-def consistency(blk: SimBlock, estimates: list[Estimate], truth_offset_m: float = 0.0):
-    """Fractions of usable steps with |error| < 3σ, (position, velocity)."""
+def consistency(
+    blk: SimBlock, estimates: list[Estimate], truth_offset_m: float = 0.0, sigmas: float = 3.0
+):
+    """Fractions of usable steps with |error| < ``sigmas``·σ, (position, velocity)."""
     usable = [e for e in estimates if e.status not in ("initializing", "invalid")]
     k = np.array([e.stamp_ns // STEP_NS for e in usable])
     p_err = np.array([e.position_m for e in usable]) - blk.position_m[k] - truth_offset_m
     v_err = np.array([e.velocity_mps for e in usable]) - blk.velocity_mps[k]
     p_std = np.array([e.position_std_m for e in usable])
     v_std = np.array([e.velocity_std_mps for e in usable])
-    return float(np.mean(np.abs(p_err) < 3 * p_std)), float(np.mean(np.abs(v_err) < 3 * v_std))
+    return (
+        float(np.mean(np.abs(p_err) < sigmas * p_std)),
+        float(np.mean(np.abs(v_err) < sigmas * v_std)),
+    )
 
 
 def assert_consistent(blk: SimBlock, estimates: list[Estimate], **kw: float) -> None:
     pos, vel = consistency(blk, estimates, **kw)
     assert pos >= 0.97, f"position within 3σ on only {pos:.2%} of the steps"
     assert vel >= 0.95, f"velocity within 3σ on only {vel:.2%} of the steps"
+    pos, vel = consistency(blk, estimates, sigmas=1.0, **kw)
+    assert 0.45 <= pos <= 0.90, f"position within 1σ on {pos:.2%} of the steps"
+    assert 0.45 <= vel <= 0.90, f"velocity within 1σ on {vel:.2%} of the steps"
 
 
-def solution(estimates: Iterable[Estimate]) -> list[tuple[float, ...]]:
+def solution(estimates: Iterable[Estimate]) -> list[tuple[float | None, ...]]:
+    """The numbers of each estimate, bit for bit; NaN as None so that NaN == NaN here."""
     return [
-        (
-            e.stamp_ns,
-            e.seq,
-            e.position_m,
-            e.velocity_mps,
-            e.accel_bias_mps2,
-            e.position_std_m,
-            e.velocity_std_mps,
-            e.accel_bias_std_mps2,
+        tuple(
+            None if x != x else x
+            for x in (
+                e.stamp_ns,
+                e.seq,
+                e.position_m,
+                e.velocity_mps,
+                e.accel_bias_mps2,
+                e.position_std_m,
+                e.velocity_std_mps,
+                e.accel_bias_std_mps2,
+            )
         )
         for e in estimates
     ]
@@ -333,17 +347,20 @@ def test_long_accelerometer_gap_reinitialises(block: SimBlock) -> None:
     samples = [s for s in clean_stream(block) if s.stamp_ns not in gap]
     got = run(samples)
     c = got.counters
-    assert (c["reinitialisations"], c["accel_dropouts"]) == (1, 0)
+    # the sensor is back off the timeline: its first 19 samples are rejected, the 20th
+    # (reinit_after_samples) re-initialises there
+    back = 32 * S + 51 * STEP_NS
+    reinit = back + 19 * STEP_NS
+    assert (c["reinitialisations"], c["accel_dropouts"], c["accel_rejected_jump"]) == (1, 0, 19)
     assert c["aid_initialized"] == 2  # the start, and the first aid after the gap (33 s)
     statuses = got.statuses()
     init = sorted(t for t, s in statuses.items() if s == "initializing")
-    assert init == [0, *range(32 * S + 51 * STEP_NS, 33 * S + 1, STEP_NS)]
-    assert (
-        got.outcomes[next(i for i, s in enumerate(samples) if s.stamp_ns == 32 * S + 51 * STEP_NS)]
-        == "reinitialized"
-    )
+    assert init == [0, *range(reinit, 33 * S + 1, STEP_NS)]
+    index = {s.stamp_ns: i for i, s in enumerate(samples) if isinstance(s, AccelSample)}
+    assert got.outcomes[index[back]] == "rejected_jump"
+    assert got.outcomes[index[reinit]] == "reinitialized"
     events = got.pipeline.status(got.estimates[-1].stamp_ns).events
-    assert any("re-initialised: time jump 2.510 s" in e for e in events)
+    assert any("re-initialised: time jump 2.700 s" in e for e in events)
     assert_consistent(block, got.estimates)
 
 

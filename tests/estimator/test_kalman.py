@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from navkf.estimator import ClosedLoopKF, ErrorStateModel, KalmanFilter
 from navkf.estimator.kalman import predict, update
 from navkf.sim import SimConfig, simulate
+from tests.estimator._oracles import error_state_oracle
 
 Array = NDArray[np.float64]
 
@@ -169,36 +170,6 @@ def test_predict_function_and_validation() -> None:
 # --- ClosedLoopKF (scalar-unrolled) vs the generic filter as an error-state filter ---
 
 
-def error_state_oracle(
-    model: ErrorStateModel, accel: Array, dt_s: Array, aid: Array, std_m: float
-) -> tuple[Array, Array, Array]:
-    """The seed's closed loop written with :class:`KalmanFilter` matrices.
-
-    Nominal INS on ``ã - b̂`` with ``b̂ ← Φ₂₂ b̂``; the error state is zero after
-    each reset, so its prediction stays zero; an aid gives ``δx̂ = K z``, which
-    is fed back into the nominal state before the error state is reset.
-    Returns nominal states (N, 3), covariances (N, 3, 3) and NIS (N,).
-    """
-    kf = KalmanFilter(np.zeros(3), model.P0())
-    p = v = b = 0.0
-    states, covs, nis = [], [], np.full(len(accel), np.nan)
-    H, R = model.H(), model.R(std_m)
-    for k in range(len(accel)):
-        if k:
-            Phi, Qd = model.discrete(dt_s[k])
-            a = accel[k] - b
-            p, v, b = p + v * dt_s[k] + 0.5 * a * dt_s[k] ** 2, v + a * dt_s[k], Phi[2, 2] * b
-            kf.predict(Phi, Qd)
-        if np.isfinite(aid[k]):
-            inn = kf.update([aid[k] - p], H, R)
-            p, v, b = p + kf.x[0], v + kf.x[1], b + kf.x[2]
-            kf.x = np.zeros(3)
-            nis[k] = inn.nis
-        states.append((p, v, b))
-        covs.append(kf.P.copy())
-    return np.array(states), np.array(covs), nis
-
-
 @pytest.mark.parametrize(
     ("discretization", "aid_rate_hz", "read_every_step"),
     [("first_order", 1.0, True), ("van_loan", 10.0, True), ("first_order", 1.0, False)],
@@ -207,7 +178,7 @@ def test_closed_loop_kf_equals_generic_error_state_filter(
     discretization: str, aid_rate_hz: float, read_every_step: bool
 ) -> None:
     """Equal states, covariances and NIS to ~1e-9, also when the covariance is only
-    read at the aids (its propagation is then lifted over the 100 steps in between)."""
+    read at the aids (the covariance must not depend on when it is read)."""
     block = simulate(60.0, SimConfig(seed=5, aid_rate_hz=aid_rate_hz))
     model = ErrorStateModel(discretization=discretization)
     n = len(block.stamp_ns)
@@ -238,7 +209,7 @@ def test_closed_loop_kf_equals_oracle_with_jittered_steps(rng: np.random.Generat
     model = ErrorStateModel(discretization="van_loan")
     n = 1500
     dt = np.asarray(0.01 + rng.integers(-200_000, 200_000, n) * 1e-9, dtype=np.float64)
-    dt[:250] = 0.01  # a regular stretch, lifted between aids
+    dt[:250] = 0.01  # a regular stretch between aids
     dt[[300, 301, 900]] = [0.5, 0.01, 2.0]  # gaps in the accelerometer stream
     accel = 0.3 * np.sin(np.arange(n) * 0.01) + rng.normal(0.0, 0.1, n)
     aid = np.full(n, np.nan)
@@ -255,3 +226,46 @@ def test_closed_loop_kf_equals_oracle_with_jittered_steps(rng: np.random.Generat
             (kf.position_m, kf.velocity_mps, kf.accel_bias_mps2), states[k], rtol=1e-9, atol=1e-9
         )
     np.testing.assert_allclose(kf.covariance(), covs[-1], rtol=1e-9, atol=1e-18)
+
+
+# An ill-conditioned P (position σ 100 m, strongly correlated) and an aid far more
+# precise than P₀₀: R/P₀₀ = 1e-12 and 1e-18 (below the float epsilon, so S == P₀₀
+# in floating point). The simple form (I - KH)P then loses the posterior position
+# variance (relative error 8e-5, and exactly 0 — a singular P — at 1e-18); the
+# Joseph form keeps it at R·P₀₀/(P₀₀ + R).
+ILL_CONDITIONED_P = np.array([[1e4, 60.0, 0.3], [60.0, 1.0, 0.004], [0.3, 0.004, 1e-4]])
+
+
+def normalized_gap(P: Array, ref: Array) -> float:
+    """max |P - ref| / √(ref_ii ref_jj): a relative error that also holds for tiny entries."""
+    scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
+    return float(np.max(np.abs(P - ref) / scale))
+
+
+@pytest.mark.parametrize("std_m", [1e-4, 1e-7])
+def test_scalar_joseph_update_survives_an_aid_far_more_precise_than_p(std_m: float) -> None:
+    model = ErrorStateModel()
+    P = ILL_CONDITIONED_P
+    assert np.linalg.cond(P) > 1e8
+    kf = ClosedLoopKF(model)
+    kf.set_covariance(P)
+    kf.correct(1.0, std_m)
+    _, generic, _ = update(np.zeros(3), P, np.array([1.0]), model.H(), model.R(std_m))
+    R = std_m**2
+    got = kf.covariance()
+    assert got[0, 0] == pytest.approx(R * P[0, 0] / (P[0, 0] + R), rel=1e-9)
+    assert normalized_gap(got, generic) < 1e-9
+    np.linalg.cholesky(got)  # positive definite, not merely rounded to singular
+    # ... and over many cycles of propagate + update, against the generic filter
+    ref = KalmanFilter(np.zeros(3), generic)
+    Phi, Qd = model.discrete(0.01)
+    worst = 0.0
+    for _ in range(500):
+        kf.propagate(0.0, 0.01)
+        ref.predict(Phi, Qd)
+        kf.correct(0.0, std_m)
+        ref.update([0.0], model.H(), model.R(std_m))
+        got = kf.covariance()
+        worst = max(worst, normalized_gap(got, ref.P))
+        np.linalg.cholesky(got)
+    assert worst < 1e-8  # measured 2e-10

@@ -25,7 +25,7 @@ def test_defaults_are_the_seeds_datasheet_values_in_si() -> None:
     assert model.position_std_m == 2.5
     assert model.rate_hz == 100.0
     assert model.dt_s == 0.01
-    assert model.discretization == "first_order"
+    assert model.discretization == "van_loan"  # exact: right for every step length
 
 
 def test_from_datasheet_converts_mg_with_the_given_gravity() -> None:

@@ -10,13 +10,9 @@ import numpy as np
 import pytest
 
 from navkf.estimator.approaches import ClosedLoopKF
-from navkf.estimator.navigator import (
-    AccelOutcome,
-    AidOutcome,
-    Health,
-    Navigator,
-    NavigatorConfig,
-)
+from navkf.estimator.config import AccelOutcome, AidOutcome, Health, NavigatorConfig
+from navkf.estimator.model import ErrorStateModel
+from navkf.estimator.navigator import Navigator
 from navkf.estimator.run import run_arrays
 from navkf.sim import SimConfig, simulate
 
@@ -52,11 +48,21 @@ def feed(nav: Navigator, k0: int, k1: int, accel: float = 0.0) -> list[Any]:
         ("max_pending_aids", -1),
         ("accel_timeout_s", 0.0),
         ("max_time_jump_s", "1"),
-        ("reinit_after_backwards", True),
+        ("reinit_after_samples", True),
+        ("reinit_after_samples", 0),
         ("max_abs_accel_mps2", -1.0),
-        ("aid_timeout_s", math.inf),
+        ("max_abs_position_m", 0.0),
+        ("max_abs_position_m", math.nan),
+        ("aid_timeout_s", 1e300),
         ("max_dead_reckoning_s", 0.0),
         ("degraded_hold_s", -1.0),
+        # finite but absurd: these passed once and overflowed inside the filter (issue 8)
+        ("max_dead_reckoning_s", 1e300),
+        ("reset_after_s", 1e300),
+        ("max_aid_delay_s", 1e300),
+        ("degraded_hold_s", 1e300),
+        ("max_time_jump_s", 1e300),
+        ("max_abs_position_m", 1e300),
         ("initial_position_m", math.nan),
         ("initial_velocity_mps", math.inf),
         ("nis_window", 0),
@@ -81,19 +87,37 @@ def test_config_cross_checks() -> None:
 # -- clean operation --------------------------------------------------------------------
 
 
-def test_clean_run_equals_the_plain_closed_loop_filter_bit_for_bit() -> None:
+@pytest.mark.parametrize("discretization", ["van_loan", "first_order"])
+def test_clean_run_equals_the_plain_closed_loop_filter_bit_for_bit(discretization: str) -> None:
+    # The Navigator's float filter restates ClosedLoopKF's mechanization for the compiled
+    # hot path: every number of every step must be the same, state and covariance.
     blk = simulate(30.0, SimConfig(seed=3))
-    nav = Navigator(NavigatorConfig(initial_position_m=0.0))
-    pos, nis = [], []
+    model = ErrorStateModel(discretization=discretization)
+    nav = Navigator(NavigatorConfig(model=model, initial_position_m=0.0))
+    rows, nis = [], []
     for k, stamp in enumerate(blk.stamp_ns.tolist()):
         nav.on_accel(stamp, float(blk.accel_meas_mps2[k]))
         if blk.aid_mask[k]:
             assert nav.on_position(stamp, float(blk.aid_position_m[k]), 2.5) is AidOutcome.ACCEPTED
             assert nav.last_nis is not None
             nis.append(nav.last_nis)
-        pos.append(nav.estimate().position_m)
-    ref = run_arrays("closed_loop", blk.accel_meas_mps2, 0.01, blk.aid_position_m, 2.5)
-    np.testing.assert_array_equal(pos, ref.position_m)
+        e = nav.estimate()
+        rows.append(
+            (
+                e.position_m,
+                e.velocity_mps,
+                e.accel_bias_mps2,
+                e.position_std_m,
+                e.velocity_std_mps,
+                e.accel_bias_std_mps2,
+            )
+        )
+    ref = run_arrays("closed_loop", blk.accel_meas_mps2, 0.01, blk.aid_position_m, 2.5, model=model)
+    got = np.array(rows)
+    np.testing.assert_array_equal(got[:, 0], ref.position_m)
+    np.testing.assert_array_equal(got[:, 1], ref.velocity_mps)
+    np.testing.assert_array_equal(got[:, 2], ref.accel_bias_mps2)
+    np.testing.assert_array_equal(got[:, 3:], ref.std)
     np.testing.assert_array_equal(nis, ref.nis[blk.aid_mask])
     assert nav.nis_mean() == pytest.approx(np.mean(nis[-20:]), rel=1e-15)
 
@@ -197,33 +221,82 @@ def test_accelerometer_dropout_marks_degraded_and_recovers() -> None:
 # -- time base --------------------------------------------------------------------------
 
 
-def test_time_jump_reinitialises_keeping_the_velocity_uncertain() -> None:
-    nav = Navigator()
+@pytest.mark.parametrize("needed", [1, 5, 20])
+def test_time_jump_reinitialises_once_the_new_timeline_persists(needed: int) -> None:
+    nav = Navigator(NavigatorConfig(reinit_after_samples=needed))
     feed(nav, 0, 101, accel=1.0)
     nav.on_position(100 * T, 0.0, 2.5)
     v_before = nav.kf.velocity_mps
-    outcome, est = nav.on_accel(100 * T + 5 * S, 1.0)
+    start = 100 * T + 5 * S  # the sensor is back 5 s later: off the timeline
+    outcomes = [nav.on_accel(start + k * T, 1.0) for k in range(needed)]
+    assert [o for o, _ in outcomes[:-1]] == [AccelOutcome.REJECTED_JUMP] * (needed - 1)
+    outcome, est = outcomes[-1]
     assert outcome is AccelOutcome.REINITIALIZED
-    assert est is not None and est.status == "initializing" and math.isnan(est.position_m)
+    assert est is not None and est.stamp_ns == start + (needed - 1) * T
+    assert est.status == "initializing" and math.isnan(est.position_m)
     assert est.velocity_mps == v_before and est.velocity_std_mps == 10.0
-    assert nav.counters["reinitialisations"] == 1
-    assert nav.on_position(100 * T + 5 * S, 7.0, 2.5) is AidOutcome.INITIALIZED
-    assert nav.health(100 * T + 5 * S) is Health.DEGRADED  # like a reset
-    assert nav.counters["aid_initialized"] == 2
-
-
-def test_clock_reset_restarts_after_the_backward_streak() -> None:
-    nav = Navigator(NavigatorConfig(reinit_after_backwards=50))
-    feed(nav, 1000, 1100)
-    outcomes = [nav.on_accel(k * T, 0.0)[0] for k in range(0, 51)]
-    assert outcomes[:50] == [AccelOutcome.REJECTED_BACKWARDS] * 50
-    assert outcomes[50] is AccelOutcome.REINITIALIZED
-    assert nav.stamp_ns == 50 * T
-    assert nav.on_accel(51 * T, 0.0)[0] is AccelOutcome.STEP
     c = nav.counters
-    assert (c["accel_rejected_backwards"], c["reinitialisations"]) == (50, 1)
-    assert c["accel_in"] == c["accel_accepted"] + 50
-    assert any("clock went back" in e for e in nav.drain_events())
+    assert (c["reinitialisations"], c["accel_rejected_jump"]) == (1, needed - 1)
+    assert c["accel_in"] == c["accel_accepted"] + needed - 1
+    now = start + (needed - 1) * T
+    assert nav.on_position(now, 7.0, 2.5) is AidOutcome.INITIALIZED
+    assert nav.health(now) is Health.DEGRADED  # like a reset
+    assert nav.counters["aid_initialized"] == 2
+    assert any("re-initialised: time jump 5." in e for e in nav.drain_events())
+
+
+@pytest.mark.parametrize("offset_s", [5.0, -5.0, 1e12])  # future, past, absurd
+def test_one_bad_stamp_either_way_costs_one_sample(offset_s: float) -> None:
+    nav = Navigator()
+    clean = Navigator()
+    for n in (nav, clean):
+        feed(n, 0, 101, accel=0.3)
+        n.on_position(100 * T, 1.0, 2.5)
+    bad = 150 * T + round(offset_s * 1e9)
+    expect = AccelOutcome.REJECTED_JUMP if offset_s > 0 else AccelOutcome.REJECTED_BACKWARDS
+    assert nav.on_accel(bad, 99.0) == (expect, None)
+    got = feed(nav, 101, 400, accel=0.3)
+    want = feed(clean, 101, 400, accel=0.3)
+    assert got == want  # nothing else changed: no re-initialisation, same estimates
+    c = nav.counters
+    assert c["reinitialisations"] == 0
+    assert c["accel_rejected_jump" if offset_s > 0 else "accel_rejected_backwards"] == 1
+    assert c["accel_in"] == clean.counters["accel_in"] + 1
+    events = nav.drain_events()
+    assert any("the timeline" in e for e in events)
+    assert all(len(e) < 120 for e in events)  # numbers formatted for people
+
+
+def test_a_burst_of_stale_samples_below_the_threshold_is_only_rejected() -> None:
+    nav = Navigator(NavigatorConfig(reinit_after_samples=20))
+    feed(nav, 1000, 1100)
+    outcomes = [nav.on_accel(k * T, 0.0)[0] for k in range(1080, 1099)]  # 19 re-sent
+    assert outcomes == [AccelOutcome.REJECTED_BACKWARDS] * 19
+    assert nav.on_accel(1100 * T, 0.0)[0] is AccelOutcome.STEP
+    assert nav.counters["reinitialisations"] == 0
+
+
+def test_clock_reset_restarts_when_the_new_timeline_persists() -> None:
+    nav = Navigator(NavigatorConfig(reinit_after_samples=50))
+    feed(nav, 1000, 1100)
+    outcomes = [nav.on_accel(k * T, 0.0)[0] for k in range(0, 50)]
+    assert outcomes[:49] == [AccelOutcome.REJECTED_BACKWARDS] * 49
+    assert outcomes[49] is AccelOutcome.REINITIALIZED
+    assert nav.stamp_ns == 49 * T
+    assert nav.on_accel(50 * T, 0.0)[0] is AccelOutcome.STEP
+    c = nav.counters
+    assert (c["accel_rejected_backwards"], c["reinitialisations"]) == (49, 1)
+    assert c["accel_in"] == c["accel_accepted"] + 49
+    assert any("clock went back 10.500 s" in e for e in nav.drain_events())
+
+
+def test_backward_samples_that_do_not_continue_each_other_never_reinitialise() -> None:
+    # random stale stamps are not a timeline: 200 of them are all rejected
+    nav = Navigator(NavigatorConfig(reinit_after_samples=5))
+    feed(nav, 1000, 1100)
+    for k in range(200):
+        assert nav.on_accel(((k * 37) % 900) * T + 1, 0.0)[0] is not AccelOutcome.REINITIALIZED
+    assert nav.counters["reinitialisations"] == 0
 
 
 def test_a_single_backward_or_duplicate_sample_is_only_counted() -> None:
@@ -290,7 +363,7 @@ def test_future_aid_is_buffered_then_fused_like_on_time() -> None:
             assert early.released == [AidOutcome.ACCEPTED]
         elif k != 151:
             assert early.released == []
-    assert early.kf.snapshot() == on_time.kf.snapshot()
+    assert early.state == on_time.state
     c = early.counters
     assert (c["aid_buffered"], c["aid_accepted"], early.pending_aids) == (1, 1, 0)
 
@@ -334,7 +407,7 @@ def test_out_of_order_aids_give_the_in_order_solution() -> None:
         for k in order:
             assert nav.on_position(k * T, aids[k], 2.5) is AidOutcome.ACCEPTED
         feed(nav, 131, 200, accel=0.2)
-        return nav.kf.snapshot()
+        return nav.state
 
     in_order = run([100, 110, 120])
     assert run([120, 100, 110]) == in_order

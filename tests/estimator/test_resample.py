@@ -162,3 +162,32 @@ def test_real_px4_250hz_accelerometer(shared_data: Path) -> None:
     # at rest the mean specific force is -g (NED z); the resampled stream keeps it
     first_5s = [a for s, a, _ in steps if s - samples[0][0] < 5_000_000_000]
     assert np.mean(first_5s) == pytest.approx(-9.80665, abs=0.05)
+
+
+@pytest.mark.parametrize(("rate_hz", "period_ns"), [(100.0, 10_000_000), (400.0, 2_500_000)])
+def test_pass_through_threshold_is_nine_eighths_of_the_period(
+    rate_hz: float, period_ns: int
+) -> None:
+    """One nanosecond below 9/8 T an input is cut at the grid; at 9/8 T it passes through."""
+    threshold_ns = period_ns + period_ns // 8
+    below, at = Resampler(rate_hz), Resampler(rate_hz)
+    assert below.passthrough_ns == threshold_ns
+    for rs in (below, at):
+        rs.start(0)
+    assert below.push(threshold_ns - 1, 2.0)  # grid: a step of exactly T, the rest pending
+    assert (below.stamp_ns, below.dt_ns, below.accel_mps2) == (period_ns, period_ns, 2.0)
+    assert below.pending_ns == threshold_ns - 1 - period_ns
+    assert at.push(threshold_ns, 2.0)  # pass-through: the step is the sample
+    assert (at.stamp_ns, at.dt_ns, at.accel_mps2) == (threshold_ns, threshold_ns, 2.0)
+    assert at.pending_ns == 0
+    # the same after accumulated input: a short sample, then one just below / at 9/8 T
+    for rs in (below, at):
+        rs.start(0)
+        assert not rs.push(period_ns // 4, 1.0)
+    assert below.push(period_ns // 4 + threshold_ns - 1, 3.0)
+    assert (below.stamp_ns, below.dt_ns) == (period_ns, period_ns)
+    assert below.accel_mps2 == pytest.approx((1.0 * 0.25 + 3.0 * 0.75), rel=1e-12)
+    assert at.push(period_ns // 4 + threshold_ns, 3.0)
+    span = period_ns // 4 + threshold_ns
+    assert (at.stamp_ns, at.dt_ns) == (span, span)
+    assert at.accel_mps2 == pytest.approx((1.0 * period_ns / 4 + 3.0 * threshold_ns) / span)

@@ -370,3 +370,98 @@ def test_chunk_record_with_inconsistent_lengths(tmp_path: Path) -> None:
         assert list(reader.iter_raw()) == []
         (problem,) = [p for p in reader.problems if p.kind == "corrupt_chunk"]
         assert problem.offset == header_end and "999 data bytes" in problem.reason
+
+
+def test_stamps_out_of_range_are_decode_errors_and_the_rest_is_read(tmp_path: Path) -> None:
+    path = tmp_path / "stamps.mcap"
+    good = [AccelSample(k * 10_000_000, 0.1 * k, "imu") for k in range(1, 6)]
+    with LogWriter(path) as writer:
+        for k, sample in enumerate(good):
+            writer.write(sample)
+            if k == 2:  # a log time in range, a stamp that is not
+                bad = b'{"schema_version":1,"stamp":{"sec":1000000000000,"nsec":0},'
+                writer.write_raw("/navkf/accel", bad + b'"accel_mps2":0.5,"source":"x"}', 35)
+                bad = b'{"schema_version":1,"stamp":{"sec":-5,"nsec":0},'
+                writer.write_raw(
+                    "/navkf/position", bad + b'"position_m":1.0,"std_m":2.5,"source":"x"}', 36
+                )
+    with LogReader(path) as reader:
+        got = [sample for _, sample in reader.iter_samples()]
+        assert got == good
+        assert reader.counters["decode_error"] == 2
+        reasons = [p.reason for p in reader.problems if p.kind == "decode_error"]
+        assert len(reasons) == 2 and all("out of range" in r for r in reasons), reasons
+
+
+def test_every_record_size_channels_inside_chunks_and_a_topic_filter(tmp_path: Path) -> None:
+    """The chunk walker's fast path on a foreign file.
+
+    Data of 0..40 bytes (31-byte records, the smallest message, end some chunks),
+    small chunks, and channels first registered mid-stream and not repeated in the
+    summary: each is known only from its record inside a chunk, after messages of
+    other channels.
+    """
+    rng = np.random.default_rng(7)
+    path = tmp_path / "sizes.mcap"
+    topics = ["/a", "/b", "/c"]
+    written: list[tuple[str, int, bytes]] = []
+    with open(path, "wb") as stream:
+        writer = Writer(
+            stream, chunk_size=700, compression=CompressionType.NONE, repeat_channels=False
+        )
+        writer.start()
+        ids: dict[str, int] = {}
+        for k in range(600):
+            topic = topics[0] if k < 50 else topics[int(rng.integers(0, 2 if k < 300 else 3))]
+            if topic not in ids:
+                ids[topic] = writer.register_channel(topic, "json", 0)
+            data = bytes(rng.integers(0, 256, int(rng.integers(0, 41)), dtype=np.uint8))
+            writer.add_message(ids[topic], k * 1000, data, k)
+            written.append((topic, k * 1000, data))
+        writer.finish()
+    assert {t for t, _, _ in written} == set(topics) and any(not d for _, _, d in written)
+    with LogReader(path) as reader:
+        assert reader.channels == {}  # nothing outside the chunks names a channel
+        assert list(reader.iter_raw()) == written
+        assert reader.counters["chunks"] > 20 and not reader.problems, reader.problems
+    with LogReader(path) as reader:  # a filter from the first pass on
+        assert list(reader.iter_raw(["/b", "/c"])) == [m for m in written if m[0] != "/a"]
+        full = list(reader.iter_messages(["/c"]))
+        assert [(m.topic, m.log_time_ns, m.data) for m in full] == [
+            m for m in written if m[0] == "/c"
+        ]
+        assert [m.publish_time_ns for m in full] == [m.log_time_ns // 1000 for m in full]
+
+
+def test_too_short_message_record_inside_a_chunk_is_skipped(tmp_path: Path) -> None:
+    def message(log_time: int, data: bytes) -> bytes:
+        return struct.pack("<BQHIQQ", 0x05, 22 + len(data), 1, 0, log_time, log_time) + data
+
+    records = (
+        message(1, b'{"k": 1}')
+        + struct.pack("<BQ", 0x05, 5)
+        + b"12345"  # a message record with 5 of 22 field bytes
+        + message(2, b'{"k": 2}')
+        + message(3, b"")  # the smallest message: 31 bytes, last in the chunk
+    )
+    body = (
+        struct.pack("<QQQI", 1, 3, len(records), 0)  # start, end, size, crc 0 = not checked
+        + struct.pack("<I", 0)  # compression "" (none)
+        + struct.pack("<Q", len(records))
+        + records
+    )
+    path = tmp_path / "short.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream, use_chunking=False)
+        writer.start()
+        writer.register_channel("/k", "json", 0)
+        stream.write(struct.pack("<BQ", 0x06, len(body)) + body)
+        writer.finish()
+    with LogReader(path) as reader:
+        assert list(reader.iter_raw()) == [
+            ("/k", 1, b'{"k": 1}'),
+            ("/k", 2, b'{"k": 2}'),
+            ("/k", 3, b""),
+        ]
+        (problem,) = [p for p in reader.problems if p.kind == "bad_record"]
+        assert "too short" in problem.reason and "uncompressed offset 39" in problem.reason

@@ -22,21 +22,23 @@ from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
 NAVKF = [sys.executable, "-c", "import sys; from navkf.cli import main; sys.exit(main())"]
 
+FLUSH_INTERVAL_S = 1.0
+
 # A writer at real-time pace: prints each stamp once write() returned, until killed.
-WRITER = """
+WRITER = f"""
 import sys, time
 from navkf.logs import LogWriter
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 samples = list(block_samples(simulate(20.0, SimConfig(seed=5))))
-with LogWriter(sys.argv[1], flush_interval_s=1.0) as writer:
+with LogWriter(sys.argv[1], flush_interval_s={FLUSH_INTERVAL_S}) as writer:
     t0 = time.monotonic()
     for sample in samples:
         delay = t0 + sample.stamp_ns * 1e-9 - time.monotonic()
         if delay > 0:
             time.sleep(delay)
         writer.write(sample)
-        sys.stdout.write(f"{sample.stamp_ns}\\n")
+        sys.stdout.write(f"{{sample.stamp_ns}}\\n")
         sys.stdout.flush()
 """
 
@@ -61,7 +63,7 @@ def _assert_valid_indexed(path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigkilled_writer_loses_at_most_about_a_second(tmp_path: Path) -> None:
+def test_sigkilled_writer_loses_at_most_the_flush_interval(tmp_path: Path) -> None:
     log = tmp_path / "live.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-c", WRITER, str(log)],
@@ -106,7 +108,9 @@ def test_sigkilled_writer_loses_at_most_about_a_second(tmp_path: Path) -> None:
     assert recovered == expected[: len(recovered)]
     lost_s = (written[-1] - recovered[-1][1]) * 1e-9
     print(f"SIGKILL: wrote up to {written[-1] * 1e-9:.2f} s, lost {lost_s:.3f} s")
-    assert 0.0 <= lost_s <= 1.5, f"lost {lost_s:.3f} s"
+    # a chunk reaches the file once its oldest message is flush_interval old: the loss is
+    # that interval plus the writer's pacing and the kill's latency (50 ms allowed)
+    assert 0.0 <= lost_s <= FLUSH_INTERVAL_S + 0.050, f"lost {lost_s:.3f} s"
     assert f"kept {len(recovered)} messages" in result.stdout
 
 
@@ -211,7 +215,7 @@ def test_cli_recover_prints_what_was_kept_and_maps_errors(tmp_path: Path) -> Non
     assert result.exit_code == 2 and "Missing option '-o'" in result.output
     result = runner.invoke(log_command, ["recover", str(tmp_path / "nope.mcap"), "-o", "x"])
     assert result.exit_code == 2 and "does not exist" in result.output
-    # through main(): a LogError is one line on stderr, exit 1, no traceback
+    # through main(): an existing output is a usage error as in every command: exit 2
     proc = subprocess.run(
         [*NAVKF, "log", "recover", str(src), "-o", str(tmp_path / "o.mcap")],
         capture_output=True,
@@ -219,6 +223,35 @@ def test_cli_recover_prints_what_was_kept_and_maps_errors(tmp_path: Path) -> Non
         timeout=60,
         check=False,
     )
-    assert proc.returncode == 1
-    assert proc.stderr.strip().startswith("navkf: error:") and "already exists" in proc.stderr
+    assert proc.returncode == 2
+    assert "already exists (use --force to overwrite)" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_recover_fsyncs_the_output_before_renaming_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A power loss right after the rename must not leave an empty or torn output."""
+    src = tmp_path / "src.mcap"
+    _sim_log(src, 1.0)
+    out = tmp_path / "out.mcap"
+    events: list[tuple[str, int]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.fstat(fd).st_size))
+        real_fsync(fd)
+
+    def replace(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> None:
+        events.append(("replace", Path(a).stat().st_size))
+        real_replace(a, b)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    recover(src, out)
+    size = out.stat().st_size
+    assert size > 0
+    names = [name for name, _ in events]
+    assert "replace" in names and "fsync" in names[: names.index("replace")]
+    # the file fsynced before the rename was the complete output
+    assert ("fsync", size) in events[: names.index("replace")]

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import shutil
+import signal
 import struct
+import subprocess
+import sys
 import time
 import zlib
 from pathlib import Path
@@ -326,6 +330,10 @@ class _FillingFile:
     def close(self) -> None:
         self._file.close()
 
+    @property
+    def closed(self) -> bool:
+        return bool(self._file.closed)
+
 
 def test_a_failed_chunk_write_is_counted_and_does_not_accumulate(tmp_path: Path) -> None:
     path = tmp_path / "full.mcap"
@@ -359,3 +367,143 @@ def test_bad_times_and_non_samples_are_refused_without_damage(tmp_path: Path) ->
         writer.write(AccelSample(7, 1.0))
         assert writer.counters["out_of_order"] == 0
     assert [lt for _, lt, _, _ in mcap_messages(path)] == [5, 7]
+
+
+class _PartialFile:
+    """Fault injection: the ``fail_at``-th chunk write stores only half its bytes, then fails."""
+
+    def __init__(self, file: Any, fail_at: int) -> None:
+        self._file = file
+        self.fail_at = fail_at
+        self.large_writes = 0
+        self.failed = False
+        self._pending_failure = False
+
+    def write(self, data: Any) -> int:
+        if self._pending_failure:
+            self._pending_failure = False
+            self.failed = True
+            raise OSError(28, "No space left on device")
+        if len(data) >= 4096:  # a chunk (compression "none", 4 KiB chunks), not a schema
+            self.large_writes += 1
+            if self.large_writes == self.fail_at:
+                self._pending_failure = True  # a short write; the retry of the rest fails
+                return int(self._file.write(bytes(data[: len(data) // 2])))
+        return int(self._file.write(data))
+
+    def __getattr__(self, name: str) -> Any:  # fileno, seek, tell, flush, close, closed
+        return getattr(self._file, name)
+
+
+def test_a_partial_write_is_cut_off_so_offsets_and_crc_match_the_file(tmp_path: Path) -> None:
+    """A chunk half-written before the disk filled: the writer must not keep those bytes
+    (offsets, indexes and the data CRC would be off by them); the chunk is counted lost,
+    later chunks are written and the finished file is valid and CRC-clean."""
+    samples = sim_samples(3.0)
+    path = tmp_path / "partial.mcap"
+    writer = LogWriter(path, compression="none", chunk_size=4096, flush_interval_s=None)
+    fake = _PartialFile(writer._file, fail_at=3)
+    writer._file = fake  # type: ignore[assignment]
+    errors = 0
+    for sample in samples:
+        try:
+            writer.write(sample)
+        except LogError as exc:
+            assert "No space left on device" in str(exc)
+            errors += 1
+    writer.close()
+    assert fake.failed and errors == 1
+    counters = writer.counters
+    assert counters["lost"] > 0
+    assert counters["messages"] + counters["lost"] == len(samples)
+    assert path.stat().st_size == counters["bytes"]
+    # the messages of the lost chunk are one contiguous run; everything else is there, in order
+    got = [(t, lt, d) for t, lt, _, d in mcap_messages(path)]
+    expected = expected_raw(samples)
+    first_lost = next(i for i, (a, b) in enumerate(zip(got, expected, strict=False)) if a != b)
+    assert got == expected[:first_lost] + expected[first_lost + counters["lost"] :]
+    with open(path, "rb") as stream:
+        crc_checked = sum(
+            1
+            for _ in NonSeekingReader(stream, validate_crcs=True).iter_messages(
+                log_time_order=False
+            )
+        )
+    assert crc_checked == counters["messages"]
+    with LogReader(path) as reader:
+        assert reader.finished and not reader.problems
+
+
+def test_exclusive_writer_never_replaces_an_existing_file(tmp_path: Path) -> None:
+    path = tmp_path / "taken.mcap"
+    path.write_bytes(b"someone else's log")
+    with pytest.raises(LogError, match="already exists") as info:
+        LogWriter(path, exclusive=True)
+    assert isinstance(info.value.__cause__, FileExistsError)
+    assert path.read_bytes() == b"someone else's log"
+    free = tmp_path / "free.mcap"
+    with LogWriter(free, exclusive=True) as writer:
+        writer.write(AccelSample(1, 0.5))
+    assert [lt for _, lt, _, _ in mcap_messages(free)] == [1]
+
+
+# Writes a 20 s sim log under a file-size limit (stand-in for a full disk) and reports.
+_CAPPED_WRITER = """
+import json, signal, sys
+from navkf.errors import LogError
+from navkf.logs import LogWriter
+from navkf.sim import SimConfig, simulate
+from navkf.sim.stream import block_samples
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG instead of death, like a full disk
+writer = LogWriter(sys.argv[1], chunk_size=8192, flush_interval_s=None)
+errors, first = 0, ""
+for sample in block_samples(simulate(20.0, SimConfig(seed=2))):
+    try:
+        writer.write(sample)
+    except LogError as exc:
+        errors += 1
+        first = first or str(exc)
+try:
+    writer.close()
+    closed = "finished"
+except LogError as exc:
+    closed = str(exc)
+print(json.dumps({"errors": errors, "first": first, "closed": closed, **writer.counters}))
+"""
+
+
+def _cap_file_size(limit_bytes: int) -> Any:
+    import resource
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return limit
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGXFSZ"), reason="needs RLIMIT_FSIZE (POSIX)")
+def test_file_size_limit_leaves_a_valid_prefix_the_writer_accounts_for(tmp_path: Path) -> None:
+    path = tmp_path / "capped.mcap"
+    limit = 60_000
+    done = subprocess.run(
+        [sys.executable, "-c", _CAPPED_WRITER, str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=_cap_file_size(limit),
+        env={**os.environ},
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["errors"] > 0 and "File too large" in report["first"]
+    assert "cannot finish log" in report["closed"] or "cannot write log" in report["closed"]
+    size = path.stat().st_size
+    assert size <= limit
+    assert size == report["bytes"], "the writer's idea of the file end must be the file's"
+    assert report["lost"] > 0
+    with LogReader(path) as reader:
+        readable = sum(1 for _ in reader.iter_raw())
+        kinds = {p.kind for p in reader.problems}
+    # a clean prefix: unfinished (no room for the summary), nothing torn or corrupt
+    assert kinds == {"unfinished"}, kinds
+    assert readable == report["messages"] > 0

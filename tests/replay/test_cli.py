@@ -43,7 +43,8 @@ def test_replay_then_verify_subprocess(sim_log: SimLog, tmp_path: Path) -> None:
     done = navkf("replay", source, "--max")
     assert done.returncode == 0, done.stderr
     default_out = tmp_path / "sim.replay.mcap"
-    assert f"output: {default_out}" in done.stdout  # the default output is printed
+    assert done.stdout.count(str(default_out)) == 1  # the default output is printed, once
+    assert f"wrote {default_out}" in done.stdout
     assert "1001 estimates" in done.stdout
     assert done.stderr == ""  # no progress bar: stderr is a pipe, not a terminal
 
@@ -65,9 +66,11 @@ def test_existing_output_needs_force(sim_log: SimLog, tmp_path: Path) -> None:
     source = sim_log(2.0)
     out = tmp_path / "o.mcap"
     runner = CliRunner()
-    assert runner.invoke(cli, ["replay", str(source), "--out", str(out)]).exit_code == 0
+    assert runner.invoke(cli, ["replay", str(source), "-o", str(out)]).exit_code == 0
+    written = out.read_bytes()
     again = runner.invoke(cli, ["replay", str(source), "--out", str(out)])
-    assert again.exit_code == 2 and "--force" in again.output
+    assert again.exit_code == 2 and "already exists (use --force" in again.output
+    assert out.read_bytes() == written
     forced = runner.invoke(cli, ["replay", str(source), "--out", str(out), "--force"])
     assert forced.exit_code == 0, forced.output
 
@@ -106,8 +109,10 @@ def test_bad_inputs_are_one_clear_line(tmp_path: Path) -> None:
     truth_only = tmp_path / "truth.mcap"
     with LogWriter(truth_only) as writer:
         writer.write(Truth(0, 0.0, 0.0, 0.0, 0.0))
+    missing = navkf("replay", tmp_path / "missing.mcap")
+    assert missing.returncode == 2  # a missing input is a usage error, as in every command
+    assert "does not exist" in missing.stderr and "Traceback" not in missing.stderr
     cases = {
-        tmp_path / "missing.mcap": "cannot open log",
         text: "not an MCAP file",
         truth_only: "no estimator inputs",
     }
@@ -136,14 +141,34 @@ def test_third_party_broken_mcaps(shared_data: Path) -> None:
         assert "no estimator inputs" in lines[0] and found in lines[0], lines[0]
 
 
-def test_usage_errors() -> None:
+def test_usage_errors(sim_log: SimLog) -> None:
     runner = CliRunner()
-    both = runner.invoke(cli, ["replay", "x.mcap", "--speed", "2", "--max"])
+    x = str(sim_log(1.0))
+    both = runner.invoke(cli, ["replay", x, "--speed", "2", "--max"])
     assert both.exit_code == 2 and "exclude" in both.output
-    zero = runner.invoke(cli, ["replay", "x.mcap", "--speed", "0"])
+    zero = runner.invoke(cli, ["replay", x, "--speed", "0"])
     assert zero.exit_code == 2 and "--speed" in zero.output
-    verify_out = runner.invoke(cli, ["replay", "x.mcap", "--verify", "--out", "y.mcap"])
-    assert verify_out.exit_code == 2
+    verify_out = runner.invoke(cli, ["replay", x, "--verify", "--out", "y.mcap"])
+    assert verify_out.exit_code == 2 and "drop --out/--speed" in verify_out.output
+    no_config = runner.invoke(cli, ["replay", x, "--config", "no-such.toml"])
+    assert no_config.exit_code == 2 and "does not exist" in no_config.output
+
+
+def test_verify_with_another_approach_says_the_approaches_differ(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    """Not "expected nan, got 0.0": comparing open-loop with closed-loop estimates is no test."""
+    recorded = tmp_path / "closed.mcap"
+    runner = CliRunner()
+    made = runner.invoke(cli, ["replay", str(sim_log(3.0)), "-o", str(recorded)])
+    assert made.exit_code == 0, made.output
+    other = runner.invoke(cli, ["replay", "--verify", "--approach", "open_loop", str(recorded)])
+    assert other.exit_code == 2, other.output
+    assert "recorded closed_loop estimates" in other.output
+    assert "--approach open_loop cannot match" in other.output
+    assert "expected" not in other.output
+    same = runner.invoke(cli, ["replay", "--verify", "--approach", "closed_loop", str(recorded)])
+    assert same.exit_code == 0 and "identical" in same.output, same.output
 
 
 def test_problems_are_reported_at_the_end(tmp_path: Path) -> None:

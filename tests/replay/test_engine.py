@@ -197,7 +197,11 @@ def test_decode_errors_are_counted_and_skipped(tmp_path: Path) -> None:
     out = tmp_path / "out.mcap"
     summary = replay_log(source, out)
     assert summary.inputs == {"/navkf/accel": 198}
-    assert summary.problem_counts == {"decode_error": 2}
+    assert summary.problem_counts == {
+        "decode_error": 2,
+        "decode_error.not_json": 1,
+        "decode_error.bad_stamp": 1,  # the schema_version is right, the stamp is missing
+    }
     assert any("log time 500000000" in p for p in summary.problems)
     assert len(samples(out, "/navkf/estimate")) == summary.estimates > 0
 

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from navkf import wire
-from navkf.logs import LogReader, LogWriter
+from navkf.logs import LogReader, LogWriter, recover
 from navkf.replay import ReplayError, first_mismatch, replay_log, verify_log
 from navkf.replay.verify import same_value
 from navkf.samples import Estimate
@@ -26,7 +27,7 @@ def tamper(source: Path, target: Path, seq: int, field: str, delta: float) -> fl
                 assert isinstance(estimate, Estimate)
                 if estimate.seq == seq:
                     original = getattr(estimate, field)
-                    changed = dataclasses.replace(estimate, **{field: original + delta})
+                    changed = estimate._replace(**{field: original + delta})
                     data = wire.encode(changed)
             writer.write_raw(topic, data, log_time)
     assert not math.isnan(original)
@@ -43,7 +44,7 @@ def test_same_value_is_bitwise_for_floats() -> None:
 
 def test_first_mismatch_reports_count_differences() -> None:
     base = Estimate(1, 1, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, "ok")
-    more = [base, dataclasses.replace(base, seq=2, stamp_ns=2)]
+    more = [base, base._replace(seq=2, stamp_ns=2)]
     mismatch = first_mismatch(more, [base])
     assert mismatch is not None
     assert (mismatch.field, mismatch.index, mismatch.seq) == ("count", 1, 2)
@@ -95,3 +96,86 @@ def test_verify_uses_the_recorded_approach(sim_log: SimLog, tmp_path: Path) -> N
 def test_verify_needs_estimates(sim_log: SimLog) -> None:
     with pytest.raises(ReplayError, match="nothing to verify"):
         verify_log(sim_log(2.0))
+
+
+def _copy_messages(source: Path, target: Path, keep: Callable[[int, str], bool]) -> Path:
+    """Copy ``source``'s messages for which ``keep(index, topic)`` holds; then snapshot the
+    file while the writer is still open (what a SIGKILL leaves: unfinished), and finish
+    the writer's own file at ``target``. Returns the snapshot's path."""
+    snapshot = target.with_name(target.stem + "-killed.mcap")
+    with LogReader(source) as reader, LogWriter(target, metadata=reader.metadata) as writer:
+        for index, (topic, log_time, data) in enumerate(reader.iter_raw()):
+            if keep(index, topic):
+                writer.write_raw(topic, data, log_time)
+        writer.flush()
+        shutil.copyfile(target, snapshot)
+    return snapshot
+
+
+def _cut_after_an_input(source: Path) -> tuple[int, int]:
+    """Index of an input (accel) message followed by its estimate, and the estimates before."""
+    with LogReader(source) as reader:
+        topics = [topic for topic, _, _ in reader.iter_raw()]
+    index = next(
+        i
+        for i in range(len(topics) * 2 // 3, len(topics) - 1)
+        if topics[i] == "/navkf/accel" and topics[i + 1] == "/navkf/estimate"
+    )
+    return index, topics[:index].count("/navkf/estimate")
+
+
+def test_killed_log_whose_last_input_has_no_estimate_is_identical(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(6.0, seed=4), out)
+    cut, estimates_before = _cut_after_an_input(out)
+    killed = _copy_messages(out, tmp_path / "cut.mcap", lambda i, _: i <= cut)
+    with LogReader(killed) as reader:
+        assert not reader.finished
+    result = verify_log(killed)
+    assert result.identical, result.describe()
+    assert result.cut and result.unrecorded == 1
+    assert result.recorded == estimates_before and result.replayed == estimates_before + 1
+    text = result.describe()
+    assert f"all {estimates_before} recorded estimates reproduced" in text
+    assert "1 estimate replayed from inputs logged after the last recorded one" in text
+    # `navkf log recover` of that file: finished now, but it says it was cut
+    recovered = tmp_path / "recovered.mcap"
+    recover(killed, recovered)
+    again = verify_log(recovered)
+    assert again.identical and again.cut and again.unrecorded == 1
+
+
+def test_finished_log_missing_its_last_estimate_is_a_mismatch(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    """A cleanly finished log has every estimate: one missing at the end was lost."""
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(6.0, seed=4), out)
+    cut, estimates_before = _cut_after_an_input(out)
+    finished = tmp_path / "cut.mcap"
+    _copy_messages(out, finished, lambda i, _: i <= cut)
+    result = verify_log(finished)
+    assert not result.cut and result.unrecorded == 0
+    mismatch = result.mismatch
+    assert mismatch is not None and mismatch.field == "count"
+    assert (mismatch.expected, mismatch.got) == (estimates_before, estimates_before + 1)
+
+
+def test_killed_log_missing_an_estimate_in_the_middle_is_a_mismatch(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(6.0, seed=4), out)
+    with LogReader(out) as reader:
+        topics = [topic for topic, _, _ in reader.iter_raw()]
+    estimate_indexes = [i for i, t in enumerate(topics) if t == "/navkf/estimate"]
+    missing = estimate_indexes[200]  # the 201st estimate (seq 201)
+    killed = _copy_messages(out, tmp_path / "hole.mcap", lambda i, _: i != missing)
+    result = verify_log(killed)
+    assert result.cut
+    mismatch = result.mismatch
+    assert mismatch is not None, result.describe()
+    assert mismatch.index == 200 and mismatch.field == "stamp_ns"
+    assert mismatch.seq == 202  # the recorded estimate that now stands where 201 was

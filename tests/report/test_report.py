@@ -142,9 +142,12 @@ def test_report_of_a_log_without_readable_inputs_is_one_error(
 ) -> None:
     from navkf.cli import main
 
-    whole = sim_log(5.0).read_bytes()
+    source = sim_log(5.0)
+    with LogReader(source) as reader:
+        first = reader.chunks[0]
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(whole[: len(whole) // 2])  # inside the only chunk: channels, no messages
+    # inside the first chunk: channels, no messages
+    cut.write_bytes(source.read_bytes()[: first.offset + first.length // 2])
     with pytest.raises(ReplayError, match="no readable inputs"):
         load_log(cut)
     with pytest.raises(SystemExit) as exc:

@@ -11,10 +11,12 @@ import time
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from navkf import wire
 from navkf.samples import Estimate
-from navkf.service.config import ZenohSettings
-from navkf.service.zenoh_io import ServiceTransport, open_session
+from navkf.service.zenoh_io import ServiceTransport
+from navkf.zenoh_config import ZenohSettings, open_session
 from tests.conftest import free_port
 
 
@@ -84,17 +86,67 @@ def test_check_prints_the_effective_config_and_exits_0(tmp_path: Path) -> None:
     assert "configuration OK" in done.stderr
 
 
-def test_echo_times_out_with_a_clear_error() -> None:
+def test_echo_says_what_it_waits_for_and_times_out_with_a_clear_error() -> None:
     port = free_port()  # nothing listens there
+    started = time.monotonic()
     done = subprocess.run(
-        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "0.5"),
+        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "2"),
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert done.returncode == 1
-    assert "nothing on 'navkf/*/estimate'" in done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 2, done.stderr
+    assert lines[0] == (
+        f"navkf echo: waiting for 'navkf/*/estimate' from `navkf run` at tcp/127.0.0.1:{port} "
+        "(gives up after 2 s; --timeout)"
+    )
+    assert lines[1].startswith("navkf: error: nothing on 'navkf/*/estimate' for 2 s")
+    assert f"tcp/127.0.0.1:{port}" in lines[1]
+    assert time.monotonic() - started >= 2.0
+
+
+@pytest.mark.slow
+def test_echo_gives_up_by_default() -> None:
+    """No --timeout: it used to wait forever in silence; now 10 s, exit 1."""
+    port = free_port()
+    started = time.monotonic()
+    done = subprocess.run(
+        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--status"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    elapsed = time.monotonic() - started
+    assert done.returncode == 1, done.stderr
+    assert "waiting for 'navkf/*/status'" in done.stderr and "gives up after 10 s" in done.stderr
+    assert "nothing on 'navkf/*/status' for 10 s" in done.stderr
+    assert 10.0 <= elapsed < 40.0
     assert "Traceback" not in done.stderr
+
+
+def test_echo_timeout_0_waits_until_interrupted() -> None:
+    port = free_port()
+    proc = subprocess.Popen(
+        navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "0"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        ready = select.select([proc.stderr], [], [], 30)[0]
+        assert ready, "echo said nothing while waiting"
+        note = proc.stderr.readline()
+        time.sleep(1.5)  # well past the 1 s note: still waiting, no error
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=20)
+    finally:
+        kill(proc)
+    assert "waiting for 'navkf/*/estimate'" in note and "(no timeout; --timeout)" in note
+    assert proc.returncode == 0 and "error" not in err, err
 
 
 def test_echo_exits_cleanly_on_ctrl_c() -> None:

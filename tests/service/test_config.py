@@ -10,14 +10,12 @@ import pytest
 
 from navkf.errors import ConfigError
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2
+from navkf.filter_config import filter_keys, pipeline_config_from_toml
 from navkf.pipeline import PipelineConfig
-from navkf.service.config import (
-    Overrides,
-    dump_toml,
-    filter_keys,
-    load_config,
-    pipeline_config_from_toml,
-)
+from navkf.replay.settings import resolve_filter
+from navkf.service.config import Overrides, load_config
+from navkf.tomlfile import dump_toml
+from navkf.validation import RANGES, Range
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -202,16 +200,149 @@ def test_check_output_is_a_fixed_point(tmp_path: Path) -> None:
     assert dump_toml(load_config(again).table) == first
 
 
-def test_every_key_is_documented() -> None:
+def _doc_rows() -> dict[str, list[str]]:
+    """``{key: [type, default, range, meaning]}`` of docs/service.md's key tables."""
     doc = (REPO / "docs" / "service.md").read_text(encoding="utf-8")
+    rows: dict[str, list[str]] = {}
+    for line in doc.splitlines():
+        if line.startswith("| `") and line.count(" | ") >= 4:
+            cells = [c.strip() for c in line.strip().strip("|").split(" | ")]
+            rows[cells[0].strip("`")] = cells[1:]
+    return rows
+
+
+def _numeric_keys() -> dict[str, object]:
+    """``{documented key: default}`` of every key of the config with a number default."""
+    table = load_config().table
+    out: dict[str, object] = {}
+    for section in ("filter", "log", "bus"):
+        out |= {f"{section}.{k}": v for k, v in table[section].items()}
+    out |= {f"sources.<name>.{k}": v for k, v in table["sources"]["sim"].items()}
+    # optional keys, unset by default (absent from the effective table)
+    out |= {"filter.initial_position_m": 0.0, "filter.initial_bias_std_mps2": 1.0}
+    out |= {"sources.<name>.duration_s": 1.0}
+    return {k: v for k, v in out.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+
+
+def test_every_key_is_documented() -> None:
+    rows = _doc_rows()
     keys = [f"filter.{k}" for k in filter_keys()]
     table = load_config().table
     for section in ("vehicle", "zenoh", "log", "bus"):
         keys += [f"{section}.{k}" for k in table[section]]
     keys += ["zenoh.config_file"]
     keys += [f"sources.<name>.{k}" for k in ("driver", *table["sources"]["sim"])]
-    missing = [k for k in keys if f"`{k}`" not in doc]
+    missing = [k for k in keys if k not in rows]
     assert not missing, f"docs/service.md lacks rows for {missing}"
+
+
+def test_every_numeric_key_has_a_range_and_the_docs_show_it() -> None:
+    rows = _doc_rows()
+    numeric = _numeric_keys()
+    assert len(numeric) >= 40, sorted(numeric)  # [filter] alone has 29
+    for key in numeric:
+        leaf = key.rsplit(".", 1)[-1]
+        assert leaf in RANGES, f"{key}: no range in navkf.validation.RANGES"
+        assert rows[key][2] == RANGES[leaf].text(), (key, rows[key][2])
+    for key, cells in rows.items():  # and nothing else claims one
+        if key not in numeric:
+            assert cells[2] == "—", (key, cells[2])
+
+
+def test_defaults_lie_inside_their_ranges() -> None:
+    for key, value in _numeric_keys().items():
+        assert RANGES[key.rsplit(".", 1)[-1]].problem(value) is None, (key, value)
+
+
+# finite but absurd values that once passed --check and crashed the filter (issue 8)
+ABSURD = {
+    "max_dead_reckoning_s": 1e300,
+    "reset_after_s": 1e300,
+    "max_aid_delay_s": 1e300,
+    "degraded_hold_s": 1e300,
+    "max_time_jump_s": 1e300,
+    "initial_position_std_m": 1e200,
+    "bias_instability_mg": 1e160,
+    "vrw_mg_per_rthz": 1e200,
+}
+
+
+def test_absurd_finite_values_are_one_problem_each(tmp_path: Path) -> None:
+    body = "".join(f"{k} = {v!r}\n" for k, v in ABSURD.items())
+    path = write(
+        tmp_path, "[filter]\n" + body + "[log]\nrotate_s = 1e300\n[bus]\nsize = 10000001\n"
+    )
+    problems = problems_of(path)
+    expected = [f"filter.{k}" for k in ABSURD] + ["log.rotate_s", "bus.size"]
+    assert len(problems) == len(expected), problems
+    for key in expected:
+        (line,) = [p for p in problems if p.startswith(f"{path}: {key}: must be ")]
+        leaf = key.rsplit(".", 1)[-1]
+        assert RANGES[leaf].text() in line, line
+
+
+def _set(key: str, value: float) -> dict[str, dict[str, object]]:
+    """A user table setting ``key`` (documented spelling) plus what its cross-checks need."""
+    section, _, leaf = key.rpartition(".")
+    companions: dict[str, dict[str, float]] = {
+        "accel_timeout_s": {"max_time_jump_s": 3600.0},
+        "max_time_jump_s": {"accel_timeout_s": value if 0 < value < 0.2 else 0.2},
+        "aid_timeout_s": {"max_dead_reckoning_s": math.inf},
+        "max_dead_reckoning_s": {"aid_timeout_s": value if 0 < value < 3.0 else 3.0},
+        "initial_position_m": {"max_abs_position_m": math.inf},
+        "aid_rate_hz": {"rate_hz": 10_000.0},
+        "rate_hz": {"aid_rate_hz": 1.0},
+    }
+    values = {leaf: value, **companions.get(leaf, {})}
+    if section == "sources.<name>":
+        return {"sources": {"sim": {"driver": "sim", **values}}}
+    return {section: values}
+
+
+def _problems_with(tmp_path: Path, key: str, value: float) -> list[str]:
+    text = dump_toml(_set(key, value))
+    try:
+        load_config(write(tmp_path, text))
+    except ConfigError as exc:
+        return exc.problems
+    return []
+
+
+def _inside_and_outside(r: Range) -> list[tuple[float, bool]]:
+    """Values at and just beyond each bound, with whether they must be accepted."""
+    step_low = 1 if r.integer else max(abs(r.low) * 1e-6, 1e-12)
+    step_high = 1 if r.integer else abs(r.high) * 1e-6
+    low_in = r.low + step_low if r.low_open else r.low
+    high_in = r.high - step_high if r.high_open else r.high
+    low_out = r.low if r.low_open else r.low - step_low
+    high_out = r.high if r.high_open else r.high + step_high
+    return [(low_in, True), (high_in, True), (low_out, False), (high_out, False)]
+
+
+def test_every_range_holds_on_both_sides_and_inf_only_means_never(tmp_path: Path) -> None:
+    """Each numeric key: its bounds accepted, just beyond refused; inf iff it means never."""
+    checked = 0
+    for key in _numeric_keys():
+        r = RANGES[key.rsplit(".", 1)[-1]]
+        cases = [*_inside_and_outside(r), (math.inf, r.never), (math.nan, False)]
+        for value, ok in cases:
+            if r.integer and not math.isfinite(value):
+                continue  # TOML inf/nan are floats: refused as "expected an integer"
+            problems = _problems_with(tmp_path, key, int(value) if r.integer else value)
+            assert (problems == []) is ok, (key, value, problems)
+            if not ok:
+                assert len(problems) == 1 and key.split(".")[-1] in problems[0], problems
+            checked += 1
+    assert checked >= 40 * 4
+
+
+def test_filter_rate_hz_is_the_model_rate_and_rate_hz_is_gone(tmp_path: Path) -> None:
+    problems = problems_of(write(tmp_path, "[filter]\nrate_hz = 7.0\n"))
+    assert len(problems) == 1 and "filter.rate_hz: unknown key" in problems[0], problems
+    config = load_config(write(tmp_path, "[filter]\nfilter_rate_hz = 50.0\n"))
+    assert config.pipeline.filter_rate_hz == 50.0
+    assert config.pipeline.navigator.model.rate_hz == 50.0
+    assert "rate_hz" not in config.table["filter"]
 
 
 def test_pipeline_config_round_trips_through_the_effective_toml(tmp_path: Path) -> None:
@@ -230,3 +361,14 @@ def test_replay_filter_parser_reports_each_problem_once() -> None:
     assert len(problems) == 2, problems
     assert problems[0].startswith("filter.vrw_mg_per_rthz: expected a number")
     assert problems[1].startswith("filter.nis_gate: expected a number")
+
+
+def test_a_log_recorded_with_the_retired_rate_hz_still_replays(tmp_path: Path) -> None:
+    """Old live logs carry `rate_hz` in config_toml: dropped (it changed nothing), the rest kept."""
+    recorded = {"navkf.service": {"config_toml": "[filter]\nrate_hz = 7.0\nnis_gate = 9.0\n"}}
+    setup = resolve_filter(metadata=recorded)
+    assert setup.pipeline.navigator.nis_gate == 9.0
+    assert "rate_hz" not in setup.table
+    # a user's file is not a recording: there it is an unknown key
+    with pytest.raises(ConfigError, match=r"filter\.rate_hz: unknown key"):
+        resolve_filter(write(tmp_path, "[filter]\nrate_hz = 7.0\n"))

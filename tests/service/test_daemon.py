@@ -29,6 +29,7 @@ from navkf.logs import LogReader
 from navkf.pipeline import Pipeline
 from navkf.replay.verify import first_mismatch
 from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
+from navkf.service.clock import SensorClock
 from navkf.service.config import load_config
 from tests.conftest import free_port
 
@@ -156,14 +157,16 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRun]:
     yield run
 
 
-pytestmark = pytest.mark.slow
+slow = pytest.mark.slow  # the live-run tests; the clock tests below are fast
 
 
+@slow
 def test_exits_zero_on_sigterm_without_traceback(live_run: LiveRun) -> None:
     assert live_run.rc == 0, live_run.stderr
     assert "Traceback" not in live_run.stderr
 
 
+@slow
 def test_systemd_notify_ready_watchdog_stopping(live_run: LiveRun) -> None:
     assert live_run.notify[0] == "READY=1"
     assert live_run.notify.count("WATCHDOG=1") >= 3  # every 0.5 s over a ~4 s run
@@ -171,6 +174,7 @@ def test_systemd_notify_ready_watchdog_stopping(live_run: LiveRun) -> None:
     assert set(live_run.notify) == {"READY=1", "WATCHDOG=1", "STOPPING=1"}
 
 
+@slow
 def test_estimates_arrive_at_100hz_with_consecutive_seq(live_run: LiveRun) -> None:
     samples = [m.sample for m in live_run.estimates]
     assert all(isinstance(s, Estimate) for s in samples)
@@ -185,6 +189,7 @@ def test_estimates_arrive_at_100hz_with_consecutive_seq(live_run: LiveRun) -> No
     assert in_window >= 0.6 * 100 * live_run.window_s
 
 
+@slow
 def test_status_at_1hz_with_counters_and_source_rates(live_run: LiveRun) -> None:
     statuses = [m.sample for m in live_run.statuses]
     assert len(statuses) >= 3, "expected a status per second over ~4 s"
@@ -197,6 +202,11 @@ def test_status_at_1hz_with_counters_and_source_rates(live_run: LiveRun) -> None
     for key in ("inputs", "bus_dropped", "log_dropped", "zenoh_estimates_put"):
         assert key in last.counters
     assert last.counters["bus_dropped"] == 0 and last.counters["log_dropped"] == 0
+    # the shutdown status comes after the final bus drain: every sample the source put on
+    # the bus was processed (inputs) or counted as truth, none left behind
+    decoded = last.sources["sim"]["decoded"]
+    assert last.counters["inputs"] + last.counters["truth"] == decoded > 300
+    assert last.counters["bus_put"] == decoded
     sim = last.sources["sim"]
     assert sim["driver"] == "sim" and "age_s" in sim and "rate_hz" in sim
     steady = statuses[1]
@@ -205,11 +215,13 @@ def test_status_at_1hz_with_counters_and_source_rates(live_run: LiveRun) -> None
     assert last.nis_mean is not None
 
 
+@slow
 def test_liveliness_appears_and_disappears_with_the_process(live_run: LiveRun) -> None:
     assert live_run.appeared
     assert live_run.disappeared
 
 
+@slow
 def test_get_answers_the_latest_estimate(live_run: LiveRun) -> None:
     got = live_run.got
     assert isinstance(got, Estimate)
@@ -219,6 +231,7 @@ def test_get_answers_the_latest_estimate(live_run: LiveRun) -> None:
     assert isinstance(live_run.got_status, Status)
 
 
+@slow
 def test_echo_subprocess_prints_json_lines(live_run: LiveRun) -> None:
     assert live_run.echo_rc == 0
     lines = live_run.echo_out.decode().splitlines()
@@ -228,6 +241,7 @@ def test_echo_subprocess_prints_json_lines(live_run: LiveRun) -> None:
     assert seqs == list(range(seqs[0], seqs[0] + 5))
 
 
+@slow
 def test_sigterm_leaves_a_finished_mcap_that_replays_bit_for_bit(live_run: LiveRun) -> None:
     paths = sorted(live_run.log_dir.glob("*.mcap"))
     assert len(paths) == 1
@@ -256,6 +270,7 @@ def test_sigterm_leaves_a_finished_mcap_that_replays_bit_for_bit(live_run: LiveR
     assert config_toml["vehicle"]["name"] == VEHICLE
 
 
+@slow
 def test_navkf_replay_verify_reproduces_the_live_log(live_run: LiveRun) -> None:
     """The replay CLI takes the [filter] from the log's metadata (nis_gate 12 here)."""
     (path,) = sorted(live_run.log_dir.glob("*.mcap"))
@@ -270,3 +285,33 @@ def test_navkf_replay_verify_reproduces_the_live_log(live_run: LiveRun) -> None:
 def _meta(path: Path) -> dict[str, str]:
     with LogReader(path) as reader:
         return dict(reader.metadata["navkf.service"])
+
+
+# -- the status clock ---------------------------------------------------------------------------
+
+
+def test_sensor_clock_extrapolates_from_the_latest_stamp_by_monotonic_time() -> None:
+    clock = SensorClock()
+    clock.observe(stamp_ns=5_000_000_000, mono_ns=1_000_000_000)
+    # exactly the stamp plus the monotonic time elapsed since it arrived, on either side
+    assert clock.now_ns(1_000_000_000) == 5_000_000_000
+    assert clock.now_ns(1_250_000_000) == 5_250_000_000
+    assert clock.now_ns(900_000_000) == 4_900_000_000  # asked about an earlier instant
+    # a newer stamp re-anchors; the epoch of the source does not matter
+    clock.observe(stamp_ns=5_010_000_000, mono_ns=1_300_000_000)
+    assert clock.now_ns(1_300_000_000) == 5_010_000_000
+    assert clock.now_ns(1_800_000_000) == 5_510_000_000
+    # an older (late) stamp does not move "now" back
+    clock.observe(stamp_ns=4_000_000_000, mono_ns=1_900_000_000)
+    assert clock.now_ns(1_900_000_000) == 5_610_000_000
+
+
+def test_sensor_clock_is_wall_time_before_the_first_sample_and_runs_with_monotonic() -> None:
+    clock = SensorClock()
+    before = time.time_ns()
+    now = clock.now_ns()
+    assert before <= now <= time.time_ns()
+    clock.observe(stamp_ns=42, mono_ns=time.monotonic_ns())
+    time.sleep(0.02)
+    elapsed = clock.now_ns() - 42
+    assert 20_000_000 <= elapsed < 2_000_000_000

@@ -174,3 +174,43 @@ def test_bad_values_are_value_errors_naming_the_key(key: str, bad: object) -> No
 def test_simulate_rejects_a_bad_duration(bad: float) -> None:
     with pytest.raises(ValueError, match="duration_s"):
         simulate(bad)
+
+
+def test_sinusoid_mean_accel_and_its_integrals_in_closed_form() -> None:
+    """Not circular: against formulas, not against the block's own velocity.
+
+    p = A(1 - cos ωt): the mean acceleration over (t - Δt, t] is
+    (2Aω/Δt) sin(ωΔt/2) cos(ω(t - Δt/2)); its running sum times Δt is Aω sin ωt;
+    the INS mechanization on it is the trapezoid rule on v, whose error is
+    Δt²/12 (a(t) - a(0)) + O(Δt⁴) (Euler-Maclaurin).
+    """
+    amplitude, omega, dt = 10.0, 2.0 * math.pi / 10.0, 0.01
+    block = simulate(120.0, SimConfig(profile="sinusoid"))
+    t = np.arange(len(block.stamp_ns)) * dt
+    mean = 2.0 * amplitude * omega / dt * math.sin(omega * dt / 2.0) * np.cos(omega * (t - dt / 2))
+    np.testing.assert_allclose(block.accel_mps2[1:], mean[1:], rtol=0, atol=5e-11)
+    assert block.accel_mps2[0] == pytest.approx(amplitude * omega**2, rel=1e-15)  # a(0)
+    np.testing.assert_allclose(
+        np.cumsum(block.accel_mps2[1:]) * dt, amplitude * omega * np.sin(omega * t[1:]), atol=1e-9
+    )
+    ins = DirectIntegration()
+    position = [0.0]
+    for a in block.accel_mps2[1:].tolist():
+        ins.propagate(a, dt)
+        position.append(ins.position_m)
+    accel = amplitude * omega**2 * np.cos(omega * t)
+    trapezoid_error = dt * dt / 12.0 * (accel - accel[0])
+    error = np.array(position) - amplitude * (1.0 - np.cos(omega * t))
+    assert np.max(np.abs(trapezoid_error)) > 5e-5  # the term is resolved ...
+    np.testing.assert_allclose(error, trapezoid_error, rtol=0, atol=1e-9)  # ... and all there is
+
+
+def test_start_stop_mean_accel_follows_the_schedule() -> None:
+    """Rest 5 s, +1 m/s² 5 s, cruise 20 s, -1 m/s² 5 s, rest 5 s; the switches are
+    on the 10 ms grid, so each interval's mean is the schedule at its midpoint."""
+    block = simulate(100.0, SimConfig(profile="start_stop"))
+    u = (np.arange(1, len(block.stamp_ns)) * 0.01 - 0.005) % 40.0  # interval midpoints
+    expected = np.select([u < 5, u < 10, u < 30, u < 35], [0.0, 1.0, 0.0, -1.0], 0.0)
+    np.testing.assert_allclose(block.accel_mps2[1:], expected, rtol=0, atol=1e-9)
+    assert ((expected == 1.0).sum(), (expected == -1.0).sum()) == (1500, 1000)  # 2.5 cycles
+    np.testing.assert_allclose(block.velocity_mps[np.array([1000, 3000, 4000])], [5.0, 5.0, 0.0])

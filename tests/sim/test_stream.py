@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+import pty
+import select
+import signal
+import struct
 import subprocess
 import sys
+import termios
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +25,13 @@ from navkf.cli.sim import sim as sim_command
 from navkf.logs import LogReader
 from navkf.samples import AccelSample, PositionFix, Truth
 from navkf.sim import SimConfig, Simulator, simulate
-from navkf.sim.stream import SCENARIO_METADATA, block_samples, write_sim_log
+from navkf.sim.stream import (
+    CHUNK_S,
+    SCENARIO_METADATA,
+    WRITTEN_METADATA,
+    block_samples,
+    write_sim_log,
+)
 
 # the real console entry point, in a separate process
 NAVKF = [sys.executable, "-c", "import sys; from navkf.cli import main; sys.exit(main())"]
@@ -80,6 +94,7 @@ def test_write_sim_log_matches_one_block_simulation(tmp_path: Path) -> None:
         raw = list(reader.iter_raw())
         assert reader.finished and not reader.problems
         scenario = reader.metadata[SCENARIO_METADATA]
+        written = reader.metadata[WRITTEN_METADATA]
     assert [s for _, s in got] == expected
     assert [t for t, _ in got] == [s.stamp_ns for s in expected]  # log time = stamp
     assert [data for _, _, data in raw] == [wire.encode(s) for s in expected]
@@ -87,7 +102,9 @@ def test_write_sim_log_matches_one_block_simulation(tmp_path: Path) -> None:
     assert summary.paths == [path]
     assert scenario["seed"] == "11" and scenario["profile"] == "start_stop"
     assert json.loads(scenario["accel"])["bias_tau_s"] == config.accel.bias_tau_s
-    assert float(scenario["duration_s"]) == 5.0
+    assert float(scenario["requested_duration_s"]) == 5.0
+    assert written == {"duration_s": "5.0", "accel_samples": "501", "complete": "true"}
+    assert summary.duration_s == 5.0 and not summary.stopped
 
 
 def test_write_sim_log_rejects_bad_arguments(tmp_path: Path) -> None:
@@ -100,7 +117,7 @@ def test_write_sim_log_rejects_bad_arguments(tmp_path: Path) -> None:
 
 def test_navkf_sim_writes_the_channels_and_prints_one_line(tmp_path: Path) -> None:
     out = tmp_path / "run.mcap"
-    args = ["--duration", "3", "--out", str(out), "--seed", "7", "--aid-rate", "2"]
+    args = ["--duration", "3", "-o", str(out), "--seed", "7", "--aid-rate", "2"]
     proc = subprocess.run(
         [*NAVKF, "sim", *args, "--profile", "static"],
         capture_output=True,
@@ -126,12 +143,15 @@ def test_navkf_sim_writes_the_channels_and_prints_one_line(tmp_path: Path) -> No
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--duration", "0"], "must be > 0"),
-        (["--duration", "nan"], "must be > 0"),
-        (["--duration", "inf"], "must be > 0 and finite"),
+        (["--duration", "0"], "must be > 0 and <= 3600 s, got 0"),
+        (["--duration", "nan"], "must be > 0 and <= 3600 s, got nan"),
+        (["--duration", "inf"], "must be > 0 and <= 3600 s, got inf"),
+        (["--duration", "1e9"], "must be > 0 and <= 3600 s, got 1e+09"),
+        (["--duration", "3600.5"], "must be > 0 and <= 3600 s, got 3600.5"),
         (["--duration", "ten"], "is not a valid float"),
         (["--duration", "1", "--aid-rate", "7"], "must divide rate_hz"),
-        (["--duration", "1", "--aid-rate", "-1"], "must be > 0"),
+        (["--duration", "1", "--aid-rate", "-1"], "must be > 0 and <= 100 Hz"),
+        (["--duration", "1", "--aid-rate", "200"], "must be > 0 and <= 100 Hz"),
         (["--duration", "1", "--profile", "zigzag"], "'zigzag' is not one of"),
         (["--duration", "1", "--seed", "x"], "is not a valid integer"),
     ],
@@ -168,3 +188,122 @@ def test_sim_log_values_are_the_simulator_arrays(tmp_path: Path) -> None:
     with LogReader(path) as reader:
         accel = [s.accel_mps2 for _, s in reader.iter_samples(["/navkf/accel"])]
     assert np.array_equal(np.array(accel), block.accel_meas_mps2)
+
+
+def test_sim_log_is_chunked_by_one_second_of_log_time(tmp_path: Path) -> None:
+    """A cut file loses about a second, as a daemon log does (not the 1 MB ≈ 30 s of before)."""
+    path = tmp_path / "s.mcap"
+    write_sim_log(path, 10.0, SimConfig(seed=1))
+    with LogReader(path) as reader:
+        spans = [(c.message_start_ns, c.message_end_ns) for c in reader.chunks]
+    assert CHUNK_S == 1.0
+    assert len(spans) == 11  # 1001 stamps, 100 per chunk: 10 full ones and t = 10 s alone
+    assert spans[0] == (0, 990_000_000) and spans[-1] == (10_000_000_000, 10_000_000_000)
+    assert all(end - start == 990_000_000 for start, end in spans[:-1])
+    assert [s for s, _ in spans] == [k * 1_000_000_000 for k in range(11)]
+
+
+def test_write_sim_log_stops_when_asked_and_records_what_it_wrote(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    asked = []
+    seen: list[float] = []
+
+    def stop() -> bool:
+        asked.append(1)
+        return len(asked) > 3  # three 1-s blocks, then stop
+
+    summary = write_sim_log(path, 10.0, SimConfig(seed=3), stop=stop, progress=seen.append)
+    assert summary.stopped and summary.duration_s == 2.99 and summary.requested_s == 10.0
+    assert seen == [0.99, 1.99, 2.99]
+    assert "stopped after 2.99 of 10 s simulated" in summary.describe()
+    with open(path, "rb") as stream:  # finished: an independent reader finds the summary
+        index = make_reader(stream).get_summary()
+    assert index is not None and index.statistics is not None
+    assert index.statistics.message_count == 300 + 3 + 300
+    with LogReader(path) as reader:
+        written = reader.metadata[WRITTEN_METADATA]
+        assert float(reader.metadata[SCENARIO_METADATA]["requested_duration_s"]) == 10.0
+        last_accel = [t for _, t, _ in reader.iter_raw(["/navkf/accel"])][-1]
+    assert written == {"duration_s": "2.99", "accel_samples": "300", "complete": "false"}
+    assert last_accel == 2_990_000_000
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_navkf_sim_finishes_its_file_on_sigterm_and_sigint(
+    tmp_path: Path, sig: signal.Signals, code: int
+) -> None:
+    out = tmp_path / "long.mcap"
+    proc = subprocess.Popen(
+        [*NAVKF, "sim", "--duration", "3600", "-o", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.exists() and out.stat().st_size > 200_000:  # ≈ 20 s simulated
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == code, stderr
+    assert f"stopped by {sig.name}" in stderr and "Traceback" not in stderr
+    with open(out, "rb") as stream:
+        index = make_reader(stream).get_summary()
+    assert index is not None and index.statistics is not None
+    with LogReader(out) as reader:
+        assert reader.finished and not reader.problems
+        written = reader.metadata[WRITTEN_METADATA]
+        last_accel_ns = [t for _, t, _ in reader.iter_raw(["/navkf/accel"])][-1]
+    assert written["complete"] == "false"
+    assert float(written["duration_s"]) == last_accel_ns / 1e9
+    assert 15.0 < float(written["duration_s"]) < 3600.0
+    assert f"stopped after {float(written['duration_s']):g} of 3600 s simulated" in stdout
+
+
+def _on_a_terminal(args: list[str], timeout_s: float = 120.0) -> tuple[int, str]:
+    """Run navkf with stdout and stderr on a pseudo-terminal; exit code and all it printed."""
+    pid, fd = pty.fork()
+    if pid == 0:  # child
+        fcntl.ioctl(1, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
+        os.execv(sys.executable, [sys.executable, "-m", "navkf", *args])
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if not ready:
+            continue
+        try:
+            data = os.read(fd, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status), b"".join(chunks).decode("utf-8", "replace")
+
+
+@pytest.mark.slow
+def test_navkf_sim_shows_progress_on_a_terminal_only(tmp_path: Path) -> None:
+    code, text = _on_a_terminal(["sim", "--duration", "2400", "-o", str(tmp_path / "a.mcap")])
+    assert code == 0, text
+    assert "sim:" in text and "s simulated [" in text and "%|" in text, text
+    code, text = _on_a_terminal(
+        ["sim", "--duration", "2400", "-o", str(tmp_path / "b.mcap"), "--no-progress"]
+    )
+    assert code == 0 and "%|" not in text and "wrote" in text, text
+    piped = subprocess.run(
+        [*NAVKF, "sim", "--duration", "2400", "-o", str(tmp_path / "c.mcap")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert piped.returncode == 0 and piped.stderr == "", piped.stderr

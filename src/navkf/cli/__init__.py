@@ -3,7 +3,9 @@
 Subcommands live one per module in this package and are imported only when
 invoked (``navkf --help`` stays fast and never imports Zenoh or matplotlib).
 :func:`main` maps every :class:`~navkf.errors.NavkfError` to one line on
-stderr: exit code 2 for configuration/usage problems, 1 for the rest.
+stderr: exit code 2 for configuration/usage problems, 1 for the rest (the
+README's exit-code table; the shared options and rules are in
+:mod:`navkf.cli.options`).
 """
 
 from __future__ import annotations

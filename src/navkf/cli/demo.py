@@ -6,25 +6,24 @@ from pathlib import Path
 
 import click
 
+from navkf.cli.options import (
+    MAX_SIM_DURATION_S,
+    aid_rate_option,
+    check_out_dir,
+    duration_option,
+    force_option,
+    out_dir_option,
+)
 from navkf.sim import PROFILES
 
 
 @click.command("demo")
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("navkf-demo"),
-    show_default=True,
-    help="Folder for PNGs and the table.",
-)
-@click.option(
-    "--duration",
-    "duration_s",
-    type=click.FloatRange(min=30.0, max=3600.0),
+@out_dir_option("Folder for PNGs and the table.", default=Path("navkf-demo"), show_default=True)
+@force_option(folder=True)
+@duration_option(
     default=120.0,
     show_default=True,
-    help="Simulated seconds.",
+    help=f"Simulated seconds, at most {MAX_SIM_DURATION_S:g} (everything is held in memory).",
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 @click.option(
@@ -34,14 +33,7 @@ from navkf.sim import PROFILES
     show_default=True,
     help="True motion profile.",
 )
-@click.option(
-    "--aid-rate",
-    "aid_rate_hz",
-    type=click.FloatRange(min=0.01, max=100.0),
-    default=1.0,
-    show_default=True,
-    help="Position aid rate (Hz); must divide 100 Hz.",
-)
+@aid_rate_option()
 @click.option(
     "--discretization",
     type=click.Choice(["first_order", "van_loan"]),
@@ -59,6 +51,7 @@ from navkf.sim import PROFILES
 )
 def demo(
     out_dir: Path,
+    force: bool,
     duration_s: float,
     seed: int,
     profile: str,
@@ -69,12 +62,13 @@ def demo(
     """Run the seed's scenario through all four approaches.
 
     Writes the seed's figures (PNG) and an RMS table (rms.md, rms.csv) to OUT
-    and prints the table.
+    and prints the table. An OUT that is not empty needs --force.
     """
     from navkf.demo import format_table, run_demo, write_figures, write_table
 
     if settle_s >= duration_s:
         raise click.BadParameter("must be shorter than --duration", param_hint="--settle")
+    check_out_dir(out_dir, force)
     try:
         result = run_demo(
             duration_s,

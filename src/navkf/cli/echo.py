@@ -4,17 +4,53 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 from datetime import UTC, datetime
 from pathlib import Path
 
 import click
 
+from navkf.cli.options import input_file
 from navkf.errors import NavkfError
 from navkf.samples import Estimate, Status
 
-__all__ = ["echo", "format_line"]
+__all__ = ["DEFAULT_TIMEOUT_S", "RateMeter", "echo", "format_line"]
 
 _WALL_EPOCH_NS = 10**18  # stamps past 2001: sensor time is wall-clock time
+
+DEFAULT_TIMEOUT_S = 10.0
+"""Seconds without a message before echo gives up (exit 1): ten status periods."""
+
+_WAITING_NOTE_S = 1.0  # say what echo waits for once nothing came for this long
+
+
+class RateMeter:
+    """Messages per second over the last ``window_s`` of arrivals.
+
+    ``None`` until the arrivals seen span ``min_span_s``: the first messages
+    often come in a burst (whatever Zenoh had queued), and a rate from them
+    alone would be far from the real one.
+    """
+
+    def __init__(self, window_s: float = 2.0, min_span_s: float = 0.5) -> None:
+        self.window_s = window_s
+        self.min_span_s = min_span_s
+        self._times: deque[float] = deque()
+
+    def add(self, now_s: float) -> float | None:
+        """Record one arrival at monotonic time ``now_s``; the current rate."""
+        times = self._times
+        times.append(now_s)
+        while len(times) > 2 and now_s - times[1] >= self.window_s:
+            times.popleft()
+        return self.rate()
+
+    def rate(self) -> float | None:
+        times = self._times
+        span = times[-1] - times[0] if times else 0.0
+        if span < self.min_span_s:
+            return None
+        return (len(times) - 1) / span
 
 
 def _stamp(stamp_ns: int) -> str:
@@ -69,14 +105,18 @@ def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None =
 )
 @click.option(
     "--zenoh-config",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=input_file,
+    metavar="FILE",
     help="Zenoh JSON5 session config, used as-is.",
 )
 @click.option(
     "--timeout",
     "timeout_s",
-    type=click.FloatRange(min=0, min_open=True),
-    help="Exit with an error after this many seconds without a message.",
+    type=click.FloatRange(min=0),
+    metavar="S",
+    default=DEFAULT_TIMEOUT_S,
+    show_default=True,
+    help="Exit 1 after this many seconds without a message (0: wait forever).",
 )
 def echo(
     vehicle: str | None,
@@ -86,13 +126,14 @@ def echo(
     as_json: bool,
     connect: tuple[str, ...],
     zenoh_config: Path | None,
-    timeout_s: float | None,
+    timeout_s: float,
 ) -> None:
     """Print estimates published by `navkf run` as they arrive.
 
     On a terminal: one compact line, rewritten in place. With --json or when
     stdout is not a terminal: one JSON object per line, exactly as published
-    (navkf.wire). Ctrl-C exits cleanly.
+    (navkf.wire). Ctrl-C exits cleanly. While nothing arrives it says on
+    stderr what it waits for and where, and gives up after --timeout.
     """
     from navkf.client import Client, key_for
 
@@ -106,23 +147,30 @@ def echo(
     shown = 0
     try:
         with Client(connect or None, config_file=zenoh_config) as nk, nk.subscribe(key=key) as sub:
-            last = time.monotonic()
-            mean_dt: float | None = None
+            where = ", ".join(nk.endpoints) or f"the endpoints of {zenoh_config}"
+            started = last = time.monotonic()
+            noted = False
+            meter = RateMeter()
             while count is None or shown < count:
                 message = sub.get(0.2)
                 now = time.monotonic()
                 if message is None:
-                    if timeout_s is not None and now - last > timeout_s:
-                        where = ", ".join(nk.endpoints) or str(zenoh_config)
+                    if not noted and not shown and now - started >= _WAITING_NOTE_S:
+                        noted = True
+                        limit = f"gives up after {timeout_s:g} s" if timeout_s else "no timeout"
+                        click.echo(
+                            f"navkf echo: waiting for {key!r} from `navkf run` at {where} "
+                            f"({limit}; --timeout)",
+                            err=True,
+                        )
+                    if timeout_s and now - last > timeout_s:
                         raise NavkfError(
                             f"nothing on {key!r} for {timeout_s:g} s (is `navkf run` "
                             f"reachable at {where}?)"
                         )
                     continue
-                dt = now - last
                 last = now
-                mean_dt = dt if mean_dt is None else 0.9 * mean_dt + 0.1 * dt
-                rate = 1.0 / mean_dt if mean_dt > 0 else None
+                rate = meter.add(now)
                 if live:
                     line = format_line(message.vehicle, message.sample, rate)
                     if sub.missed:

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import click
 
-from navkf.logs.info import log_info
+from navkf.cli.options import check_out_file, force_option, input_file, out_file_option, plural
+from navkf.logs.info import WALL_CLOCK_NS, iso_utc, log_info
+from navkf.logs.recover import RecoverReport
 from navkf.logs.recover import recover as recover_log
 
-__all__ = ["log"]
-
-_EXISTING = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
+__all__ = ["describe_recovery", "log"]
 
 
 @click.group("log")
@@ -21,42 +22,85 @@ def log() -> None:
 
 
 @log.command("info")
-@click.argument("file", type=_EXISTING)
+@click.argument("file", type=input_file)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
-def info(file: Path, as_json: bool) -> None:
+@click.option(
+    "--check/--no-check",
+    default=True,
+    show_default=True,
+    help="Decode every navkf message against its schema and count failures by reason.",
+)
+@click.option("-v", "--verbose", is_flag=True, help="Metadata values in full (e.g. the config).")
+def info(file: Path, as_json: bool, check: bool, verbose: bool) -> None:
     """Topics, counts, rates, time span, schemas and problems of FILE.
 
     Reads every message, so it also works on files that were never finished
-    and lists what is damaged. Exit code 0 even when problems are found.
+    and lists what is damaged; decodes every /navkf/... message as replay
+    does and counts those that do not decode, by topic and reason. Times are
+    seconds from the first message; the absolute start is printed once. Exit
+    code 0 even when problems are found (they are listed).
     """
-    result = log_info(file)
+    result = log_info(file, decode=check)
     if as_json:
         click.echo(json.dumps(result.to_dict(), indent=2))
     else:
-        click.echo(result.describe())
+        click.echo(result.describe(verbose=verbose))
 
 
 @log.command("recover")
-@click.argument("file", type=_EXISTING)
-@click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(dir_okay=False, writable=True, path_type=Path),
-    help="Where to write the recovered, indexed MCAP file.",
-)
-@click.option("--force", is_flag=True, help="Overwrite OUTPUT if it exists.")
+@click.argument("file", type=input_file)
+@out_file_option("Where to write the recovered, indexed MCAP file.", required=True)
+@force_option()
 @click.option(
     "--compression",
     type=click.Choice(["zstd", "lz4", "none"]),
     default="zstd",
     show_default=True,
 )
-def recover(file: Path, output: Path, force: bool, compression: str) -> None:
-    """Rewrite an unfinished, truncated or damaged FILE into a valid OUTPUT.
+def recover(file: Path, out: Path, force: bool, compression: str) -> None:
+    """Rewrite an unfinished, truncated or damaged FILE into a valid OUT.
 
     Keeps every complete message (byte for byte, in log-time order) with its
     schemas, channels and metadata; prints what was kept and what was lost.
+    Exit code 1 when not a single message could be kept (OUT then holds only
+    the schemas, channels and metadata).
     """
-    report = recover_log(file, output, overwrite=force, compression=compression)
-    click.echo(report.describe())
+    if out.exists() and out.resolve() == file.resolve():
+        raise click.UsageError(f"{out}: the output must not be the file being recovered")
+    check_out_file(out, force)
+    report = recover_log(file, out, overwrite=force, compression=compression)
+    click.echo(describe_recovery(report))
+    if report.kept_messages == 0:
+        click.echo(f"navkf: error: nothing recovered: {file} holds no complete message", err=True)
+        sys.exit(1)
+
+
+def describe_recovery(report: RecoverReport) -> str:
+    """What ``navkf log recover`` prints: times from the first message kept, no hint to itself."""
+    first, last = report.first_ns, report.last_ns
+    lines = [f"recovered {report.source} -> {report.output}"]
+    kept = plural(report.kept_messages, "message")
+    if first is not None and last is not None:
+        start = iso_utc(first) if first >= WALL_CLOCK_NS else f"log time {first * 1e-9:.3f} s"
+        lines.append(f"  kept {kept}: {(last - first) * 1e-9:.3f} s from {start}")
+    else:
+        lines.append(f"  kept {kept}")
+    lines += [f"    {topic}: {n}" for topic, n in sorted(report.kept.items())]
+    state = "finished" if report.source_finished else "not finished (no summary)"
+    lines.append(
+        f"  source: {state}, {report.source_bytes} bytes, {report.valid_bytes} in complete "
+        f"records, {report.discarded_bytes} discarded"
+    )
+    origin = first if first is not None else 0
+    for start_ns, end_ns in report.lost_spans:
+        lines.append(
+            f"  lost: a chunk covering {(start_ns - origin) * 1e-9:.3f} .. "
+            f"{(end_ns - origin) * 1e-9:.3f} s"
+        )
+    # "unfinished" is what recover is for: the state line says it, without the reader's hint
+    shown = [p for p in report.problems if p.kind != "unfinished"]
+    lines += [f"  problem [{p.kind}]: {p.reason}" for p in shown]
+    total = sum(n for kind, n in report.problem_counts.items() if kind != "unfinished")
+    if total > len(shown):
+        lines.append(f"  ... and {plural(total - len(shown), 'more problem')}")
+    return "\n".join(lines)

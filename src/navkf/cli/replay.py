@@ -8,7 +8,12 @@ from pathlib import Path
 
 import click
 
+from navkf import wire
+from navkf.cli.options import check_out_file, force_option, input_file, out_file_option
+from navkf.errors import DecodeError
 from navkf.estimator.approaches import APPROACHES
+from navkf.logs.reader import LogReader
+from navkf.samples import Estimate
 
 __all__ = ["replay"]
 
@@ -57,6 +62,18 @@ def _progress_bar(enabled: bool | None) -> Callable[[int, int], Callable[[int], 
     return make
 
 
+def _recorded_approach(source: Path) -> str | None:
+    """The ``approach`` of the first estimate SOURCE recorded (None: none that decodes)."""
+    with LogReader(source) as reader:
+        for topic, _, data in reader.iter_raw(["/navkf/estimate"]):
+            try:
+                sample = wire.decode(topic, data)
+            except DecodeError:
+                continue
+            return sample.approach if isinstance(sample, Estimate) else None
+    return None
+
+
 def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> None:
     if not counts:
         return
@@ -69,7 +86,7 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
 
 
 @click.command("replay")
-@click.argument("source", type=click.Path(path_type=Path))
+@click.argument("source", type=input_file)
 @click.option(
     "--speed",
     type=float,
@@ -77,12 +94,8 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
     help="Pace by the log's timestamps at SPEED × real time (1 = as recorded).",
 )
 @click.option("--max", "max_speed", is_flag=True, help="As fast as possible (the default).")
-@click.option(
-    "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Output MCAP (default: SOURCE with .replay.mcap; printed).",
-)
-@click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
+@out_file_option("Output MCAP (default: SOURCE with .replay.mcap).")
+@force_option()
 @click.option(
     "--approach",
     type=click.Choice(list(APPROACHES)),
@@ -91,7 +104,8 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
 @click.option(
     "--config",
     "config_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=input_file,
+    metavar="FILE",
     help="TOML whose [filter] table configures the estimator (as for `navkf run`).",
 )
 @click.option(
@@ -126,7 +140,8 @@ def replay(
 
     With --verify nothing is written: the estimates SOURCE recorded are
     compared field by field with the replayed ones; the first mismatch is
-    printed and the exit code is 1 (0 when identical).
+    printed and the exit code is 1 (0 when identical). --approach with
+    --verify must be the approach SOURCE recorded (else a usage error).
     """
     from navkf.replay import default_out_path, replay_log, resolve_filter, verify_log
 
@@ -135,6 +150,13 @@ def replay(
     if verify:
         if out is not None or speed is not None:
             raise click.UsageError("--verify writes nothing and does not pace: drop --out/--speed")
+        recorded = _recorded_approach(source) if approach is not None else None
+        if recorded is not None and recorded != approach:
+            raise click.UsageError(
+                f"{source} recorded {recorded} estimates; --verify compares like with like, so "
+                f"--approach {approach} cannot match. Drop --approach to verify, or replay "
+                f"without --verify to write {approach} estimates to a new log"
+            )
         result = verify_log(source, config_path=config_path, approach=approach)
         click.echo(result.describe())
         _report_problems(result.problem_counts, result.problems, source)
@@ -142,17 +164,14 @@ def replay(
             sys.exit(1)
         return
 
-    from navkf.drivers.mcap_source import LogSource
+    from navkf.logs.source import LogSource
 
     # open once up front: a missing file or a non-MCAP fails here with one line
     with LogSource(source) as log:
         log.require_inputs()
         setup = resolve_filter(config_path, log.metadata, approach)
     target = out if out is not None else default_out_path(source)
-    if target.exists() and not force:
-        raise click.UsageError(f"{target} exists (use --force to overwrite, or --out)")
-    if out is None:
-        click.echo(f"output: {target}")
+    check_out_file(target, force)  # the summary below names it: printed once
     summary = replay_log(
         source,
         target,

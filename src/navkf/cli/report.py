@@ -6,18 +6,15 @@ from pathlib import Path
 
 import click
 
+from navkf.cli.options import check_out_dir, force_option, input_file, out_dir_option
+
 __all__ = ["report"]
 
 
 @click.command("report")
-@click.argument("source", type=click.Path(path_type=Path))
-@click.option(
-    "-o",
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Folder for the PNGs and tables (default: SOURCE_report/ beside SOURCE).",
-)
+@click.argument("source", type=input_file)
+@out_dir_option("Folder for the PNGs and tables (default: SOURCE_report/ beside SOURCE).")
+@force_option(folder=True)
 @click.option(
     "--settle",
     "settle_s",
@@ -26,15 +23,17 @@ __all__ = ["report"]
     show_default=True,
     help="RMS errors are taken from this many seconds on (at most half the log).",
 )
-def report(source: Path, out_dir: Path | None, settle_s: float) -> None:
+def report(source: Path, out_dir: Path | None, force: bool, settle_s: float) -> None:
     """Plot an MCAP log: estimates with ±1σ, innovations and NIS, health.
 
     With simulator truth (/navkf/truth) also the errors with ±1σ and the four
     approaches run over the same inputs, with an RMS table (printed, and saved
     as rms.md and rms.csv). A log without estimates is replayed in memory.
+    An OUT that is not empty needs --force.
     """
-    from navkf.report import write_report
+    from navkf.report import default_report_dir, write_report
 
+    check_out_dir(out_dir if out_dir is not None else default_report_dir(source), force)
     result = write_report(source, out_dir, settle_s=settle_s)
     log = result.log
     how = "replayed in memory" if log.replayed else "as recorded"

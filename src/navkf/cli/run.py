@@ -11,7 +11,9 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from navkf.cli.options import input_file
 from navkf.samples import Estimate, Status
+from navkf.sim.profiles import PROFILES
 
 if TYPE_CHECKING:
     from navkf.service.daemon import Service
@@ -59,7 +61,8 @@ class _LiveLine:
 @click.option(
     "--config",
     "config_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=input_file,
+    metavar="FILE",
     help="TOML configuration (default: the embedded one: live simulator, loopback).",
 )
 @click.option(
@@ -68,22 +71,42 @@ class _LiveLine:
     help="Validate the configuration, print the effective one (TOML) and exit.",
 )
 @click.option("--vehicle", help="Vehicle name: Zenoh keys navkf/<vehicle>/...")
-@click.option("--log-dir", help="Folder for the MCAP log.")
+@click.option(
+    "--log-dir", type=click.Path(file_okay=False), metavar="DIR", help="Folder for the MCAP log."
+)
 @click.option("--no-log", is_flag=True, help="Do not write an MCAP log.")
-@click.option("--zenoh-config", help="Zenoh JSON5 session config, used as-is.")
+@click.option(
+    "--zenoh-config",
+    type=click.Path(exists=True, dir_okay=False),
+    metavar="FILE",
+    help="Zenoh JSON5 session config, used as-is.",
+)
 @click.option("--mode", type=click.Choice(["peer", "client", "router"]), help="Zenoh mode.")
 @click.option("--listen", multiple=True, help="Zenoh listen endpoint (repeatable).")
 @click.option("--connect", multiple=True, help="Zenoh connect endpoint (repeatable).")
 @click.option(
-    "--duration", "duration_s", type=float, help="Stop after this many seconds (tests, benchmarks)."
+    "--duration",
+    "duration_s",
+    type=float,
+    metavar="S",
+    help="Stop after this many seconds (tests, benchmarks).",
 )
-@click.option("--sim-profile", help="Motion profile of every sim source.")
+@click.option(
+    "--sim-profile", type=click.Choice(sorted(PROFILES)), help="Motion profile of every sim source."
+)
 @click.option("--sim-seed", type=int, help="Seed of every sim source.")
-@click.option("--sim-aid-rate", "sim_aid_rate_hz", type=float, help="Aid rate (Hz), sim sources.")
+@click.option(
+    "--sim-aid-rate",
+    "sim_aid_rate_hz",
+    type=float,
+    metavar="HZ",
+    help="Aid rate of every sim source; must divide its accelerometer rate.",
+)
 @click.option(
     "--sim-duration",
     "sim_duration_s",
     type=float,
+    metavar="S",
     help="Simulated seconds, then the sim source ends.",
 )
 @click.option("-q", "--quiet", is_flag=True, help="Warnings and errors only.")
@@ -112,7 +135,8 @@ def run(
     and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
     SIGTERM. Watch it with `navkf echo`.
     """
-    from navkf.service.config import Overrides, dump_toml, load_config
+    from navkf.service.config import Overrides, load_config
+    from navkf.tomlfile import dump_toml
 
     sim: dict[str, Any] = {
         key: value

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from navkf.options import build
 from navkf.samples import PositionFix, Sample, Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
+from navkf.validation import check_fields
 
 __all__ = ["SimDriver", "SimOptions"]
 
@@ -51,16 +53,13 @@ class SimOptions:
     vrw_mg_per_rthz: float = 1.0
     bias_instability_mg: float = 7.0
     bias_tau_s: float = 6.0
-    duration_s: float | None = None  # None: run until stopped
+    duration_s: float | None = None  # None (or inf): run until stopped
     aid_latency_s: float = 0.0
     epoch: Literal["wall", "zero"] = "wall"
     truth: bool = True
 
     def __post_init__(self) -> None:
-        if self.duration_s is not None and not self.duration_s > 0:
-            raise ValueError(f"duration_s must be > 0, got {self.duration_s!r}")
-        if not 0.0 <= self.aid_latency_s < 60.0:
-            raise ValueError(f"aid_latency_s must be in [0, 60), got {self.aid_latency_s!r}")
+        check_fields(self)  # ranges: navkf.validation.RANGES (duration_s inf = forever)
 
     def sim_config(self) -> SimConfig:
         return SimConfig(
@@ -96,7 +95,9 @@ class SimDriver(Driver):
         self.sim_options = opts
         self.sim_config = sim_config
         self._simulator = Simulator(sim_config)
-        self._total = None if opts.duration_s is None else round(opts.duration_s * opts.rate_hz)
+        duration_s = opts.duration_s
+        forever = duration_s is None or math.isinf(duration_s)
+        self._total = None if duration_s is None or forever else round(duration_s * opts.rate_hz)
         self._block_n = max(1, round(opts.rate_hz))
         self._next_k = 0
         self._period_ns = sim_config.period_ns

@@ -12,10 +12,11 @@ from navkf.estimator.approaches import (
     OpenLoopKF,
     make_approach,
 )
+from navkf.estimator.config import AccelOutcome, AidOutcome, Health, NavigatorConfig
 from navkf.estimator.discretize import discretize, first_order, van_loan
 from navkf.estimator.kalman import Innovation, KalmanFilter
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2, AccelErrorModel, ErrorStateModel
-from navkf.estimator.navigator import AccelOutcome, AidOutcome, Health, Navigator, NavigatorConfig
+from navkf.estimator.navigator import Navigator
 from navkf.estimator.run import Trajectory, run_arrays
 
 __all__ = [

@@ -21,19 +21,19 @@ Choices where the seed is silent, and why:
 * The filters are written on Python scalars with ``Φ`` upper triangular (true
   of both discretizations); ``p, v, b`` may be NumPy arrays of shape (M,) to
   run M Monte Carlo trials that share one covariance at once.
-* The covariance is propagated lazily: between reads it is data independent,
-  so n equal steps are applied at once as ``Φⁿ P Φⁿᵀ + Qₙ`` (see
-  :class:`_ErrorStateKF`); ``propagate`` itself only runs the mechanization.
+* The covariance is predicted at every step (unrolled for upper-triangular Φ):
+  every product path reads σ at every step.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from navkf.estimator import covariance
+from navkf.estimator.covariance import Flat
 from navkf.estimator.model import ErrorStateModel
 
 __all__ = [
@@ -52,7 +52,9 @@ Value = Any
 
 _NAN = float("nan")
 _sqrt = math.sqrt
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # flat order of Φ, P, Q_d
+
+Snapshot = tuple[Value, Value, Value, Flat]
+"""``(position_m, velocity_mps, accel_bias_mps2, P)`` of :meth:`ClosedLoopKF.snapshot`."""
 
 
 class Approach(Protocol):
@@ -76,24 +78,18 @@ class DiscreteModelCache:
     """``(Φ, Q_d)`` of a model as flat float tuples, cached by step length.
 
     Live timestamps jitter, so the step is keyed to the nanosecond and the
-    cache is bounded; a miss costs one discretization (~50 µs). :meth:`lifted`
-    gives the ``n``-step composition ``(Φⁿ, Qₙ = Σ_{j<n} Φʲ Q_d Φʲᵀ)`` so a
-    filter can propagate its covariance over many equal steps at once.
+    cache is bounded; a miss costs one discretization (~50 µs). The resampler
+    keeps the step length constant in the common case, so one entry is hot.
     """
-
-    _MAX_LIFTED_KEYS = 8  # step lengths with a table of lifted steps
 
     def __init__(self, model: ErrorStateModel, max_entries: int = 512) -> None:
         self.model = model
         self.max_entries = max_entries
-        self._cache: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {}
-        self._lifted: dict[int, list[tuple[tuple[float, ...], tuple[float, ...]]]] = {}
+        self._cache: dict[int, tuple[Flat, Flat]] = {}
 
-    def get(self, dt_s: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def get(self, dt_s: float) -> tuple[Flat, Flat]:
         """``((Φ00, Φ01, Φ02, Φ11, Φ12, Φ22), (Q00, Q01, Q02, Q11, Q12, Q22))``."""
-        return self._get_ns(round(dt_s * 1e9))
-
-    def _get_ns(self, key: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        key = round(dt_s * 1e9)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
@@ -102,61 +98,13 @@ class DiscreteModelCache:
         lower = max(abs(Phi[1, 0]), abs(Phi[2, 0]), abs(Phi[2, 1]))
         if lower > 1e-12 * float(np.abs(Phi).max()):
             raise ValueError("the scalar-unrolled filters need an upper-triangular Φ")
-        value = (
-            tuple(float(Phi[i, j]) for i, j in _UPPER),
-            tuple(float(Qd[i, j]) for i, j in _UPPER),
-        )
+        value = (covariance.flat(Phi), covariance.flat(Qd))
+        if not all(math.isfinite(v) for v in value[0] + value[1]):
+            raise ArithmeticError(f"the model's Φ or Q_d over {key * 1e-9:g} s is not finite")
         if len(self._cache) >= self.max_entries:
             self._cache.clear()
-            self._lifted.clear()
         self._cache[key] = value
         return value
-
-    def lifted(self, dt_s: float, steps: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """``(Φⁿ, Qₙ)`` of ``steps`` = n ≥ 1 steps of ``dt_s``, flat as :meth:`get`."""
-        return self._lifted_ns(round(dt_s * 1e9), steps)
-
-    def _lifted_ns(self, key: int, steps: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        if steps < 1:
-            raise ValueError(f"steps must be >= 1, got {steps!r}")
-        one = self._get_ns(key)
-        if steps == 1:
-            return one
-        table = self._lifted.get(key)
-        if table is None:
-            if len(self._lifted) >= self._MAX_LIFTED_KEYS:  # bound memory (≤ ~0.5 MB/key)
-                self._lifted.clear()
-            table = self._lifted[key] = [one]
-        phi, q = one
-        while len(table) < steps:
-            phi_n, q_n = table[-1]
-            # Φⁿ⁺¹ = Φ Φⁿ (both upper triangular); Qₙ₊₁ = Φ Qₙ Φᵀ + Q_d.
-            a, b, c, d, e, f = phi
-            A, B, C, D, E, F_ = phi_n
-            table.append(
-                (
-                    (a * A, a * B + b * D, a * C + b * E + c * F_, d * D, d * E + e * F_, f * F_),
-                    tuple(_propagated(q_n, phi, q)),
-                )
-            )
-        return table[steps - 1]
-
-
-def _propagated(P: Sequence[float], phi: Sequence[float], q: Sequence[float]) -> list[float]:
-    """Flat ``Φ P Φᵀ + Q`` for upper-triangular ``Φ``, all in :data:`_UPPER` order."""
-    a, b, c, d, e, f = phi
-    p00, p01, p02, p11, p12, p22 = P
-    A01 = a * p01 + b * p11 + c * p12
-    A02 = a * p02 + b * p12 + c * p22
-    A12 = d * p12 + e * p22
-    return [
-        (a * p00 + b * p01 + c * p02) * a + A01 * b + A02 * c + q[0],
-        A01 * d + A02 * e + q[1],
-        A02 * f + q[2],
-        (d * p11 + e * p12) * d + A12 * e + q[3],
-        A12 * f + q[4],
-        f * p22 * f + q[5],
-    ]
 
 
 class DirectIntegration:
@@ -225,63 +173,27 @@ class FilteredInput(DirectIntegration):
 class _ErrorStateKF:
     """Covariance bookkeeping shared by the open- and closed-loop filters.
 
-    Between aids the covariance does not depend on the data, so ``propagate``
-    only counts equal steps and the covariance is brought up to date in one
-    lifted step ``P ← Φⁿ P Φⁿᵀ + Qₙ`` when it is next read (``P``, ``stds``,
-    ``covariance``, ``correct``, ``snapshot``) or when the step length changes.
-    The result equals step-by-step propagation up to rounding.
+    ``P`` is the flat upper triangle ``(P00, P01, P02, P11, P12, P22)``, brought
+    up to date at every step (every product path reads σ at every step); the
+    arithmetic is :mod:`navkf.estimator.covariance`. ``P`` is a tuple, so a
+    reference to it is a snapshot.
     """
-
-    _MAX_LIFT = 1000  # longest lifted step cached (steps beyond are applied in chunks)
 
     def __init__(self, model: ErrorStateModel) -> None:
         self.model = model
         self.discrete = DiscreteModelCache(model)
         P0 = model.P0()
-        self._P: list[float] = [float(P0[i, j]) for i, j in _UPPER]
-        self._pending = 0  # steps of length _pending_ns not yet applied to _P
-        self._pending_ns = -1
+        self.P: Flat = covariance.flat(P0)
         self._dt_s = _NAN  # step length of the last propagate (fast path)
-        self._phi: tuple[float, ...] = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)  # Φ, Q_d of that step
-        self._q: tuple[float, ...] = (0.0,) * 6
-
-    @property
-    def P(self) -> list[float]:
-        """Covariance up to date, flat upper triangle ``[P00, P01, P02, P11, P12, P22]``."""
-        if self._pending:
-            self._sync()
-        return self._P
-
-    @P.setter
-    def P(self, value: Sequence[float]) -> None:
-        self._P = [float(v) for v in value]
-        self._pending = 0
+        self._phi: Flat = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)  # Φ, Q_d of that step
+        self._q: Flat = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def _step(self, dt_s: float) -> None:
         """Switch to a new step length (slow path of ``propagate``)."""
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
-        key = round(dt_s * 1e9)
-        phi_q = self.discrete._get_ns(key)  # may raise: the state is untouched until here
-        if key != self._pending_ns:
-            if self._pending:
-                self._sync()
-            self._pending_ns = key
-        self._phi, self._q = phi_q
+        self._phi, self._q = self.discrete.get(dt_s)  # may raise: the state is untouched
         self._dt_s = dt_s
-
-    def _sync(self) -> None:
-        n, self._pending = self._pending, 0
-        if n == 1:  # aid every sample, or σ read every sample
-            self._P = _propagated(self._P, self._phi, self._q)
-            return
-        P = self._P
-        while n > 0:
-            m = min(n, self._MAX_LIFT)
-            phi, q = self.discrete._lifted_ns(self._pending_ns, m)
-            P = _propagated(P, phi, q)
-            n -= m
-        self._P = P
 
     def covariance(self) -> np.ndarray:
         """``P`` as a (3, 3) array."""
@@ -289,33 +201,15 @@ class _ErrorStateKF:
         return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
 
     def set_covariance(self, P: np.ndarray) -> None:
-        self.P = [float(P[i, j]) for i, j in _UPPER]
+        self.P = covariance.flat(P)
 
     def stds(self) -> tuple[float, float, float]:
-        if self._pending:
-            self._sync()
-        P = self._P
+        P = self.P
         return (_sqrt(P[0]), _sqrt(P[3]), _sqrt(P[5]))
 
     def _update(self, residual: Value, var_m2: float) -> tuple[Value, Value, Value, Value]:
         """Scalar update with ``H = [1 0 0]`` (Joseph form); returns (δp, δv, δb, NIS)."""
-        if self._pending:
-            self._sync()
-        p00, p01, p02, p11, p12, p22 = self._P
-        S = p00 + var_m2
-        k0, k1, k2 = p00 / S, p01 / S, p02 / S
-        # (I - K H) P, rows 0..2
-        m00, m01, m02 = (1.0 - k0) * p00, (1.0 - k0) * p01, (1.0 - k0) * p02
-        m10, m11, m12 = p01 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
-        m20, m22 = p02 - k2 * p00, p22 - k2 * p02
-        self._P = [
-            m00 * (1.0 - k0) + var_m2 * k0 * k0,
-            -m00 * k1 + m01 + var_m2 * k0 * k1,
-            -m00 * k2 + m02 + var_m2 * k0 * k2,
-            -m10 * k1 + m11 + var_m2 * k1 * k1,
-            -m10 * k2 + m12 + var_m2 * k1 * k2,
-            -m20 * k2 + m22 + var_m2 * k2 * k2,
-        ]
+        self.P, k0, k1, k2, S = covariance.update(self.P, var_m2)
         return k0 * residual, k1 * residual, k2 * residual, residual * residual / S
 
 
@@ -338,7 +232,7 @@ class OpenLoopKF(_ErrorStateKF):
         self.ins.propagate(accel_mps2, dt_s)
         if dt_s != self._dt_s:
             self._step(dt_s)
-        self._pending += 1
+        self.P = covariance.predict(self.P, self._phi, self._q)
         a, b, c, d, e, f = self._phi
         dp, dv, bias = self.error
         self.error = [a * dp + b * dv + c * bias, d * dv + e * bias, f * bias]
@@ -365,11 +259,10 @@ class OpenLoopKF(_ErrorStateKF):
 class ClosedLoopKF(_ErrorStateKF):
     """Approach 3: the closed-loop error-state KF of the seed, one sample at a time.
 
-    ``propagate`` runs the INS on ``â = ã - b̂`` (``P`` is predicted lazily, see
-    :class:`_ErrorStateKF`); ``correct`` computes ``z = p_aid - p̂``, the error
-    estimate ``K z``, feeds it back into ``p̂, v̂, b̂`` and resets the error state
-    to zero. ``snapshot``/``restore`` copy the whole state, for re-processing
-    delayed aids.
+    ``propagate`` runs the INS on ``â = ã - b̂`` and predicts ``P``; ``correct``
+    computes ``z = p_aid - p̂``, the error estimate ``K z``, feeds it back into
+    ``p̂, v̂, b̂`` and resets the error state to zero. ``snapshot``/``restore``
+    copy the whole state, for re-processing delayed aids.
     """
 
     name: ClassVar[str] = "closed_loop"
@@ -387,10 +280,10 @@ class ClosedLoopKF(_ErrorStateKF):
         self.accel_bias_mps2 = accel_bias_mps2
 
     def propagate(self, accel_mps2: Value, dt_s: float) -> None:
-        # Hot path (the service calls it per sample): inline, no covariance work.
+        # Hot path (the service calls it per filter step).
         if dt_s != self._dt_s:
             self._step(dt_s)
-        self._pending += 1
+        self.P = covariance.predict(self.P, self._phi, self._q)
         accel = accel_mps2 - self.accel_bias_mps2
         velocity = self.velocity_mps
         self.position_m = self.position_m + (velocity + 0.5 * accel * dt_s) * dt_s
@@ -408,12 +301,12 @@ class ClosedLoopKF(_ErrorStateKF):
         self.accel_bias_mps2 = self.accel_bias_mps2 + db
         return nis
 
-    def snapshot(self) -> tuple[Value, Value, Value, tuple[float, ...]]:
-        return (self.position_m, self.velocity_mps, self.accel_bias_mps2, tuple(self.P))
+    def snapshot(self) -> Snapshot:
+        """The whole state (``P`` is an immutable tuple: shared, not copied)."""
+        return (self.position_m, self.velocity_mps, self.accel_bias_mps2, self.P)
 
-    def restore(self, snap: tuple[Value, Value, Value, tuple[float, ...]]) -> None:
-        self.position_m, self.velocity_mps, self.accel_bias_mps2, P = snap
-        self.P = P
+    def restore(self, snap: Snapshot) -> None:
+        self.position_m, self.velocity_mps, self.accel_bias_mps2, self.P = snap
 
 
 APPROACHES: dict[str, type[Any]] = {

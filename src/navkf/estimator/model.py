@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from navkf.estimator.discretize import discretize
+from navkf.validation import check, check_fields
 
 __all__ = [
     "STANDARD_GRAVITY_MPS2",
@@ -48,10 +49,7 @@ class AccelErrorModel:
     bias_tau_s: float = 6.0
 
     def __post_init__(self) -> None:
-        for name in ("vrw_mps2_per_rthz", "bias_instability_mps2", "bias_tau_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        check_fields(self, ("vrw_mps2_per_rthz", "bias_instability_mps2", "bias_tau_s"))
 
     @classmethod
     def from_datasheet(
@@ -66,8 +64,10 @@ class AccelErrorModel:
 
         ``gravity_mps2`` is the value of 1 g the datasheet's "mg" refers to.
         """
-        if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0):
-            raise ValueError(f"gravity_mps2 must be finite and > 0, got {gravity_mps2!r}")
+        # in the units the user wrote, so a problem names the datasheet key
+        check("vrw_mg_per_rthz", vrw_mg_per_rthz)
+        check("bias_instability_mg", bias_instability_mg)
+        check("gravity_mps2", gravity_mps2)
         return cls(
             vrw_mps2_per_rthz=vrw_mg_per_rthz * 1e-3 * gravity_mps2,
             bias_instability_mps2=bias_instability_mg * 1e-3 * gravity_mps2,
@@ -93,14 +93,16 @@ class AccelErrorModel:
 class ErrorStateModel:
     """The seed's three-state error model plus the aid and initial uncertainty.
 
-    ``discretization`` is ``"first_order"`` (the seed's Φ ≈ I + FΔt and eq. 29)
-    or ``"van_loan"`` (exact, matrix exponential); see :mod:`.discretize`.
+    ``discretization`` is ``"van_loan"`` (exact, matrix exponential: the default,
+    right for every step the pipeline takes, up to ``max_time_jump_s``) or
+    ``"first_order"`` (the seed's Φ ≈ I + FΔt and eq. 29: 22 % off in Φ over a 1 s
+    step); see :mod:`.discretize`. Each step length is discretized once and cached.
     """
 
     accel: AccelErrorModel = AccelErrorModel()
     position_std_m: float = 2.5
     rate_hz: float = 100.0
-    discretization: str = "first_order"
+    discretization: str = "van_loan"
     initial_position_std_m: float = 2.5
     initial_velocity_std_mps: float = 0.1
     initial_bias_std_mps2: float | None = None  # None: σ_BI, the bias's own prior
@@ -110,20 +112,19 @@ class ErrorStateModel:
             raise ValueError(
                 f"discretization must be 'first_order' or 'van_loan', got {self.discretization!r}"
             )
-        for name in (
-            "position_std_m",
-            "rate_hz",
-            "initial_position_std_m",
-            "initial_velocity_std_mps",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-        bias_std = self.initial_bias_std_mps2
-        if bias_std is not None and not (math.isfinite(bias_std) and bias_std > 0):
-            raise ValueError(
-                f"initial_bias_std_mps2 must be None or finite and > 0, got {bias_std!r}"
-            )
+        if not isinstance(self.accel, AccelErrorModel):
+            raise ValueError(f"accel must be an AccelErrorModel, got {self.accel!r}")
+        # ranges: navkf.validation.RANGES (initial_bias_std_mps2 None = σ_BI)
+        check_fields(
+            self,
+            (
+                "position_std_m",
+                "rate_hz",
+                "initial_position_std_m",
+                "initial_velocity_std_mps",
+                "initial_bias_std_mps2",
+            ),
+        )
 
     @property
     def dt_s(self) -> float:

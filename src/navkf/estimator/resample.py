@@ -55,7 +55,9 @@ class Resampler:
         "stamp_ns",
     )
 
-    def __init__(self, rate_hz: float = 100.0) -> None:
+    def __init__(self, rate_hz: object = 100.0) -> None:
+        # ``object``: compiled, a ``float`` parameter would coerce True and refuse "100" with
+        # a TypeError before this check could name the setting
         if not (
             isinstance(rate_hz, int | float)
             and not isinstance(rate_hz, bool)

@@ -7,6 +7,7 @@ API and ``docs/wire-contract.md`` the message contract.
 from navkf.logs.info import LogInfo, TopicInfo, log_info
 from navkf.logs.reader import ChunkInfo, LogProblem, LogReader, RawMessage, read_samples
 from navkf.logs.recover import RecoverReport, recover
+from navkf.logs.source import LogSource, Record
 from navkf.logs.writer import LogWriter, rotated_path
 
 __all__ = [
@@ -14,8 +15,10 @@ __all__ = [
     "LogInfo",
     "LogProblem",
     "LogReader",
+    "LogSource",
     "LogWriter",
     "RawMessage",
+    "Record",
     "RecoverReport",
     "TopicInfo",
     "log_info",

@@ -61,6 +61,7 @@ __all__ = ["ChunkInfo", "LogProblem", "LogReader", "RawMessage", "read_samples"]
 
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, then the message fields: 31 bytes
 _CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
 _MAX_PROBLEMS_PER_KIND = 20
 _NAMES = {int(op): op.name for op in Opcode}
@@ -552,8 +553,10 @@ class LogReader(Closing):
         if report:
             self.counters["chunks"] += 1
         topic_of = self._topic_of
+        # the selected channels by id; a channel record inside the chunk extends it
+        wanted = {c: t for c, t in topic_of.items() if selected is None or t in selected}
         unpack_head = _RECORD_HEAD.unpack_from
-        unpack_fields = _MESSAGE_FIELDS.unpack_from
+        unpack_message = _MESSAGE_RECORD.unpack_from
         out: list[Any] = []
         append = out.append
         in_order = True
@@ -561,6 +564,25 @@ class LogReader(Closing):
         pos = 0
         end = len(data)
         while pos < end:
+            if end - pos >= 31:
+                # the hot loop: a whole message record header in one unpack
+                opcode, length, cid, seq, log_time, publish = unpack_message(data, pos)
+                nxt = pos + 9 + length
+                if opcode == 5 and length >= 22 and nxt <= end:
+                    topic = wanted.get(cid)
+                    if topic is not None:
+                        if log_time < last:
+                            in_order = False
+                        last = log_time
+                        if full:
+                            append((topic, log_time, data[pos + 31 : nxt], publish, seq, cid))
+                        else:
+                            append((topic, log_time, data[pos + 31 : nxt]))
+                    elif report and cid not in topic_of:
+                        self._missing(cid, chunk.offset, pos)
+                    pos = nxt
+                    continue
+            # any other record, a short or overrunning one, or the chunk's last bytes
             if end - pos < 9:
                 why = f"chunk ends in a {end - pos}-byte partial record (uncompressed offset {pos})"
                 self._chunk_problem(report, "corrupt_chunk", why, chunk)
@@ -572,28 +594,18 @@ class LogReader(Closing):
                 why = f"{_opname(opcode)} record overruns its chunk (uncompressed offset {pos})"
                 self._chunk_problem(report, "corrupt_chunk", why, chunk)
                 break
-            if opcode == 5:  # Opcode.MESSAGE, inlined: this is the hot loop
-                if length < 22:
-                    why = f"message record too short (uncompressed offset {pos})"
-                    self._chunk_problem(report, "bad_record", why, chunk)
-                else:
-                    cid, seq, log_time, publish = unpack_fields(data, body)
-                    topic = topic_of.get(cid)
-                    if topic is None:
-                        if report:
-                            self._missing(cid, chunk.offset, pos)
-                    elif selected is None or topic in selected:
-                        if log_time < last:
-                            in_order = False
-                        last = log_time
-                        if full:
-                            append((topic, log_time, data[body + 22 : nxt], publish, seq, cid))
-                        else:
-                            append((topic, log_time, data[body + 22 : nxt]))
+            if opcode == Opcode.MESSAGE:
+                # a complete message of >= 22 field bytes took the fast path above
+                why = f"message record too short (uncompressed offset {pos})"
+                self._chunk_problem(report, "bad_record", why, chunk)
             elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
                 record = self._parse(opcode, data[body:nxt], chunk.offset, report)
                 if isinstance(record, Schema | Channel):
                     self._register(record, chunk.offset)
+                    if isinstance(record, Channel):
+                        topic = topic_of.get(record.id)
+                        if topic is not None and (selected is None or topic in selected):
+                            wanted[record.id] = topic
             pos = nxt
         if not in_order:
             self._once(

@@ -5,7 +5,8 @@
 order and byte for byte, with the ``mcap`` package's own
 :class:`mcap.writer.Writer`, keeping the header profile, schemas, channels and
 metadata, plus a ``navkf.recovered`` metadata record. The output is written to
-a temporary file and renamed, so a failed recovery never leaves half a file.
+a temporary file, fsynced, then renamed (and the folder fsynced), so neither a
+failed recovery nor a crash or power loss right after it leaves half a file.
 """
 
 from __future__ import annotations
@@ -116,12 +117,20 @@ def recover(
             raise LogError(f"{partial}: cannot create: {exc.strerror or exc}") from exc
         try:
             kept, first, last = _copy(reader, stream, kinds[compression])
+            # on disk before the rename: a crash right after must not leave an empty output
+            stream.flush()
+            os.fsync(stream.fileno())
             stream.close()
             os.replace(partial, output)
+        except OSError as exc:
+            stream.close()
+            partial.unlink(missing_ok=True)
+            raise LogError(f"{output}: cannot write: {exc.strerror or exc}") from exc
         except BaseException:
             stream.close()
             partial.unlink(missing_ok=True)
             raise
+        _sync_dir(output.parent)
         counts = dict(reader.counters)
         counts.pop("messages", None)
         counts.pop("chunks", None)
@@ -193,6 +202,20 @@ def _copy(
     )
     writer.finish()  # type: ignore[no-untyped-call]
     return kept, first, last
+
+
+def _sync_dir(directory: Path) -> None:
+    """Make the rename durable (best effort: not every file system opens folders)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _library(reader: LogReader) -> str:

@@ -19,10 +19,21 @@ flushed to the OS) when it reaches ``chunk_size`` bytes or when its oldest
 message is ``flush_interval_s`` of wall time old. A process killed with
 SIGKILL therefore leaves a valid, unfinished file holding all but the last
 ``flush_interval_s`` of data; :func:`navkf.logs.recover` indexes it.
+
+Write errors (disk full, file size limit): the file is written unbuffered and
+the writer knows its true end. A record that fails part-way is cut off again
+(``ftruncate`` back to the end of the last complete record), so the offsets and
+the data CRC always match the bytes in the file, the chunk is counted in
+``lost`` and the next chunk is tried afresh (space may come back). If even the
+cut fails, the writer is *failed*: it refuses every later write with
+:class:`~navkf.errors.LogError` and leaves the file as the valid, unfinished
+prefix it had, for :func:`~navkf.logs.recover`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import struct
 import time
@@ -30,7 +41,6 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
 
 import lz4.frame  # type: ignore[import-untyped]
 import zstandard
@@ -133,7 +143,9 @@ class LogWriter(Closing):
     overshoot by at most one chunk plus the summary). ``rotate_s``: start a
     new file when a message's log time is this far past the file's first.
     ``metadata``: MCAP metadata records (name → string map) written to every
-    file. ``profile``: the MCAP header profile.
+    file. ``profile``: the MCAP header profile. ``exclusive``: never replace
+    an existing file (open with ``"xb"``; :class:`LogError` caused by
+    :class:`FileExistsError` if it exists), so two writers cannot share one.
     """
 
     def __init__(
@@ -147,6 +159,7 @@ class LogWriter(Closing):
         rotate_s: float | None = None,
         metadata: Mapping[str, Mapping[str, str]] | None = None,
         profile: str = "",
+        exclusive: bool = False,
     ) -> None:
         problems = []
         if compression not in COMPRESSIONS:
@@ -175,6 +188,7 @@ class LogWriter(Closing):
         self.rotate_bytes = rotate_bytes
         self.rotate_s = rotate_s
         self.profile = profile
+        self.exclusive = exclusive
         self.paths: list[Path] = []
         """Every file opened so far, in order (the last one is being written)."""
         self.topic_counts: dict[str, int] = {}
@@ -188,13 +202,16 @@ class LogWriter(Closing):
             "lost": 0,
         }
         self._topics = _navkf_topics()
-        self._zstd = zstandard.ZstdCompressor(level=3) if compression == "zstd" else None
+        # level 1: on navkf's JSON chunks twice as fast as level 3 and smaller (measured 5.6 vs
+        # 5.4x on a 1 MiB sim chunk, 647 vs 324 MB/s): replay writes ~250 MB of chunks per hour
+        self._zstd = zstandard.ZstdCompressor(level=1) if compression == "zstd" else None
         self._rotating = rotate_bytes is not None or rotate_s is not None
         self._rotate_ns = None if rotate_s is None else round(rotate_s * 1e9)
         self._closed = False
         self._last_chunk_end_ns = -1  # across chunks and files: for out_of_order
         # state of the file being written (reset by _open_next) and of its open chunk
-        self._file: BinaryIO | None = None
+        self._file: io.FileIO | None = None
+        self._failed: str | None = None  # why the file is unusable (a failed write not undone)
         self._pos = 0
         self._crc = 0
         self._channels: dict[str, _Channel] = {}
@@ -334,6 +351,18 @@ class LogWriter(Closing):
         self._check_open()
         self._close_chunk()
 
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Write one more metadata record into the current file now (e.g. what was written,
+        known only at the end); it goes after the open chunk, which is closed first."""
+        self._check_open()
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in values.items()):
+            raise ConfigError([f"metadata {name!r}: keys and values must be strings"])
+        self._close_chunk()
+        record = _serialize(Metadata(name, dict(values)))
+        self._emit(record)
+        self._metadata_indexes.append(MetadataIndex(self._pos - len(record), len(record), name))
+        self._sync()
+
     def close(self) -> None:
         """Finish the file (summary, footer): a complete, indexed MCAP. Idempotent."""
         if self._closed:
@@ -356,9 +385,13 @@ class LogWriter(Closing):
         index = len(self.paths) + 1
         path = rotated_path(self.base_path, index) if self._rotating else self.base_path
         try:
-            self._file = open(path, "wb")  # noqa: SIM115 - kept open across calls
+            # unbuffered: every write reaches the OS at once, so _pos is the file's true end
+            self._file = open(path, "xb" if self.exclusive else "wb", buffering=0)  # noqa: SIM115
+        except FileExistsError as exc:
+            raise LogError(f"{path}: cannot create log: it already exists") from exc
         except OSError as exc:
             raise LogError(f"{path}: cannot create log: {exc.strerror or exc}") from exc
+        self._failed = None
         self.paths.append(path)
         self._counters["files"] += 1
         self._pos = 0
@@ -372,18 +405,29 @@ class LogWriter(Closing):
         self._file_end_ns = 0
         self._rotate_at_ns = None
         self._reset_chunk()
-        self._emit(MAGIC + _serialize(Header(self.profile, LIBRARY)))
-        meta = {
-            "wire_schema_version": str(wire.SCHEMA_VERSION),
-            "writer": LIBRARY,
-            "file_index": str(index),
-            "created_unix_ns": str(time.time_ns()),
-        }
-        for name, values in ((META_NAME, meta), *self._metadata.items()):
-            record = _serialize(Metadata(name, values))
-            self._metadata_indexes.append(MetadataIndex(self._pos, len(record), name))
-            self._emit(record)
-        self._sync()
+        try:
+            self._emit(MAGIC + _serialize(Header(self.profile, LIBRARY)))
+            meta = {
+                "wire_schema_version": str(wire.SCHEMA_VERSION),
+                "writer": LIBRARY,
+                "file_index": str(index),
+                "created_unix_ns": str(time.time_ns()),
+            }
+            for name, values in ((META_NAME, meta), *self._metadata.items()):
+                record = _serialize(Metadata(name, values))
+                self._emit(record)
+                self._metadata_indexes.append(
+                    MetadataIndex(self._pos - len(record), len(record), name)
+                )
+            self._sync()
+        except LogError:
+            # a file without its header is no MCAP: give it up (later writes fail, counted)
+            file, self._file = self._file, None
+            with contextlib.suppress(OSError):
+                file.close()
+                if self._pos == 0:
+                    path.unlink()
+            raise
 
     def _register(self, topic: str) -> _Channel:
         self._check_open()
@@ -395,20 +439,23 @@ class LogWriter(Closing):
             ) from None
         records: list[McapRecord] = []
         schema = self._schemas.get(spec.schema_name)
+        new_schema = schema is None
         if schema is None:
             schema = Schema(
                 len(self._schemas) + 1, spec.schema_data, spec.schema_encoding, spec.schema_name
             )
-            self._schemas[spec.schema_name] = schema
             records.append(schema)
         cid = len(self._channels) + 1
         record = Channel(cid, topic, spec.message_encoding, {}, schema.id)
         records.append(record)
         channel = _Channel(cid, topic, schema, record)
-        self._channels[topic] = channel
-        # outside any chunk and flushed now: a crashed file always knows its channels
+        # outside any chunk and flushed now: a crashed file always knows its channels.
+        # Remembered only once written: no message may refer to a channel the file lacks.
         self._emit(_serialize(*records))
         self._sync()
+        if new_schema:
+            self._schemas[spec.schema_name] = schema
+        self._channels[topic] = channel
         return channel
 
     def _reset_chunk(self) -> None:
@@ -500,18 +547,21 @@ class LogWriter(Closing):
         self._open_next()
 
     def _finish(self) -> None:
-        if self._file is None:
+        file = self._file
+        if file is None:
             return
         try:
             self._close_chunk()
             self._emit(_serialize(DataEnd(self._crc)))
             self._write_summary()
-            assert self._file is not None
-            self._file.close()
+            file.close()
         except OSError as exc:
             raise LogError(f"{self.path}: cannot finish log: {exc.strerror or exc}") from exc
         finally:
             self._file = None
+            if not file.closed:  # a write failed: release the descriptor, keep the valid prefix
+                with contextlib.suppress(OSError):
+                    file.close()
 
     def _write_summary(self) -> None:
         start = self._pos
@@ -567,13 +617,36 @@ class LogWriter(Closing):
         self._crc = zlib.crc32(data, self._crc)
 
     def _file_write(self, data: bytes | bytearray) -> None:
-        if self._file is None:
-            raise LogError(f"{self.base_path}: log writer is closed")
+        """Write all of ``data`` or none of it: a failed record is cut off again."""
+        file = self._file
+        if file is None:
+            state = "closed" if self._closed else "without an open file after an earlier error"
+            raise LogError(f"{self.base_path}: log writer is {state}")
+        if self._failed is not None:
+            raise LogError(f"{self.path}: log file unusable since an earlier error: {self._failed}")
+        view = memoryview(data)
+        done = 0
         try:
-            self._file.write(data)
+            while done < len(view):
+                n = file.write(view[done:])
+                if not n:  # a raw file that accepts nothing and says nothing: out of space
+                    raise OSError(28, os.strerror(28))
+                done += n
         except OSError as exc:
-            raise LogError(f"{self.path}: cannot write log: {exc.strerror or exc}") from exc
-        self._pos += len(data)
+            reason = f"cannot write log: {exc.strerror or exc}"
+            if done:
+                self._undo_partial(reason)
+            raise LogError(f"{self.path}: {reason}") from exc
+        self._pos += done
+
+    def _undo_partial(self, reason: str) -> None:
+        """Cut the file back to the end of its last complete record (``_pos``)."""
+        assert self._file is not None
+        try:
+            os.ftruncate(self._file.fileno(), self._pos)
+            self._file.seek(self._pos)
+        except OSError as exc:
+            self._failed = f"{reason}; could not undo a partial record: {exc.strerror or exc}"
 
     def _sync(self) -> None:
         assert self._file is not None

@@ -5,10 +5,9 @@
 * :func:`replay_samples` — the same in memory, as a stream of samples.
 * :func:`verify_log` — replay and compare with the estimates the log recorded.
 * :func:`resolve_filter` — which ``[filter]`` configuration a replay runs.
-* :class:`Pacer` — log time → absolute monotonic deadlines.
 
-The log is read through :class:`navkf.drivers.mcap_source.LogSource` (the
-``mcap`` driver's generator); ``docs/replay.md`` has the commands and numbers.
+The log is read through :class:`navkf.logs.source.LogSource` and paced by
+:class:`navkf.pacing.Pacer`; ``docs/replay.md`` has the commands and numbers.
 """
 
 from navkf.replay.engine import (
@@ -19,14 +18,12 @@ from navkf.replay.engine import (
     replay_log,
     replay_samples,
 )
-from navkf.replay.pacing import Pacer
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.replay.verify import Mismatch, VerifyResult, first_mismatch, verify_log
 
 __all__ = [
     "FilterSetup",
     "Mismatch",
-    "Pacer",
     "ReplayError",
     "ReplaySummary",
     "Replayer",

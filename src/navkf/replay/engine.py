@@ -14,7 +14,7 @@ path (report, verify).
 Determinism: nothing here reads a clock or a random source to compute; the
 same inputs in the same order with the same :class:`PipelineConfig` give the
 same estimates, bit for bit (the JSON wire form round-trips floats exactly).
-Pacing (:mod:`.pacing`) only decides *when* an input is processed.
+Pacing (:mod:`navkf.pacing`) only decides *when* an input is processed.
 """
 
 from __future__ import annotations
@@ -26,21 +26,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from navkf import __version__, wire
-from navkf.drivers.mcap_source import (
+from navkf.errors import DecodeError, NavkfError
+from navkf.logs import LogWriter
+from navkf.logs.source import LogSource
+from navkf.pacing import Pacer
+from navkf.pipeline import Pipeline, PipelineConfig
+from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, Status
+from navkf.topics import (
     ACCEL_TOPIC,
     ESTIMATE_TOPIC,
     INPUT_TOPICS,
     POSITION_TOPIC,
     STATUS_TOPIC,
     TRUTH_TOPIC,
-    LogSource,
 )
-from navkf.errors import DecodeError, NavkfError
-from navkf.logs import LogWriter
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.replay.pacing import Pacer
-from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, Status
 
 __all__ = [
     "ReplayError",
@@ -78,6 +78,7 @@ class Replayer:
         self, config: PipelineConfig | None = None, *, status_period_ns: int = STATUS_PERIOD_NS
     ) -> None:
         self.pipeline = Pipeline(config)
+        self._feed = self.pipeline.feed  # bound once: called for every input
         self.status_period_ns = status_period_ns
         self.inputs = 0
         self.estimates = 0
@@ -90,7 +91,7 @@ class Replayer:
         self._inputs_at_status = 0
 
     def feed(self, sample: InputSample) -> tuple[Estimate | None, Status | None]:
-        estimate = self.pipeline.feed(sample)
+        estimate = self._feed(sample)
         self.inputs += 1
         if estimate is not None:
             self.estimates += 1
@@ -240,7 +241,12 @@ def replay_log(
         summary = ReplaySummary(source_path, out_path, setup.approach, setup.origin, speed)
         started = time.perf_counter()
         try:
-            with LogWriter(out_path, metadata=_metadata(log, setup, speed)) as writer:
+            # at max speed chunks close by size only (a 1 MiB chunk fills in milliseconds;
+            # a failed replay deletes its output anyway): no clock read per message
+            flush_s = None if speed is None else 1.0
+            with LogWriter(
+                out_path, metadata=_metadata(log, setup, speed), flush_interval_s=flush_s
+            ) as writer:
                 _run(log, writer, Replayer(setup.pipeline), pacer, summary, tick, copy_truth)
         except BaseException:
             out_path.unlink(missing_ok=True)  # never leave a half-written output behind

@@ -2,7 +2,7 @@
 
 The ``[filter]`` table of ``navkf run``'s TOML is the single description of a
 :class:`~navkf.pipeline.PipelineConfig`; it is parsed and validated by
-:func:`navkf.service.config.filter_config` (so ``navkf run`` and
+:func:`navkf.filter_config.filter_config` (so ``navkf run`` and
 ``navkf replay`` accept exactly the same keys). The table is chosen as:
 
 1. ``--config FILE.toml`` (its ``[filter]``, merged over the defaults);
@@ -25,7 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from navkf.errors import ConfigError
+from navkf.filter_config import filter_config
 from navkf.pipeline import PipelineConfig
+from navkf.tomlfile import dump_toml, read_toml
 
 __all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
 
@@ -49,8 +51,6 @@ class FilterSetup:
 
     def toml(self) -> str:
         """The ``[filter]`` table as TOML text (what the output log records)."""
-        from navkf.service.config import dump_toml
-
         return dump_toml({"filter": self.table})
 
 
@@ -65,19 +65,25 @@ def _filter_from_toml(text: str, where: str) -> dict[str, Any]:
     return dict(section)
 
 
+_RETIRED_KEYS = ("rate_hz",)
+"""``[filter]`` keys older logs record that no longer exist. ``rate_hz`` never changed
+an estimate (every step uses its own Δt), so dropping it replays such a log exactly."""
+
+
 def _from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> tuple[dict[str, Any], str] | None:
     for name, key in ((REPLAY_METADATA, "filter_toml"), (SERVICE_METADATA, "config_toml")):
         text = metadata.get(name, {}).get(key)
         if text:
             where = f"log metadata {name}"
-            return _filter_from_toml(text, where), where
+            table = _filter_from_toml(text, where)
+            for retired in _RETIRED_KEYS:
+                table.pop(retired, None)
+            return table, where
     return None
 
 
 def _build(table: Mapping[str, Any], where: str) -> tuple[PipelineConfig, dict[str, Any]]:
     """Validate a ``[filter]`` table with ``navkf run``'s parser."""
-    from navkf.service.config import filter_config
-
     try:
         return filter_config(table)
     except ConfigError as exc:
@@ -97,8 +103,6 @@ def resolve_filter(
     """
     table: dict[str, Any]
     if config_path is not None:
-        from navkf.service.config import read_toml
-
         path = Path(config_path)
         section = read_toml(path).get("filter", {})
         if not isinstance(section, dict):

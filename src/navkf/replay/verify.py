@@ -6,6 +6,14 @@ bit (NaN equals NaN, ``-0.0`` differs from ``0.0``), which is what the JSON
 wire form round-trips. :func:`verify_log` replays a log's inputs in one pass
 (in memory, nothing written) and compares the estimates it produces with the
 recorded ones in order; :func:`first_mismatch` compares any two streams.
+
+A log that was cut (unfinished: the daemon was killed, or recovered from such
+a file) may end with inputs whose estimates never reached the file: the
+daemon logs an input before it feeds it, the estimate right after. Replayed
+estimates *past the last recorded one* of such a log are therefore expected
+and counted (``unrecorded``), not a mismatch; in a finished log they are one
+(a lost estimate). A missing estimate anywhere before the end shifts every
+later one and is found as a mismatch of ``seq``.
 """
 
 from __future__ import annotations
@@ -15,14 +23,16 @@ import os
 import time
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navkf.drivers.mcap_source import ESTIMATE_TOPIC, INPUT_TOPICS, LogSource
+from navkf.logs.recover import RECOVERED_METADATA
+from navkf.logs.source import LogSource
 from navkf.replay.engine import Replayer, ReplayError
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.samples import Estimate
+from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS
 
 __all__ = [
     "ESTIMATE_FIELDS",
@@ -34,7 +44,7 @@ __all__ = [
     "verify_log",
 ]
 
-ESTIMATE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Estimate))
+ESTIMATE_FIELDS: tuple[str, ...] = Estimate._fields
 """The fields compared, in declaration order (``stamp_ns`` and ``seq`` first)."""
 
 
@@ -121,6 +131,10 @@ class VerifyResult:
     recorded: int = 0
     replayed: int = 0
     inputs: int = 0
+    unrecorded: int = 0
+    """Replayed estimates past the last recorded one, in a cut log (not a mismatch)."""
+    cut: bool = False
+    """The log was never finished (or was recovered from an unfinished file)."""
     wall_s: float = 0.0
     mismatch: Mismatch | None = None
     problem_counts: dict[str, int] = field(default_factory=dict)
@@ -136,7 +150,15 @@ class VerifyResult:
             f"{self.approach} (filter config from {self.config_origin}) in {self.wall_s:.3f} s"
         )
         if self.mismatch is None:
-            return f"{head}\n  identical: all {self.recorded} recorded estimates reproduced"
+            text = f"{head}\n  identical: all {self.recorded} recorded estimates reproduced"
+            if self.unrecorded:
+                s = "" if self.unrecorded == 1 else "s"
+                text += (
+                    f"\n  and {self.unrecorded} estimate{s} replayed from inputs logged after "
+                    "the last recorded one: the log was cut before they were written "
+                    "(expected after a kill)"
+                )
+            return text
         return f"{head}\n  MISMATCH at {self.mismatch.describe()}"
 
 
@@ -149,6 +171,11 @@ def _recorded_approach(log: LogSource) -> str | None:
         return None
     finally:
         records.close()
+
+
+def _was_cut(log: LogSource) -> bool:
+    recovered = log.metadata.get(RECOVERED_METADATA, {})
+    return not log.reader.finished or recovered.get("source_finished") == "false"
 
 
 def verify_log(
@@ -181,7 +208,7 @@ def verify_log(
                     setup = resolve_filter(
                         config_path, log.metadata, recorded, approach_from="the recorded estimates"
                     )
-        result = VerifyResult(path, setup.approach, setup.origin)
+        result = VerifyResult(path, setup.approach, setup.origin, cut=_was_cut(log))
         started = time.perf_counter()
         replayer = Replayer(setup.pipeline)
         feed = replayer.feed
@@ -207,7 +234,9 @@ def verify_log(
                 index += 1
             if result.mismatch is not None:
                 break
-        if result.mismatch is None and (expected or got):
+        if result.mismatch is None and got and not expected and result.cut:
+            result.unrecorded = len(got)
+        elif result.mismatch is None and (expected or got):
             ref = (expected or got)[0]
             result.mismatch = Mismatch(
                 index, "count", ref.seq, ref.stamp_ns, result.recorded, result.replayed

@@ -3,8 +3,10 @@
 :func:`write_report` reads a log once (:func:`load_log`; a log without
 estimates is replayed in memory), writes PNG figures (states with ±1σ,
 innovations and NIS, health and counters) and, when the log holds simulator
-truth, the errors with ±1σ, the four approaches over the same inputs and the
-RMS table (``rms.md``, ``rms.csv``).
+truth, the errors with ±1σ, the four approaches over the same inputs (all
+started the same way, :func:`~navkf.report.accuracy.common_start`) and the
+RMS table (``rms.md``, ``rms.csv``: :mod:`navkf.metrics`, the same as
+``navkf demo``'s).
 """
 
 from __future__ import annotations
@@ -13,8 +15,10 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navkf.demo import RmsRow
-from navkf.report.accuracy import format_rms_table, rms_rows, run_approaches, write_rms_table
+import numpy as np
+
+from navkf.metrics import RmsRow, format_rms_table, write_rms_tables
+from navkf.report.accuracy import common_start, rms_rows, run_approaches
 from navkf.report.figures import (
     plot_approaches,
     plot_errors,
@@ -98,8 +102,41 @@ def write_report(
     by_approach = run_approaches(log.inputs, log.setup.pipeline)
     window_s = max(2.0, series.duration_s / 300.0)  # ~300 independent windows across the log
     figures.append(
-        plot_approaches(series, by_approach, name, out / "approaches.png", settle, window_s)
+        plot_approaches(
+            series,
+            by_approach,
+            name,
+            out / "approaches.png",
+            settle,
+            window_s,
+            start=common_start(log.inputs, log.setup.pipeline),
+            note=_rerun_note(log, by_approach),
+        )
     )
     rows = rms_rows(by_approach, series, series.truth, settle)
-    tables = write_rms_table(rows, settle, out)
+    tables = write_rms_tables(rows, settle, out)
     return ReportResult(log, out, figures, tables, rows, settle)
+
+
+def _rerun_note(log: LoadedLog, by_approach: dict[str, EstimateSeries]) -> str:
+    """Whether the re-run of the log's own approach reproduces its recorded estimates."""
+    if log.replayed:
+        return ""
+    recorded = log.series.estimates
+    rerun = by_approach.get(recorded.approach)
+    if rerun is None:
+        return ""
+    n = len(recorded)
+    if len(rerun) == n and all(
+        np.array_equal(a, b, equal_nan=True)
+        for a, b in (
+            (recorded.stamp_ns, rerun.stamp_ns),
+            (recorded.position_m, rerun.position_m),
+            (recorded.velocity_mps, rerun.velocity_mps),
+        )
+    ):
+        return f"{recorded.approach}: the re-run reproduces all {n} recorded estimates"
+    return (
+        f"{recorded.approach}: the re-run differs from the {n} recorded estimates "
+        f"({len(rerun)} re-run): check the log's configuration record"
+    )

@@ -3,15 +3,18 @@
 Each approach (direct, filtered, open_loop, closed_loop) is run over the
 *same* recorded inputs through the replay engine in memory
 (:func:`navkf.replay.replay_samples`, i.e. the production
-:class:`~navkf.pipeline.Pipeline`), so the table compares exactly what
-``navkf replay --approach X`` would produce. RMS errors are taken over
-estimates with ``t ≥ settle_s`` (the filters' start-up prior would dominate
-otherwise), like ``navkf demo``.
+:class:`~navkf.pipeline.Pipeline`), and all four start the same way
+(:func:`common_start`): from the first position aid and the configured
+initial velocity, never from the simulator's true start, which a real
+vehicle does not know. ``closed_loop`` is the production Navigator (χ²
+gating, resets, delayed aids); the other three are the seed's bare
+approaches. RMS errors (:func:`navkf.metrics.rms`) are taken over estimates
+with ``t ≥ settle_s`` (the filters' start-up prior would dominate otherwise),
+like ``navkf demo``.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 from collections.abc import Sequence
@@ -21,15 +24,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from navkf.demo import RmsRow, format_table
 from navkf.estimator.approaches import APPROACHES
+from navkf.metrics import RmsRow, format_rms_table, rms, write_rms_tables
 from navkf.pipeline import PipelineConfig
 from navkf.replay.engine import replay_samples
 from navkf.report.series import EstimateSeries, LogSeries, TruthSeries
-from navkf.samples import Estimate, InputSample
+from navkf.samples import Estimate, InputSample, PositionFix
 
 __all__ = [
     "Errors",
+    "Start",
+    "common_start",
     "errors_against",
     "format_rms_table",
     "rms_rows",
@@ -60,24 +65,64 @@ def errors_against(estimates: EstimateSeries, truth: TruthSeries) -> Errors:
     )
 
 
+@dataclass(frozen=True, slots=True)
+class Start:
+    """How every approach of :func:`run_approaches` starts.
+
+    ``aid_index`` is the input that gave ``position_m`` (None when the
+    configuration sets a known ``initial_position_m``, which all four use).
+    """
+
+    position_m: float
+    velocity_mps: float
+    aid_index: int | None
+    aid_stamp_ns: int | None
+
+
+def common_start(
+    inputs: Sequence[tuple[int, InputSample]], config: PipelineConfig | None = None
+) -> Start | None:
+    """The closed loop's starting information, for every approach; None without a usable aid.
+
+    The Navigator waits for the first valid aid and takes its position (unless
+    ``initial_position_m`` is configured) with the configured initial velocity
+    from the first accelerometer sample. The seed's approaches cannot wait:
+    they start at the first accelerometer sample from that same aid's
+    position (so they know it up to one aid period early) and do not fuse it again.
+    """
+    nav = (config or PipelineConfig()).navigator
+    if nav.initial_position_m is not None:
+        return Start(float(nav.initial_position_m), nav.initial_velocity_mps, None, None)
+    for index, (_, sample) in enumerate(inputs):
+        if (
+            type(sample) is PositionFix
+            and math.isfinite(sample.position_m)
+            and math.isfinite(sample.std_m)
+            and sample.std_m > 0
+        ):
+            return Start(sample.position_m, nav.initial_velocity_mps, index, sample.stamp_ns)
+    return None
+
+
 def run_approaches(
     inputs: Sequence[tuple[int, InputSample]],
     config: PipelineConfig | None = None,
     approaches: Sequence[str] = tuple(APPROACHES),
 ) -> dict[str, EstimateSeries]:
-    """Every approach over the same inputs (``config`` with its approach replaced)."""
+    """Every approach over the same inputs and from the same :func:`common_start`."""
     base = config or PipelineConfig()
+    start = common_start(inputs, base)
     out: dict[str, EstimateSeries] = {}
     for name in approaches:
         cfg = dataclasses.replace(base, approach=name)
-        estimates = [s for _, s in replay_samples(inputs, cfg) if type(s) is Estimate]
+        feed = inputs
+        if name != "closed_loop" and start is not None and start.aid_index is not None:
+            nav = dataclasses.replace(cfg.navigator, initial_position_m=start.position_m)
+            cfg = dataclasses.replace(cfg, navigator=nav)
+            feed = [r for i, r in enumerate(inputs) if i != start.aid_index]
+        estimates = [s for _, s in replay_samples(feed, cfg) if type(s) is Estimate]
         out[name] = EstimateSeries.from_estimates(estimates, name)
     return out
-
-
-def _rms(x: Array) -> float:
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
 
 
 def rms_rows(
@@ -91,35 +136,16 @@ def rms_rows(
     for name, est in series.items():
         err = errors_against(est, truth)
         window = log.t_s(est.stamp_ns) >= settle_s
-        bias = _rms(err.accel_bias_mps2[window]) if est.has_std else math.nan
-        rows.append(
-            RmsRow(name, _rms(err.position_m[window]), _rms(err.velocity_mps[window]), bias)
-        )
+        bias = rms(err.accel_bias_mps2[window]) if est.has_std else math.nan
+        rows.append(RmsRow(name, rms(err.position_m[window]), rms(err.velocity_mps[window]), bias))
     aid_truth, _, _ = truth.at(log.aid_stamp_ns)
     window = log.t_s(log.aid_stamp_ns) >= settle_s
     rows.append(
-        RmsRow("raw_aid", _rms((log.aid_position_m - aid_truth)[window]), math.nan, math.nan)
+        RmsRow("raw_aid", rms((log.aid_position_m - aid_truth)[window]), math.nan, math.nan)
     )
     return rows
 
 
-def format_rms_table(rows: list[RmsRow], settle_s: float) -> str:
-    """The Markdown table (the same layout as ``navkf demo``'s)."""
-    return format_table(rows, settle_s)
-
-
 def write_rms_table(rows: list[RmsRow], settle_s: float, out_dir: Path) -> list[Path]:
-    """``rms.md`` and ``rms.csv`` in ``out_dir``."""
-    md = out_dir / "rms.md"
-    md.write_text(format_rms_table(rows, settle_s) + "\n", encoding="utf-8")
-    path_csv = out_dir / "rms.csv"
-    with path_csv.open("w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(
-            ["way", "position_rms_m", "velocity_rms_mps", "accel_bias_rms_mps2", "settle_s"]
-        )
-        for row in rows:
-            writer.writerow(
-                [row.name, row.position_m, row.velocity_mps, row.accel_bias_mps2, settle_s]
-            )
-    return [md, path_csv]
+    """``rms.md`` and ``rms.csv`` in ``out_dir`` (:func:`navkf.metrics.write_rms_tables`)."""
+    return write_rms_tables(rows, settle_s, out_dir)

@@ -1,42 +1,54 @@
 """The report's figures (matplotlib, Agg backend), one function per PNG.
 
-Every figure has a title naming the log and the approach, axis labels with
-units and a legend. Long logs are thinned for drawing only (at most
-``MAX_POINTS`` points per line; statistics use every sample).
+Every figure has a title naming the log and what it shows (the approach on
+a second line), axis labels with units and a legend outside the axes
+(:func:`navkf.plotting.legend_outside`), so no legend covers data. Truth is
+drawn thin and transparent underneath the estimate. Long logs are thinned for
+drawing only (at most ``MAX_POINTS`` points per line; statistics use every
+sample). An axis that clips data says so (how many points, and the largest).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from navkf.demo import APPROACH_TITLES
-from navkf.report.accuracy import errors_against
+from navkf.plotting import APPROACH_COLORS, APPROACH_TITLES, TRUTH_STYLE, legend_outside, pyplot
+from navkf.plotting import save as _save
+from navkf.report.accuracy import Start, errors_against
 from navkf.report.series import EstimateSeries, LogSeries
+from navkf.samples import Status
 
 __all__ = [
     "MAX_POINTS",
+    "NIS_WINDOW",
+    "RATE_BIN_S",
+    "counter_rates",
     "plot_approaches",
     "plot_errors",
     "plot_innovations",
     "plot_states",
     "plot_status",
+    "running_mean",
 ]
 
 Array = NDArray[np.float64]
 
 MAX_POINTS = 20_000
-DPI = 110
 NIS_95 = (0.000982, 5.024)
 """Two-sided 95 % bounds of χ² with 1 degree of freedom (one scalar aid per NIS)."""
+NIS_WINDOW = 21
+"""Aids in the centred running NIS mean (10 either side; fewer at the ends of the log)."""
+RATE_BIN_S = 5.0
+"""Shortest interval of the status figure's rates [s]."""
 
 _EST = "tab:blue"
 _AID = "tab:red"
-_TRUTH = {"color": "black", "lw": 1.0, "label": "truth"}
 _HEALTH_COLORS = {
     "initializing": "tab:gray",
     "ok": "tab:green",
@@ -44,21 +56,6 @@ _HEALTH_COLORS = {
     "dead_reckoning": "tab:red",
     "invalid": "black",
 }
-_APPROACH_COLORS = {
-    "direct": "tab:gray",
-    "filtered": "tab:purple",
-    "open_loop": "tab:green",
-    "closed_loop": "tab:blue",
-}
-
-
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _thin(n: int) -> slice:
@@ -69,17 +66,15 @@ def _title(est: EstimateSeries) -> str:
     return APPROACH_TITLES.get(est.approach, est.approach)
 
 
-def _save(fig: Any, path: Path) -> Path:
-    plt = _pyplot()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+def _suptitle(fig: Any, name: str, what: str, est: EstimateSeries | None = None) -> None:
+    second = f"\n{_title(est)}" if est is not None else ""
+    fig.suptitle(f"{name}: {what}{second}", fontsize=12)
 
 
 def _band(ax: Any, t: Array, center: Array, sigma: Array, label: str) -> None:
     if np.isfinite(sigma).any():
         ax.fill_between(
-            t, center - sigma, center + sigma, color=_EST, alpha=0.25, lw=0, label=label
+            t, center - sigma, center + sigma, color=_EST, alpha=0.25, lw=0, zorder=2, label=label
         )
 
 
@@ -94,6 +89,66 @@ def _window(t: Array, span: tuple[float, float] | None) -> NDArray[np.bool_]:
     return (t >= span[0]) & (t <= span[1])
 
 
+def running_mean(values: Array, valid: NDArray[np.bool_], window: int = NIS_WINDOW) -> Array:
+    """Centred mean over ``window`` consecutive *valid* samples, cut at the ends.
+
+    Only ``values[valid]`` enter (no zero padding, invalid samples are not
+    zeros); at sample i the mean is over the valid samples from ``window // 2``
+    before to ``window // 2`` after it, fewer near the ends. NaN where not valid.
+    """
+    out = np.full(values.shape, np.nan)
+    index = np.flatnonzero(valid)
+    if not index.size:
+        return out
+    x = values[index].astype(np.float64)
+    half = window // 2
+    cum = np.concatenate(([0.0], np.cumsum(x)))
+    rank = np.arange(x.size)
+    lo = np.maximum(rank - half, 0)
+    hi = np.minimum(rank + half + 1, x.size)
+    out[index] = (cum[hi] - cum[lo]) / (hi - lo)
+    return out
+
+
+def counter_rates(
+    statuses: Sequence[Status], keys: Sequence[str], min_interval_s: float = 0.0
+) -> tuple[Array, dict[str, Array]]:
+    """Per second between statuses: ``(edges_s since the first status, {key: rate})``.
+
+    Counters are cumulative; a counter that goes down (a restarted daemon in
+    the same log) counts from zero again. Interval ends are statuses at least
+    ``min_interval_s`` (and half the median status period) apart; a last
+    status closer than half that to the previous end replaces it, so no rate
+    is taken over a sliver of time.
+    """
+    ordered = sorted(statuses, key=lambda s: s.stamp_ns)
+    stamps = np.asarray([s.stamp_ns for s in ordered], dtype=np.int64)
+    gaps = np.diff(stamps)
+    median = float(np.median(gaps[gaps > 0])) if (gaps > 0).any() else 0.0
+    min_gap = max(0.5 * median, min_interval_s * 1e9, 1.0)
+    kept: list[int] = []  # indices into ordered of the interval ends
+    for i, status in enumerate(ordered):
+        if not kept or status.stamp_ns - ordered[kept[-1]].stamp_ns >= min_gap:
+            kept.append(i)
+    last = len(ordered) - 1
+    if ordered and kept[-1] != last:
+        if ordered[last].stamp_ns - ordered[kept[-1]].stamp_ns < 0.5 * min_gap and len(kept) > 1:
+            kept[-1] = last
+        else:
+            kept.append(last)
+    k_stamps = stamps[kept]
+    edges = (k_stamps - (k_stamps[0] if k_stamps.size else 0)).astype(np.float64) * 1e-9
+    dt = np.diff(edges)
+    rates: dict[str, Array] = {}
+    for key in keys:
+        counts = np.asarray([s.counters.get(key, 0) for s in ordered], dtype=np.float64)
+        step = np.diff(counts)
+        step = np.where(step < 0, counts[1:], step)  # restarted: counts from zero again
+        total = np.concatenate(([0.0], np.cumsum(step)))
+        rates[key] = np.diff(total[kept]) / dt
+    return edges, rates
+
+
 def plot_states(
     log: LogSeries,
     name: str,
@@ -106,19 +161,17 @@ def plot_states(
 
     ``span_s`` restricts the figure to a window of log time (a zoom).
     """
-    plt = _pyplot()
+    plt = pyplot()
     est = log.estimates
     t_est = log.t_s(est.stamp_ns)
     keep = _window(t_est, span_s)
     sel = np.flatnonzero(keep)[_thin(int(keep.sum()))]
     t = t_est[sel]
-    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True, layout="constrained")
-    how = " (replayed in memory: the log holds no estimates)" if replayed else ""
-    what = (
-        "estimates with ±1σ" if est.has_std else "estimates (this approach has no covariance: no σ)"
-    )
+    fig, axes = plt.subplots(3, 1, figsize=(12, 9), sharex=True, layout="constrained")
+    how = " (replayed in memory, the log holds no estimates)" if replayed else ""
+    what = "estimates with ±1σ" if est.has_std else "estimates (no covariance in this approach)"
     zoom = "" if span_s is None else f", {span_s[0]:g}–{span_s[1]:g} s"
-    fig.suptitle(f"{name}: {_title(est)} — {what}{zoom}{how}", fontsize=12)
+    _suptitle(fig, name, f"{what}{zoom}{how}", est)
     truth = log.truth
     rows = (
         ("position", "m", est.position_m, est.position_std_m, "position_m"),
@@ -135,113 +188,269 @@ def plot_states(
                 "velocity_mps": truth.velocity_mps,
                 "bias": truth.accel_bias_mps2,
             }[key]
-            ax.plot(t_truth[tsel], true[tsel], **_TRUTH)
+            ax.plot(t_truth[tsel], true[tsel], **TRUTH_STYLE, label="truth")
         if key == "position_m" and log.aid_stamp_ns.size:
             t_aid = log.t_s(log.aid_stamp_ns)
             akeep = _window(t_aid, span_s)
             asel = np.flatnonzero(akeep)[_thin(int(akeep.sum()))]
             ax.plot(
-                t_aid[asel], log.aid_position_m[asel], ".", color=_AID, ms=3, label="position aid"
+                t_aid[asel],
+                log.aid_position_m[asel],
+                ".",
+                color=_AID,
+                ms=3,
+                zorder=1,
+                label="position aid",
             )
         _band(ax, t, value[sel], sigma[sel], "±1σ (filter)")
-        ax.plot(t, value[sel], color=_EST, lw=0.9, label="estimate")
+        ax.plot(t, value[sel], color=_EST, lw=0.9, zorder=3, label="estimate")
         title = label.capitalize()
         if key == "bias" and not est.has_std:
-            title += " (not estimated by this approach: 0 by construction)"
+            title += " (not estimated by this approach, 0 by construction)"
         ax.set(title=title, ylabel=f"{label} ({unit})")
-        ax.legend(loc="upper right", fontsize=8)
+        legend_outside(ax)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time since start of log (s)")
     return _save(fig, path)
 
 
+def _clip_note(ax: Any, t: Array, values: Array, top: float, color: str) -> str:
+    """Mark points above ``top`` at the top edge; the text to say so ('' if none)."""
+    over = np.isfinite(values) & (values > top)
+    if not over.any():
+        return ""
+    ax.plot(
+        t[over],
+        np.full(int(over.sum()), top),
+        "^",
+        color=color,
+        ms=5,
+        clip_on=False,
+        zorder=4,
+        label=f"{int(over.sum())} above the axis\n(largest {np.max(values[over]):.3g})",
+    )
+    return f", axis clipped at {top:.3g}"
+
+
 def plot_innovations(log: LogSeries, name: str, path: Path) -> Path:
-    """Aid innovations with ±√S and the NIS with its 95 % χ² bounds."""
-    plt = _pyplot()
+    """Aid innovations with ±√S and the NIS with its 95 % χ² bounds and running mean.
+
+    Aids the filter did not fuse (rejected by the gate, late, reset…) are
+    drawn apart and stay out of every statistic: the shares, the mean and the
+    running mean use fused aids only, like the daemon's ``nis_mean``.
+    """
+    plt = pyplot()
     inn = log.innovations
     t = log.t_s(inn.stamp_ns)
     has_s = bool(np.isfinite(inn.innovation_std_m).any())
+    fused = log.innovation_fused() if has_s else np.isfinite(inn.innovation_m)
+    other = np.isfinite(inn.innovation_m) & ~fused
+    outcomes = log.aid_outcome
     rows = 2 if has_s else 1
     fig, axes = plt.subplots(
-        rows, 1, figsize=(11, 3.6 * rows + 0.6), sharex=True, layout="constrained", squeeze=False
+        rows, 1, figsize=(12, 3.8 * rows + 0.8), sharex=True, layout="constrained", squeeze=False
     )
-    fig.suptitle(f"{name}: {_title(log.estimates)} — position aid innovations", fontsize=12)
+    _suptitle(fig, name, "position aid innovations", log.estimates)
     ax = axes[0, 0]
     sd = inn.innovation_std_m
     if has_s:
         ax.fill_between(t, -sd, sd, color=_EST, alpha=0.2, lw=0, step="mid", label="±√S")
-        share = _inside(inn.innovation_m, sd)
-        label = f"aid − predicted position ({share:.0%} inside ±√S; 68% expected)"
-        ax.set_title("Innovation z = aid − p̂⁻ (prediction just before the aid)")
+        share = _inside(inn.innovation_m[fused], sd[fused])
+        label = f"fused aids\n({share:.0%} inside ±√S, 68% expected)"
+        ax.set_title("Innovation z = aid − p̂⁻ (the estimate just before the aid)")
     else:
-        label = "aid − estimate (the approach has no covariance: no √S)"
+        label = "aid − estimate\n(no covariance in this approach, no √S)"
         ax.set_title("Aid − estimate")
-    ax.plot(t, inn.innovation_m, ".", color=_AID, ms=3, label=label)
+    ax.plot(t[fused], inn.innovation_m[fused], ".", color=_AID, ms=3, label=label)
+    if other.any():
+        kinds = sorted({outcomes[i] for i in inn.aid_index[other]}) if outcomes else []
+        ax.plot(
+            t[other],
+            inn.innovation_m[other],
+            "x",
+            color="black",
+            ms=5,
+            label=f"not fused ({', '.join(kinds) or 'unknown'}): {int(other.sum())}",
+        )
     ax.axhline(0.0, color="black", lw=0.6)
     ax.set_ylabel("innovation (m)")
-    ax.legend(loc="upper right", fontsize=8)
+    legend_outside(ax)
     ax.grid(alpha=0.3)
     if has_s:
-        ax = axes[1, 0]
-        nis = inn.nis
-        ok = np.isfinite(nis)
-        mean = float(np.mean(nis[ok])) if ok.any() else math.nan
-        inside = float(np.mean((nis[ok] >= NIS_95[0]) & (nis[ok] <= NIS_95[1]))) if ok.any() else 0
-        ax.plot(t, nis, ".", color=_EST, ms=3, label=f"NIS = z²/S ({inside:.0%} inside 95% bounds)")
-        window = 20
-        if ok.sum() >= window:
-            kernel = np.ones(window) / window
-            running = np.convolve(np.where(ok, nis, 0.0), kernel, mode="same")
-            ax.plot(t, running, color="tab:orange", lw=1.2, label=f"running mean ({window} aids)")
-        ax.axhline(1.0, color="black", lw=0.8, label=f"expected mean 1 (measured {mean:.2f})")
-        for bound in NIS_95:
-            ax.axhline(bound, color="gray", ls="--", lw=0.8)
-        ax.plot([], [], color="gray", ls="--", lw=0.8, label="χ²(1) 95% bounds")
-        top = float(np.nanpercentile(nis, 99)) if ok.any() else NIS_95[1]
-        ax.set_ylim(0.0, max(top, NIS_95[1]) * 1.15)
-        ax.set(title="Normalized innovation squared", ylabel="NIS (dimensionless)")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
+        _nis_panel(axes[1, 0], log, t, fused)
     axes[-1, 0].set_xlabel("time since start of log (s)")
     return _save(fig, path)
 
 
+def _nis_panel(ax: Any, log: LogSeries, t: Array, fused: NDArray[np.bool_]) -> None:
+    nis = log.innovations.nis
+    ok = fused & np.isfinite(nis)
+    values = nis[ok]
+    mean = float(np.mean(values)) if values.size else math.nan
+    inside = float(np.mean((values >= NIS_95[0]) & (values <= NIS_95[1]))) if values.size else 0
+    ax.plot(
+        t[ok], values, ".", color=_EST, ms=3, label=f"NIS = z²/S\n({inside:.0%} inside 95% bounds)"
+    )
+    running = running_mean(nis, ok)
+    if ok.sum() >= 2:
+        ax.plot(
+            t[ok],
+            running[ok],
+            color="tab:orange",
+            lw=1.4,
+            label=f"centred mean of {NIS_WINDOW} fused aids\n(fewer at the ends)",
+        )
+    recorded = [(s.stamp_ns, s.nis_mean) for s in log.statuses if s.nis_mean is not None]
+    if recorded:
+        ts = log.t_s(np.asarray([r[0] for r in recorded], dtype=np.int64))
+        ax.step(
+            ts,
+            [r[1] for r in recorded],
+            where="post",
+            color="tab:purple",
+            lw=0.9,
+            alpha=0.8,
+            label="status nis_mean\n(filter, trailing window)",
+        )
+    ax.axhline(1.0, color="black", lw=0.8, label=f"expected mean 1\n(measured {mean:.2f})")
+    for bound in NIS_95:
+        ax.axhline(bound, color="gray", ls="--", lw=0.8)
+    ax.plot([], [], color="gray", ls="--", lw=0.8, label="χ²(1) 95% bounds")
+    top = max(float(np.percentile(values, 99)) if values.size else 0.0, NIS_95[1]) * 1.15
+    clipped = _clip_note(ax, t[ok], values, top, _EST)
+    ax.set_ylim(0.0, top)
+    ax.set(title=f"Normalized innovation squared{clipped}", ylabel="NIS (dimensionless)")
+    legend_outside(ax)
+    ax.grid(alpha=0.3)
+
+
+_AID_RATE_KEYS = (
+    "aid_accepted",
+    "aid_initialized",
+    "aid_reset",
+    "aid_rejected_gate",
+    "aid_rejected_late",
+    "aid_rejected_early",
+    "aid_rejected_invalid",
+)
 _PROBLEM_WORDS = (
     "rejected",
     "reset",
     "reinit",
     "drop",
     "error",
-    "ignored",
     "late",
     "early",
     "timeout",
     "lost",
-    "buffered",
-    "initialized",
     "invalid",
     "gap",
+    "unexpected",
 )
 
 
-def _interesting(counter: str) -> bool:
-    """Aids accepted (context) and counters of things that went wrong; not traffic volumes."""
-    return counter == "aid_accepted" or any(word in counter for word in _PROBLEM_WORDS)
+def _problem(counter: str) -> bool:
+    """Counters of things that went wrong outside the aid path (not traffic volumes)."""
+    return not counter.startswith("aid_") and any(word in counter for word in _PROBLEM_WORDS)
 
 
 def plot_status(log: LogSeries, name: str, path: Path) -> Path:
-    """Health of each estimate over time, and the status counters that moved."""
-    plt = _pyplot()
+    """Health of each estimate as coloured bands; aid outcomes and problems per second.
+
+    Rates come from the cumulative ``/navkf/status`` counters, over intervals
+    of at least :data:`RATE_BIN_S` (``duration / 200`` on long logs), so a 1 Hz
+    aid does not alias against the 1 Hz status into 0/2 per second.
+    """
+    plt = pyplot()
     est = log.estimates
+    statuses = log.statuses
+    keys = sorted({k for s in statuses for k in s.counters})
+    bin_s = max(RATE_BIN_S, log.duration_s / 200.0)
+    edges, rates = counter_rates(statuses, keys, bin_s) if len(statuses) >= 2 else (None, {})
+    problems = [k for k in keys if _problem(k) and k in rates and rates[k].any()]
     fig, axes = plt.subplots(
-        2, 1, figsize=(11, 6.5), sharex=True, layout="constrained", height_ratios=(1, 2)
+        3,
+        1,
+        figsize=(12, 8 if problems else 7),
+        sharex=True,
+        layout="constrained",
+        height_ratios=(0.6, 2, 1.4 if problems else 0.5),
     )
-    fig.suptitle(f"{name}: {_title(est)} — health and counters", fontsize=12)
-    ax = axes[0]
+    _suptitle(fig, name, "health, and what happened to the inputs", est)
+    _health_bands(axes[0], log)
+    if edges is None:
+        for ax in axes[1:]:
+            ax.text(
+                0.5,
+                0.5,
+                "fewer than two /navkf/status messages: no rates",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+            )
+        axes[-1].set_xlabel("time since start of log (s)")
+        return _save(fig, path)
+    edges = edges + float(log.t_s(statuses[0].stamp_ns))
+    final = statuses[-1].counters  # the closing status, in processing order
+    moved = [k for k in _AID_RATE_KEYS if k in rates and rates[k].any()]
+    ax = axes[1]
+    for key in moved:
+        if key == "aid_accepted":
+            ax.stairs(
+                rates[key],
+                edges,
+                fill=True,
+                color="tab:green",
+                alpha=0.3,
+                label=f"{key} (final {final.get(key, 0)})",
+            )
+        else:
+            ax.stairs(rates[key], edges, lw=1.6, label=f"{key} (final {final.get(key, 0)})")
+    quiet = [k.removeprefix("aid_") for k in _AID_RATE_KEYS if k in rates and not final.get(k)]
+    early = [
+        f"{k.removeprefix('aid_')} {final[k]}"
+        for k in _AID_RATE_KEYS
+        if k in rates and k not in moved and final.get(k)
+    ]
+    notes = ([f"none: {', '.join(quiet)}"] if quiet else []) + (
+        [f"before the first status: {', '.join(early)}"] if early else []
+    )
+    ax.set_title(
+        f"Position aids per second by outcome, over {bin_s:.3g} s intervals"
+        + (f"\n({'; '.join(notes)})" if notes else "")
+    )
+    ax = axes[2]
+    for key in problems:
+        ax.stairs(rates[key], edges, lw=1.2, label=f"{key} (final {final.get(key, 0)})")
+    accel = rates.get("accel_accepted")
+    span = float(edges[-1] - edges[0])
+    accepted = (
+        f"; accelerometer accepted {np.sum(accel * np.diff(edges)) / span:.1f}/s"
+        if accel is not None and span > 0
+        else ""
+    )
+    if problems:
+        ax.set_title(f"Other problems per second{accepted}")
+    else:
+        ax.set_title(f"Other problems per second: none in this log{accepted}")
+        ax.set_yticks([])
+    for ax in axes[1:]:
+        if ax.get_legend_handles_labels()[0]:
+            legend_outside(ax)
+            ax.set_ylabel("per second")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time since start of log (s)")
+    return _save(fig, path)
+
+
+def _health_bands(ax: Any, log: LogSeries) -> None:
+    """One row of coloured bands: the status word of each estimate over time."""
+    est = log.estimates
+    t = log.t_s(est.stamp_ns)
     states = [s for s in _HEALTH_COLORS if s in set(est.status)] + sorted(
         set(est.status) - set(_HEALTH_COLORS)
     )
-    t = log.t_s(est.stamp_ns)
     if len(est):
         step = float(np.median(np.diff(t))) if len(est) > 1 else 1.0
         codes = np.asarray([states.index(s) for s in est.status])
@@ -254,54 +463,29 @@ def plot_status(log: LogSeries, name: str, path: Path) -> Path:
                 for a, b in zip(starts, ends, strict=True)
                 if codes[a] == row
             ]
-            share = float(np.mean(codes == row))
+            count = int(np.sum(codes == row))
             ax.broken_barh(
                 spans,
-                (row - 0.4, 0.8),
+                (0.0, 1.0),
                 color=_HEALTH_COLORS.get(state, "tab:brown"),
-                label=f"{state} ({share:.1%} of estimates)",
+                label=f"{state}: {count} ({count / len(codes):.1%})",
             )
-    ax.set_yticks(range(len(states)), states)
-    ax.set_ylim(-0.6, max(len(states), 1) - 0.4)
+        legend_outside(ax, title="share of estimates", title_fontsize=8)
+    ax.set_yticks([])
+    ax.set_ylim(0.0, 1.0)
     ax.set_title("Estimate health (status field of each estimate)")
-    ax.legend(loc="upper right", fontsize=8, ncols=min(len(states), 3) or 1)
-    ax.grid(alpha=0.3, axis="x")
-    ax = axes[1]
-    statuses = log.statuses
-    names = sorted({k for s in statuses for k, v in s.counters.items() if v and _interesting(k)})
-    if statuses and names:
-        ts = log.t_s(np.asarray([s.stamp_ns for s in statuses], dtype=np.int64))
-        for key in names:
-            values = [s.counters.get(key, 0) for s in statuses]
-            ax.step(ts, values, where="post", lw=1.2, label=f"{key} (final {values[-1]})")
-        ax.set_yscale("symlog", linthresh=1.0)
-        ax.legend(loc="upper left", fontsize=8, ncols=2)
-        ax.set_title("Counters from /navkf/status (cumulative): aids accepted and every problem")
-    else:
-        ax.text(
-            0.5,
-            0.5,
-            "no status messages with non-zero counters",
-            ha="center",
-            va="center",
-            transform=ax.transAxes,
-        )
-        ax.set_title("Counters from /navkf/status")
-    ax.set(xlabel="time since start of log (s)", ylabel="count (symlog scale)")
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
 
 
 def plot_errors(log: LogSeries, name: str, path: Path) -> Path:
     """Estimate − truth for position, velocity and bias, with the filter's ±1σ."""
-    plt = _pyplot()
+    plt = pyplot()
     est = log.estimates
     assert log.truth is not None
     err = errors_against(est, log.truth)
     sel = _thin(len(est))
     t = log.t_s(est.stamp_ns)[sel]
-    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True, layout="constrained")
-    fig.suptitle(f"{name}: {_title(est)} — errors against simulator truth", fontsize=12)
+    fig, axes = plt.subplots(3, 1, figsize=(12, 9), sharex=True, layout="constrained")
+    _suptitle(fig, name, "errors against simulator truth", est)
     rows = (
         ("position", "m", err.position_m, est.position_std_m),
         ("velocity", "m/s", err.velocity_mps, est.velocity_std_mps),
@@ -310,11 +494,11 @@ def plot_errors(log: LogSeries, name: str, path: Path) -> Path:
     for ax, (label, unit, e, sigma) in zip(axes, rows, strict=True):
         _band(ax, t, np.zeros_like(t), sigma[sel], "±1σ (filter)")
         share = _inside(e, sigma)
-        extra = "" if math.isnan(share) else f" ({share:.0%} inside ±1σ; 68% expected)"
-        ax.plot(t, e[sel], color=_EST, lw=0.8, label=f"estimate − truth{extra}")
+        extra = "" if math.isnan(share) else f"\n({share:.0%} inside ±1σ, 68% expected)"
+        ax.plot(t, e[sel], color=_EST, lw=0.8, zorder=3, label=f"estimate − truth{extra}")
         ax.axhline(0.0, color="black", lw=0.6)
         ax.set(title=f"{label.capitalize()} error", ylabel=f"{label} error ({unit})")
-        ax.legend(loc="upper right", fontsize=8)
+        legend_outside(ax)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time since start of log (s)")
     return _save(fig, path)
@@ -337,12 +521,36 @@ def plot_approaches(
     path: Path,
     settle_s: float,
     window_s: float = 2.0,
+    *,
+    start: Start | None = None,
+    note: str = "",
 ) -> Path:
-    """Sliding-window RMS of the position and velocity errors of every approach (log scale)."""
-    plt = _pyplot()
+    """Sliding-window RMS of the position and velocity errors of every approach (log scale).
+
+    ``start`` (how all four started, :func:`~navkf.report.accuracy.common_start`)
+    and ``note`` are written under the title.
+    """
+    plt = pyplot()
     assert log.truth is not None
-    fig, axes = plt.subplots(2, 1, figsize=(11, 7.5), sharex=True, layout="constrained")
-    fig.suptitle(f"{name}: the four approaches over the same recorded inputs", fontsize=12)
+    fig, axes = plt.subplots(2, 1, figsize=(12, 8), sharex=True, layout="constrained")
+    if start is None:
+        how = "all four from the configured start"
+    elif start.aid_stamp_ns is None:
+        how = f"all four from the configured position {start.position_m:.3g} m"
+    else:
+        how = (
+            f"all four from the first aid ({start.position_m:.3g} m at "
+            f"{float(log.t_s(start.aid_stamp_ns)):.2f} s) and {start.velocity_mps:g} m/s"
+        )
+    lines = [
+        f"{name}: the four approaches re-run over the same recorded inputs",
+        f"{how}",
+        "closed loop = the production filter (χ² gating, resets); the others = the seed's "
+        "approaches (no gating)",
+    ]
+    if note:
+        lines.append(note)
+    fig.suptitle("\n".join(lines), fontsize=11)
     styles: dict[str, dict[str, Any]] = {
         "open_loop": {"lw": 2.2, "alpha": 0.6},
         "closed_loop": {"lw": 1.0, "ls": "--"},
@@ -358,7 +566,7 @@ def plot_approaches(
             ax.plot(
                 t_all[sel],
                 _moving_rms(e, window)[sel],
-                color=_APPROACH_COLORS.get(approach),
+                color=APPROACH_COLORS.get(approach),
                 label=APPROACH_TITLES.get(approach, approach),
                 **style,
             )
@@ -372,7 +580,7 @@ def plot_approaches(
             title=f"{label.capitalize()} error, RMS over a sliding {window_s:g} s window",
             ylabel=f"RMS {label} error ({unit}, log)",
         )
-        ax.legend(loc="upper left", fontsize=8)
+        legend_outside(ax)
         ax.grid(alpha=0.3, which="both")
     axes[-1].set_xlabel("time since start of log (s)")
     return _save(fig, path)

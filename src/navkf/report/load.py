@@ -3,19 +3,23 @@
 A log written by ``navkf run`` or ``navkf replay`` holds estimates: the report
 shows those. A raw input log (``navkf sim``) has none: its inputs are
 replayed in memory with the filter configuration of
-:func:`navkf.replay.resolve_filter`, and the report says so.
+:func:`navkf.replay.resolve_filter`, and the report says so. Either way the
+inputs are re-run once more to learn each aid's outcome
+(:func:`navkf.report.outcomes.aid_outcomes`), which the log does not record.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from navkf import wire
-from navkf.drivers.mcap_source import LogSource
+from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError, replay_samples
 from navkf.replay.settings import FilterSetup, resolve_filter
+from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import LogSeries
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample
 
@@ -53,9 +57,13 @@ def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> 
         if not inputs:  # e.g. truncated inside the first chunk: empty plots would say nothing
             raise ReplayError(f"{source}: the log has input channels but no readable inputs")
         stream = records if has_estimates else list(replay_samples(records, setup.pipeline))
+        series = LogSeries.from_records(stream)
+        outcomes = aid_outcomes(inputs, setup.pipeline)
+        if len(outcomes) == series.aid_stamp_ns.size:
+            series = dataclasses.replace(series, aid_outcome=tuple(outcomes))
         return LoadedLog(
             source,
-            LogSeries.from_records(stream),
+            series,
             inputs,
             setup,
             not has_estimates,

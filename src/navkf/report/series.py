@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from navkf.report.outcomes import FUSED
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 
 __all__ = ["EstimateSeries", "InnovationSeries", "LogSeries", "TruthSeries"]
@@ -103,6 +104,7 @@ class InnovationSeries:
     innovation_m: Array  # aid - predicted position
     innovation_std_m: Array  # √S; NaN when the estimate has no σ
     aid_std_m: Array
+    aid_index: NDArray[np.int64]  # row of the aid in LogSeries.aid_* (and aid_outcome)
 
     @property
     def nis(self) -> Array:
@@ -125,6 +127,17 @@ class LogSeries:
     innovations: InnovationSeries
     truth: TruthSeries | None
     statuses: list[Status]
+    aid_outcome: tuple[str, ...] = ()
+    """Final outcome of each aid (:func:`navkf.report.outcomes.aid_outcomes`); () if unknown."""
+
+    def innovation_fused(self) -> NDArray[np.bool_]:
+        """Per innovation: the filter fused that aid (unknown outcomes: every finite NIS)."""
+        inn = self.innovations
+        finite = np.isfinite(inn.nis)
+        if not self.aid_outcome:
+            return finite
+        fused = np.asarray([self.aid_outcome[i] in FUSED for i in inn.aid_index], dtype=bool)
+        return np.asarray(finite & fused, dtype=bool)
 
     def t_s(self, stamp_ns: NDArray[np.int64] | int) -> Array:
         """Seconds since the first input."""
@@ -152,6 +165,7 @@ class LogSeries:
         inn_z: list[float] = []
         inn_sd: list[float] = []
         inn_aid_sd: list[float] = []
+        inn_index: list[int] = []
         last: Estimate | None = None
         for _, sample in records:
             if isinstance(sample, AccelSample):
@@ -166,6 +180,7 @@ class LogSeries:
                     inn_z.append(sample.position_m - last.position_m)
                     inn_aid_sd.append(sample.std_m)
                     inn_sd.append(math.hypot(last.position_std_m, sample.std_m))
+                    inn_index.append(len(aid_t) - 1)
             elif isinstance(sample, Estimate):
                 estimates.append(sample)
                 last = sample
@@ -195,7 +210,11 @@ class LogSeries:
             _arr(aid_s),
             EstimateSeries.from_estimates(estimates),
             InnovationSeries(
-                np.asarray(inn_t, dtype=np.int64), _arr(inn_z), _arr(inn_sd), _arr(inn_aid_sd)
+                np.asarray(inn_t, dtype=np.int64),
+                _arr(inn_z),
+                _arr(inn_sd),
+                _arr(inn_aid_sd),
+                np.asarray(inn_index, dtype=np.int64),
             ),
             truth_series,
             statuses,

@@ -7,55 +7,43 @@ command-line :class:`Overrides`. Everything is then validated at once and every
 problem, unknown keys included, becomes one line of a
 :class:`~navkf.errors.ConfigError` — nothing has started yet.
 
-``[filter]`` maps onto :class:`~navkf.pipeline.PipelineConfig` by
-introspection: the datasheet keys ``vrw_mg_per_rthz``, ``bias_instability_mg``
-and ``bias_tau_s`` build the :class:`AccelErrorModel`; every other key is a
-field of :class:`ErrorStateModel`, :class:`NavigatorConfig` or
-:class:`PipelineConfig` (a nested dataclass field is a sub-table
-``[filter.<field>]``), so robustness settings added there are configurable
-without touching this module.
+``[filter]`` is parsed by :mod:`navkf.filter_config` (shared with
+``navkf replay``), ``[zenoh]`` validated by :mod:`navkf.zenoh_config` (shared
+with ``navkf echo`` and the client), TOML read and written by
+:mod:`navkf.tomlfile`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import enum
-import ipaddress
-import json
 import math
 import os
 import re
 import tomllib
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+from navkf.drivers import make_driver
 from navkf.errors import ConfigError
-from navkf.estimator.model import AccelErrorModel, ErrorStateModel
-from navkf.estimator.navigator import NavigatorConfig
-from navkf.options import build, field_types
+from navkf.filter_config import build_pipeline, filter_table
+from navkf.options import build
 from navkf.pipeline import PipelineConfig
+from navkf.tomlfile import read_toml
+from navkf.validation import RANGES
+from navkf.zenoh_config import ZenohSettings, settings_problems
 
 __all__ = [
     "LogSettings",
     "Overrides",
     "ServiceConfig",
     "SourceSpec",
-    "ZenohSettings",
     "default_log_dir",
-    "dump_toml",
-    "filter_config",
-    "filter_keys",
     "load_config",
-    "pipeline_config_from_toml",
-    "read_toml",
 ]
 
 SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
-_ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z0-9]+)/(?P<host>\[[^\]]+\]|[^:/?#\[\]]+):(?P<port>\d+)")
 _ZENOH_EXPLICIT = ("mode", "listen", "connect")
 
 
@@ -70,30 +58,25 @@ class SourceSpec:
 
 
 @dataclass(frozen=True, slots=True)
-class ZenohSettings:
-    """The ``[zenoh]`` table.
-
-    With ``config_file`` the file is used as-is; only the keys of ``explicit``
-    (mode/listen/connect the user set in TOML or by flag) are applied on top.
-    """
-
-    config_file: Path | None = None
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
-    explicit: frozenset[str] = frozenset()
-
-
-@dataclass(frozen=True, slots=True)
 class LogSettings:
-    """The ``[log]`` table (``rotate_*`` = 0: never rotate on that criterion)."""
+    """The ``[log]`` table (``rotate_*`` = inf: never rotate on that criterion)."""
 
     enabled: bool = True
     dir: Path = Path()
-    rotate_mb: float = 0.0
-    rotate_s: float = 0.0
+    rotate_mb: float = math.inf
+    rotate_s: float = math.inf
     queue_size: int = 8192
     truth: bool = True
+
+    @property
+    def rotate_bytes(self) -> int | None:
+        """The writer's size limit (None: never rotate by size)."""
+        return None if math.isinf(self.rotate_mb) else round(self.rotate_mb * 1e6)
+
+    @property
+    def rotate_after_s(self) -> float | None:
+        """The writer's time limit (None: never rotate by time)."""
+        return None if math.isinf(self.rotate_s) else self.rotate_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,8 +127,8 @@ class _ZenohTable:
 class _LogTable:
     enabled: bool = True
     dir: str = ""
-    rotate_mb: float = 0.0
-    rotate_s: float = 0.0
+    rotate_mb: float = math.inf
+    rotate_s: float = math.inf
     queue_size: int = 8192
     truth: bool = True
 
@@ -155,160 +138,10 @@ class _BusTable:
     size: int = 4096
 
 
-@dataclass(frozen=True, slots=True)
-class _AccelDatasheet:
-    """The accelerometer in datasheet units, as ``[filter]`` takes it."""
-
-    vrw_mg_per_rthz: float = 1.0
-    bias_instability_mg: float = 7.0
-    bias_tau_s: float = 6.0
-
-    def __post_init__(self) -> None:
-        for name in ("vrw_mg_per_rthz", "bias_instability_mg", "bias_tau_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-
-    def model(self) -> AccelErrorModel:
-        return AccelErrorModel.from_datasheet(
-            self.vrw_mg_per_rthz, self.bias_instability_mg, self.bias_tau_s
-        )
-
-
-# -- [filter] ------------------------------------------------------------------------------------
-def _filter_levels() -> list[tuple[type, frozenset[str]]]:
-    """(dataclass, keys it takes from [filter]) from the innermost level out."""
-    levels: list[tuple[type, str | None]] = [
-        (_AccelDatasheet, None),
-        (ErrorStateModel, "accel"),
-        (NavigatorConfig, "model"),
-        (PipelineConfig, "navigator"),
-    ]
-    seen: set[str] = set()
-    out: list[tuple[type, frozenset[str]]] = []
-    for cls, inner in levels:
-        keys = frozenset(k for k in field_types(cls) if k != inner and k not in seen)
-        seen |= keys
-        out.append((cls, keys))
-    return out
-
-
-def filter_keys() -> list[str]:
-    """Every key ``[filter]`` accepts (derived from the estimator's config dataclasses)."""
-    return sorted(k for _, keys in _filter_levels() for k in keys)
-
-
-def _build_pipeline(
-    table: Mapping[str, Any], problems: list[str]
-) -> tuple[PipelineConfig, _AccelDatasheet] | None:
-    """The pipeline config and the datasheet it was built from; ``None`` after a problem."""
-    levels = _filter_levels()
-    known = {k for _, keys in levels for k in keys}
-    ok = True
-    for key in table:
-        if key not in known:
-            problems.append(f"filter.{key}: unknown key (known: {', '.join(sorted(known))})")
-            ok = False
-    parts = [{k: v for k, v in table.items() if k in keys} for _, keys in levels]
-    sheet = build(_AccelDatasheet, parts[0], "filter", problems)
-    accel: AccelErrorModel | None = None
-    if sheet is not None:
-        try:
-            accel = sheet.model()
-        except ValueError as exc:
-            problems.append(f"filter: {exc}")
-    inner_names = ("accel", "model", "navigator")
-    built: Any = accel
-    for (cls, keys), part, inner in zip(levels[1:], parts[1:], inner_names, strict=True):
-        exclude = set(field_types(cls)) - keys
-        extra = {inner: built} if built is not None else {}
-        result = build(cls, part, "filter", problems, exclude=exclude, extra=extra)
-        built = result if built is not None else None
-    if not ok or built is None or sheet is None:
-        return None
-    pipeline: PipelineConfig = built
-    return pipeline, sheet
-
-
-def filter_config(table: Mapping[str, Any]) -> tuple[PipelineConfig, dict[str, Any]]:
-    """Validate a ``[filter]`` table: its :class:`PipelineConfig` and effective table.
-
-    The one parser of ``[filter]`` for ``navkf run`` and ``navkf replay``: the
-    same keys, the same checks, every problem in one :class:`ConfigError`.
-    """
-    problems: list[str] = []
-    built = _build_pipeline(table, problems)
-    if problems or built is None:
-        raise ConfigError(problems or ["[filter]: invalid"])
-    pipeline, sheet = built
-    return pipeline, _filter_table(sheet, pipeline)
-
-
-def pipeline_config_from_toml(text: str) -> PipelineConfig:
-    """The :class:`PipelineConfig` of the ``[filter]`` table of a TOML document.
-
-    For replay: a live log carries its effective configuration in the MCAP
-    metadata record ``navkf.service`` (key ``config_toml``).
-    """
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"invalid TOML: {exc}") from exc
-    return filter_config(table.get("filter", {}))[0]
-
-
-def _filter_table(sheet: _AccelDatasheet, pipeline: PipelineConfig) -> dict[str, Any]:
-    """The effective [filter] table of a pipeline config (for ``--check``)."""
-    levels = _filter_levels()
-    objects: list[Any] = [
-        sheet,
-        pipeline.navigator.model,
-        pipeline.navigator,
-        pipeline,
-    ]
-    out: dict[str, Any] = {}
-    for (_, keys), obj in zip(levels, objects, strict=True):
-        for key in sorted(keys):
-            value = _tomlable(getattr(obj, key))
-            if value is not None:
-                out[key] = value
-    return out
-
-
-def _tomlable(value: Any) -> Any:
-    if isinstance(value, enum.Enum):
-        return value.value
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {
-            f.name: v
-            for f in dataclasses.fields(value)
-            if (v := _tomlable(getattr(value, f.name))) is not None
-        }
-    if isinstance(value, tuple | list):
-        return [_tomlable(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 # -- layers --------------------------------------------------------------------------------------
 def _default_table() -> dict[str, Any]:
     text = resources.files("navkf.service").joinpath("default.toml").read_text("utf-8")
     return tomllib.loads(text)
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file as a table; :class:`ConfigError` naming the file if unreadable."""
-    try:
-        text = path.read_text("utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text ({exc})") from exc
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
 
 
 def _merge(default: dict[str, Any], user: dict[str, Any], problems: list[str]) -> dict[str, Any]:
@@ -365,26 +198,6 @@ def _check_name(value: str, where: str, problems: list[str]) -> None:
         )
 
 
-def _check_endpoints(values: list[str], where: str, problems: list[str], *, listen: bool) -> None:
-    for i, endpoint in enumerate(values):
-        match = _ENDPOINT_RE.match(endpoint)
-        if not match:
-            problems.append(
-                f"{where}[{i}]: {endpoint!r} is not an endpoint like 'tcp/127.0.0.1:7447'"
-            )
-            continue
-        host = match["host"].strip("[]")
-        try:
-            address = ipaddress.ip_address(host)
-        except ValueError:
-            continue  # a host name: zenoh resolves it
-        if listen and address.is_unspecified:
-            problems.append(
-                f"{where}[{i}]: {endpoint!r} listens on every interface; navkf listens on one "
-                "address (127.0.0.1 by default); use zenoh.config_file to expose it deliberately"
-            )
-
-
 def default_log_dir() -> Path:
     """Where logs go when ``log.dir`` is empty.
 
@@ -402,8 +215,6 @@ def default_log_dir() -> Path:
 def _check_sources(
     sources: Any, problems: list[str]
 ) -> tuple[list[SourceSpec], dict[str, dict[str, Any]]]:
-    from navkf.drivers import make_driver
-
     specs: list[SourceSpec] = []
     effective: dict[str, dict[str, Any]] = {}
     if not isinstance(sources, dict) or not sources:
@@ -437,17 +248,6 @@ def _check_sources(
     return specs, effective
 
 
-def _check_zenoh(settings: ZenohSettings, problems: list[str]) -> None:
-    """Let zenoh itself parse the session config we would open (file, endpoints...)."""
-    from navkf.errors import TransportError
-    from navkf.service.zenoh_io import session_config
-
-    try:
-        session_config(settings)
-    except TransportError as exc:
-        problems.append(f"zenoh: {exc}")
-
-
 # -- entry point ---------------------------------------------------------------------------------
 def load_config(
     path: Path | str | None = None, overrides: Overrides | None = None
@@ -466,44 +266,36 @@ def load_config(
 
     specs, sources_eff = _check_sources(table.get("sources"), problems)
 
-    filter_built = _build_pipeline(table.get("filter", {}), problems)
+    filter_built = build_pipeline(table.get("filter", {}), problems)
 
     zt = build(_ZenohTable, table.get("zenoh", {}), "zenoh", problems)
     zenoh: ZenohSettings | None = None
     if zt is not None:
-        _check_endpoints(zt.listen, "zenoh.listen", problems, listen=True)
-        _check_endpoints(zt.connect, "zenoh.connect", problems, listen=False)
         explicit = {k for k in _ZENOH_EXPLICIT if k in user.get("zenoh", {})}
         explicit |= {
             k for k, v in (("mode", ov.mode), ("listen", ov.listen), ("connect", ov.connect)) if v
         }
         config_file = Path(zt.config_file).expanduser() if zt.config_file else None
-        if config_file is not None and not config_file.is_file():
-            problems.append(f"zenoh.config_file: {str(config_file)!r} is not a readable file")
         zenoh = ZenohSettings(
             config_file, zt.mode, tuple(zt.listen), tuple(zt.connect), frozenset(explicit)
         )
-        if not any(p.startswith("zenoh") for p in problems):
-            _check_zenoh(zenoh, problems)
+        problems.extend(settings_problems(zenoh, "zenoh"))
 
     lt = build(_LogTable, table.get("log", {}), "log", problems)
     log: LogSettings | None = None
     if lt is not None:
-        for key in ("rotate_mb", "rotate_s"):
-            value = getattr(lt, key)
-            if not (math.isfinite(value) and value >= 0):
-                problems.append(f"log.{key}: must be >= 0 (0 = no rotation), got {value!r}")
-        if lt.queue_size < 1:
-            problems.append(f"log.queue_size: must be >= 1, got {lt.queue_size}")
         log_dir = Path(lt.dir).expanduser() if lt.dir else default_log_dir()
         log = LogSettings(lt.enabled, log_dir, lt.rotate_mb, lt.rotate_s, lt.queue_size, lt.truth)
 
     bus = build(_BusTable, table.get("bus", {}), "bus", problems)
-    if bus is not None and bus.size < 1:
-        problems.append(f"bus.size: must be >= 1, got {bus.size}")
 
-    if ov.duration_s is not None and not (math.isfinite(ov.duration_s) and ov.duration_s > 0):
-        problems.append(f"--duration: must be > 0 seconds, got {ov.duration_s!r}")
+    duration_s = ov.duration_s
+    if duration_s is not None:
+        why = RANGES["duration_s"].problem(duration_s)
+        if why is not None:
+            problems.append(f"--duration: {why}")
+        elif math.isinf(duration_s):
+            duration_s = None  # forever, as without the flag
 
     if problems:
         raise ConfigError([prefix + p for p in problems])
@@ -513,7 +305,7 @@ def load_config(
     effective: dict[str, Any] = {
         "vehicle": {"name": vehicle.name},
         "sources": sources_eff,
-        "filter": _filter_table(sheet, pipeline),
+        "filter": filter_table(sheet, pipeline),
         "zenoh": {
             **({"config_file": str(zenoh.config_file)} if zenoh.config_file else {}),
             "mode": zenoh.mode,
@@ -537,50 +329,7 @@ def load_config(
         zenoh=zenoh,
         log=log,
         bus_size=bus.size,
-        duration_s=ov.duration_s,
+        duration_s=duration_s,
         source_path=Path(path) if path is not None else None,
         table=effective,
     )
-
-
-# -- TOML out ------------------------------------------------------------------------------------
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} as TOML")
-
-
-def dump_toml(table: Mapping[str, Any]) -> str:
-    """A TOML document of nested tables of scalars/arrays (what ``--check`` prints)."""
-    lines: list[str] = []
-
-    def emit(name: str, body: Mapping[str, Any]) -> None:
-        scalars = {k: v for k, v in body.items() if not isinstance(v, Mapping)}
-        tables = {k: v for k, v in body.items() if isinstance(v, Mapping)}
-        if scalars or not tables:
-            if lines:
-                lines.append("")
-            lines.append(f"[{name}]")
-            lines.extend(f"{_key(k)} = {_toml_value(v)}" for k, v in scalars.items())
-        for key, sub in tables.items():
-            emit(f"{name}.{_key(key)}", sub)
-
-    for name, body in table.items():
-        emit(_key(name), body)
-    return "\n".join(lines) + "\n"
-
-
-def _key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key)

@@ -15,13 +15,25 @@ that feeds the log's inputs in log-time order reproduces every estimate bit for
 bit — rejected inputs included. Estimates are encoded once; the same bytes go
 to Zenoh and to the log.
 
-Shutdown (:meth:`Service.request_stop`, e.g. from SIGTERM): stop the sources,
-process what is left on the bus, publish a last status, finish the MCAP log,
-close Zenoh (the liveliness token disappears).
+Shutdown (:meth:`Service.request_stop`, ``duration_s``, every source ended, or
+a failure): stop the sources, close the bus, process what is left on it,
+publish a last status, finish the MCAP log, close Zenoh (the liveliness token
+disappears). Every step is bounded in time and runs whatever the previous one
+did, so the process always exits:
+
+* an exception inside the loop (a bug: anything but the :class:`NavkfError`
+  a rejected sample raises, which is counted) stops estimation. The samples
+  still on the bus are logged as inputs but not fed to the failed filter; the
+  last status says ``invalid`` with the error in its events; :meth:`run` then
+  raises one :class:`NavkfError` naming the exception and the log;
+* a log that cannot be finished (disk full...) is left valid up to its last
+  chunk (``navkf log recover``); :meth:`run` raises :class:`NavkfError` after
+  Zenoh is closed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -32,29 +44,39 @@ from typing import Any
 from navkf import wire
 from navkf.bus import SampleBus
 from navkf.drivers import Driver, make_driver
-from navkf.errors import NavkfError
+from navkf.errors import ConfigError, LogError, NavkfError
 from navkf.logs import LogWriter
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.service import systemd
 from navkf.service.clock import SensorClock, SourceMeter
-from navkf.service.config import ServiceConfig, dump_toml
+from navkf.service.config import ServiceConfig
 from navkf.service.log_sink import LogSink
-from navkf.service.zenoh_io import ServiceTransport, open_session
+from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
+from navkf.tomlfile import dump_toml
+from navkf.topics import ESTIMATE_TOPIC, STATUS_TOPIC
+from navkf.zenoh_config import open_session
 
 __all__ = ["STATUS_PERIOD_S", "Service", "log_path"]
 
 log = logging.getLogger("navkf.service")
 
 STATUS_PERIOD_S = 1.0
-_TOPIC_ESTIMATE = "/navkf/estimate"
-_TOPIC_STATUS = "/navkf/status"
+DUPLICATE_CHECK_S = 1.0
+"""How long ``start`` waits for another daemon's liveliness token of the same vehicle."""
+LOG_CLOSE_TIMEOUT_S = 10.0
+"""How long shutdown waits for the log writer thread to finish the file."""
+_LOG_NAME_ATTEMPTS = 100
 
 StatusHook = Callable[[Status, Estimate | None], None]
 
 
 def log_path(directory: Path, vehicle: str, now_ns: int | None = None) -> Path:
-    """``<dir>/navkf-<vehicle>-<UTC yyyymmddThhmmssZ>.mcap`` (a suffix if it exists)."""
+    """``<dir>/navkf-<vehicle>-<UTC yyyymmddThhmmssZ>.mcap`` (a suffix if it exists).
+
+    Only a first guess: the file is then created exclusively and, if another
+    process took the name meanwhile, the next one is tried (``Service``).
+    """
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime((now_ns or time.time_ns()) / 1e9))
     path = directory / f"navkf-{vehicle}-{stamp}.mcap"
     n = 1
@@ -99,13 +121,23 @@ class Service:
         self._started = False
         self._finished_reported: set[str] = set()
         self._log_paths: list[Path] = []
+        self.failure: BaseException | None = None
+        """What stopped the estimation loop, if anything did (see :meth:`run`)."""
+        self.log_problem: str | None = None
+        """Why the log could not be finished, if it could not."""
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
         """Open Zenoh and the log, then start the sources."""
         try:
             session = open_session(self.config.zenoh)
-            self.transport = ServiceTransport(session, self.config.vehicle)
+            try:
+                self._refuse_duplicate(session)
+                self.transport = ServiceTransport(session, self.config.vehicle)
+            except BaseException:
+                with contextlib.suppress(Exception):  # the error that brought us here wins
+                    session.close()  # type: ignore[no-untyped-call]
+                raise
             # a signal during the (slow) Zenoh open: create no log, start no source
             if not self._stop.is_set():
                 if self.config.log.enabled:
@@ -131,6 +163,16 @@ class Service:
             where,
         )
 
+    def _refuse_duplicate(self, session: Any) -> None:
+        """Another daemon publishing this vehicle's keys would interleave with ours: refuse."""
+        vehicle = self.config.vehicle
+        found = alive_elsewhere(session, vehicle, DUPLICATE_CHECK_S)
+        if found is not None:
+            raise ConfigError(
+                f"vehicle {vehicle!r} is already running: another daemon holds the liveliness "
+                f"token {found}; stop it or give this one another [vehicle] name"
+            )
+
     def _open_log(self) -> LogSink:
         settings = self.config.log
         try:
@@ -143,13 +185,22 @@ class Service:
                 "config_toml": dump_toml(self.config.table),
             }
         }
-        writer = LogWriter(
-            log_path(settings.dir, self.config.vehicle),
-            rotate_bytes=round(settings.rotate_mb * 1e6) or None,
-            rotate_s=settings.rotate_s or None,
-            metadata=metadata,
-        )
-        return LogSink(writer, settings.queue_size)
+        for _ in range(_LOG_NAME_ATTEMPTS):
+            path = log_path(settings.dir, self.config.vehicle)
+            try:
+                writer = LogWriter(
+                    path,
+                    rotate_bytes=settings.rotate_bytes,
+                    rotate_s=settings.rotate_after_s,
+                    metadata=metadata,
+                    exclusive=True,  # never share a file with another daemon
+                )
+            except LogError as exc:
+                if isinstance(exc.__cause__, FileExistsError):
+                    continue  # taken since log_path looked: the next name
+                raise
+            return LogSink(writer, settings.queue_size)
+        raise NavkfError(f"{settings.dir}: no free log file name for {path.name}")
 
     def request_stop(self) -> None:
         """Ask ``run`` to shut down (safe from a signal handler or another thread)."""
@@ -161,13 +212,42 @@ class Service:
         return self.sink.paths if self.sink else list(self._log_paths)
 
     def run(self) -> None:
-        """The estimation loop; shuts everything down before returning."""
+        """The estimation loop; shuts everything down before returning.
+
+        Raises :class:`NavkfError` (one line for a person) after the shutdown
+        if the loop failed (``failure``) or the log could not be finished
+        (``log_problem``).
+        """
         if not self._started:
             self.start()
         try:
             self._loop()
+        except Exception as exc:
+            self._note_failure(exc)
         finally:
             self._shutdown()
+        problems = []
+        failure = self.failure
+        if failure is not None:
+            problems.append(
+                str(failure)
+                if isinstance(failure, NavkfError)
+                else f"estimation stopped by an internal error: {_describe(failure)}"
+            )
+        if self.log_problem is not None:
+            problems.append(f"log not finished: {self.log_problem}")
+        elif failure is not None and self._log_paths:
+            problems.append(f"log finished: {', '.join(str(p) for p in self._log_paths)}")
+        if problems:
+            raise NavkfError("; ".join(problems)) from failure
+
+    def _note_failure(self, exc: BaseException) -> None:
+        """Remember what stopped estimation (the first failure only) and say it once."""
+        if self.failure is None:
+            self.failure = exc
+            self._events.append(f"estimation stopped: {_describe(exc)}")
+            # the one-line error comes from run(); the traceback is for whoever debugs it
+            log.debug("estimation loop failed", exc_info=exc)
 
     def _loop(self) -> None:
         period_ns = round(STATUS_PERIOD_S * 1e9)
@@ -205,33 +285,62 @@ class Service:
             log.info("navkf run: stop requested, shutting down")
 
     def _shutdown(self) -> None:
+        """Every step bounded, every step run whatever the previous ones did."""
         systemd.notify("STOPPING=1")
         for driver in self.drivers:
             try:
-                driver.stop()
-            except NavkfError as exc:
-                log.warning("stopping source %s: %s", driver.source, exc)
+                driver.stop()  # joins its thread for at most 2 s
+            except Exception as exc:
+                log.warning("stopping source %s: %s", driver.source, _describe(exc))
+        self.bus.close()  # a straggling reader's samples are now refused and counted
         if self._started:
-            # what the sources pushed before they stopped is accepted input: process it
-            # (bounded: the bus holds at most bus_size samples)
-            for _ in range(self.config.bus_size):
-                sample = self.bus.get(0)
-                if sample is None:
-                    break
-                self._handle(sample)
-            self._publish_status(time.monotonic_ns())
             self._started = False
-        self.bus.close()
+            self._drain_bus()
+            try:
+                self._publish_status(time.monotonic_ns())
+            except Exception as exc:
+                self._note_failure(exc)
         if self.sink is not None:
             sink, self.sink = self.sink, None
-            try:
-                sink.close()
-            finally:
-                self._log_paths = sink.paths
-            log.info("navkf run: log finished: %s", ", ".join(str(p) for p in sink.paths))
+            finished = sink.close(LOG_CLOSE_TIMEOUT_S)
+            self._log_paths = sink.paths
+            paths = ", ".join(str(p) for p in sink.paths)
+            if finished:
+                if self.failure is None:  # after a failure run() says it, once
+                    log.info("navkf run: log finished: %s", paths)
+            else:
+                reason = sink.last_error or "unknown error"
+                if not any(str(p) in reason for p in sink.paths):
+                    reason = f"{paths}: {reason}"
+                self.log_problem = (
+                    f"{reason} (the file is valid up to its last chunk: `navkf log recover` "
+                    "makes it a finished one)"
+                )
         if self.transport is not None:
             transport, self.transport = self.transport, None
-            transport.close()
+            try:
+                transport.close()
+            except Exception as exc:
+                log.warning("closing zenoh: %s", _describe(exc))
+
+    def _drain_bus(self) -> None:
+        """What the sources pushed before they stopped is accepted input: process it.
+
+        Bounded: the bus is closed, so its backlog only shrinks. After a failure
+        the backlog is logged but not fed: the failed filter would only fail again.
+        """
+        for _ in range(self.bus.maxsize):
+            sample = self.bus.get(0)
+            if sample is None:
+                break
+            if self.failure is None:
+                try:
+                    self._handle(sample)
+                    continue
+                except Exception as exc:  # the input was logged before it was fed
+                    self._note_failure(exc)
+                    continue
+            self._log_input(sample)
 
     # -- the hot path -------------------------------------------------------------------------
     def _log_time(self) -> int:
@@ -242,46 +351,62 @@ class Service:
         self._last_log_ns = t
         return t
 
+    def _log_input(self, sample: Sample) -> bool:
+        """Count, meter and log one input (``False`` for a sample that is not an input)."""
+        if not isinstance(sample, AccelSample | PositionFix):
+            if isinstance(sample, Truth):
+                self.counters["truth"] += 1
+                if self.sink is not None and self.config.log.truth:
+                    self.sink.offer((sample, self._log_time()))
+            else:
+                self.counters["unexpected_samples"] += 1
+            return False
+        mono = time.monotonic_ns()
+        recv_ns = self._log_time()
+        meter = self.meters.get(sample.source)
+        if meter is None:
+            meter = self.meters[sample.source] = SourceMeter()
+        meter.add(isinstance(sample, AccelSample), mono)
+        self.clock.observe(sample.stamp_ns, mono)
+        self.counters["inputs"] += 1
+        if self.sink is not None:
+            self.sink.offer((sample, recv_ns))
+        return True
+
     def _handle(self, sample: Sample) -> None:
-        sink = self.sink
-        if isinstance(sample, AccelSample | PositionFix):
-            mono = time.monotonic_ns()
-            recv_ns = self._log_time()
-            meter = self.meters.get(sample.source)
-            if meter is None:
-                meter = self.meters[sample.source] = SourceMeter()
-            meter.add(isinstance(sample, AccelSample), mono)
-            self.clock.observe(sample.stamp_ns, mono)
-            self.counters["inputs"] += 1
-            if sink is not None:
-                sink.offer((sample, recv_ns))
-            try:
-                estimate = self.pipeline.feed(sample)
-            except NavkfError as exc:
-                self.counters["feed_errors"] += 1
-                if self.counters["feed_errors"] == 1:
-                    log.warning("pipeline rejected a sample with an error: %s", exc)
-                return
-            if estimate is None:
-                return
-            payload = wire.encode(estimate)
-            if self.transport is not None:
-                self.transport.publish_estimate(payload)
-            self.latest = estimate
-            if sink is not None:
-                sink.offer((_TOPIC_ESTIMATE, payload, self._log_time(), estimate.stamp_ns))
-        elif isinstance(sample, Truth):
-            self.counters["truth"] += 1
-            if sink is not None and self.config.log.truth:
-                sink.offer((sample, self._log_time()))
-        else:
-            self.counters["unexpected_samples"] += 1
+        # logged before it is fed: a replay of the log meets every input, rejected ones too
+        if not self._log_input(sample):
+            return
+        try:
+            estimate = self.pipeline.feed(sample)  # type: ignore[arg-type]
+        except NavkfError as exc:
+            self.counters["feed_errors"] += 1
+            if self.counters["feed_errors"] == 1:
+                log.warning("pipeline rejected a sample with an error: %s", exc)
+            return
+        if estimate is None:
+            return
+        payload = wire.encode(estimate)
+        if self.transport is not None:
+            self.transport.publish_estimate(payload)
+        self.latest = estimate
+        if self.sink is not None:
+            self.sink.offer((ESTIMATE_TOPIC, payload, self._log_time(), estimate.stamp_ns))
 
     # -- status -------------------------------------------------------------------------------
     def status(self, mono_ns: int | None = None) -> Status:
-        """The pipeline's status, plus the service's counters and per-source rates and ages."""
+        """The pipeline's status, plus the service's counters and per-source rates and ages.
+
+        After a failure (``failure``) the status is ``invalid``, whatever the filter says.
+        """
         mono = time.monotonic_ns() if mono_ns is None else mono_ns
-        base = self.pipeline.status(self.clock.now_ns(mono))
+        now_ns = self.clock.now_ns(mono)
+        try:
+            base = self.pipeline.status(now_ns)
+        except Exception:
+            if self.failure is None:
+                raise
+            base = Status(now_ns, "invalid", {}, None, None, None, {}, [])  # a broken filter
         counters = dict(base.counters)
         counters.update(self.counters)
         counters["bus_put"] = self.bus.put_count
@@ -304,7 +429,7 @@ class Service:
         events, self._events = [*base.events, *self._events], []
         return Status(
             base.stamp_ns,
-            base.status,
+            "invalid" if self.failure is not None else base.status,
             counters,
             base.aid_age_s,
             base.accel_age_s,
@@ -319,6 +444,14 @@ class Service:
         if self.transport is not None:
             self.transport.publish_status(payload)
         if self.sink is not None:
-            self.sink.offer((_TOPIC_STATUS, payload, self._log_time(), status.stamp_ns))
+            self.sink.offer((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
         if self.on_status is not None:
             self.on_status(status, self.latest)
+
+
+def _describe(exc: BaseException) -> str:
+    """``Type: message`` on one line (``str`` alone for navkf's own errors)."""
+    if isinstance(exc, NavkfError):
+        return str(exc)
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

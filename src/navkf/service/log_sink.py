@@ -6,9 +6,19 @@ appends to a deque (atomic under the GIL, no lock, no condition variable),
 and the writer thread drains it every ``drain_interval_s``. So the 100 Hz
 loop pays no thread hand-off per message, and the writer wakes a few times a
 second instead of three hundred. When the buffer holds ``maxsize`` messages a
-new one is dropped and counted (``log_dropped`` in the status). Write errors
-(disk full...) are counted too and the loop goes on; the first of each kind
-is logged. ``close`` drains the buffer and finishes the file.
+new one is dropped and counted (``log_dropped`` in the status).
+
+Failures never stop the loop and are never silent: every exception a write
+raises (:class:`LogError` for disk full..., anything else for a bug) is
+counted in ``log_errors``, the first of each kind is logged (stderr), and the
+thread goes on with the next message; messages of chunks a write error
+discarded are ``log_lost``.
+
+Only the writer thread ever touches the writer: ``close`` asks it to drain the
+buffer and finish the file, and waits a bounded time. A thread still stuck in
+a write after that (a hung disk) keeps the writer; the file is left
+unfinished (valid up to its last chunk: :func:`navkf.logs.recover`), never
+closed under the thread's feet.
 """
 
 from __future__ import annotations
@@ -45,6 +55,12 @@ class LogSink:
         self.dropped = 0
         self.errors = 0
         self.last_error = ""
+        self.finished = False
+        """The writer closed its file(s) with summary and footer."""
+        self.stuck = False
+        """``close`` gave up waiting for the writer thread."""
+        self._kinds_reported: set[str] = set()
+        self._paths: list[Path] = list(writer.paths)
         self._buffer: collections.deque[Item] = collections.deque()
         self._interval_s = drain_interval_s
         self._stop = threading.Event()
@@ -53,7 +69,7 @@ class LogSink:
 
     @property
     def paths(self) -> list[Path]:
-        return list(self.writer.paths)
+        return list(self._paths)
 
     def offer(self, item: Item) -> bool:
         """Buffer one message for the log; ``False`` (counted) if the buffer is full."""
@@ -67,11 +83,22 @@ class LogSink:
         self.queued += 1
         return True
 
+    # -- the writer thread ----------------------------------------------------------------------
     def _run(self) -> None:
-        while not self._stop.wait(self._interval_s):
+        try:
+            while not self._stop.wait(self._interval_s):
+                self._drain()
+                self._guard(self.writer.maybe_flush)
             self._drain()
-            self._guard(self.writer.maybe_flush)
-        self._drain()
+        except BaseException as exc:  # _guard catches Exception: this is SystemExit & co.
+            self._failed(exc, "log writer thread ended")
+        finally:
+            try:
+                self.writer.close()
+                self.finished = True
+            except BaseException as exc:
+                self._failed(exc, "cannot finish the log")
+            self._paths = list(self.writer.paths)
 
     def _drain(self) -> None:
         buffer, writer = self._buffer, self.writer
@@ -81,28 +108,39 @@ class LogSink:
                 self._guard(writer.write, *item)
             else:
                 self._guard(writer.write_raw, *item)
+        self._paths = list(writer.paths)  # rotation adds files
 
     def _guard(self, fn: Any, *args: Any) -> None:
         try:
             fn(*args)
-        except LogError as exc:
-            if self.errors == 0:
-                log.error("log write failed (counted as log_errors): %s", exc)
-            self.errors += 1
-            self.last_error = str(exc)
+        except Exception as exc:
+            self._failed(exc, "log write failed")
 
-    def close(self, timeout_s: float = 10.0) -> None:
-        """Write what is buffered, finish the MCAP file(s)."""
+    def _failed(self, exc: BaseException, what: str) -> None:
+        """Count one failure; say it on stderr the first time its kind occurs."""
+        text = str(exc) if isinstance(exc, LogError) else f"{type(exc).__name__}: {exc}"
+        kind = "LogError" if isinstance(exc, LogError) else type(exc).__name__
+        self.errors += 1
+        self.last_error = text
+        if kind not in self._kinds_reported:
+            self._kinds_reported.add(kind)
+            log.error("%s (counted as log_errors): %s", what, text)
+
+    # -- shutdown -------------------------------------------------------------------------------
+    def close(self, timeout_s: float = 10.0) -> bool:
+        """Write what is buffered and finish the MCAP file(s), waiting at most ``timeout_s``.
+
+        Never raises. Returns whether the log was finished; if not, why is in
+        ``last_error`` (or ``stuck``: the thread is still in a write and keeps
+        the writer; the file stays valid up to its last chunk).
+        """
         self._stop.set()
         self._thread.join(timeout_s)
         if self._thread.is_alive():
-            log.error("log writer thread is stuck; finishing the file anyway")
-        try:
-            self.writer.close()
-        except LogError as exc:
-            self.errors += 1
-            self.last_error = str(exc)
-            raise
+            self.stuck = True
+            self.last_error = f"log writer thread still busy after {timeout_s:g} s"
+            return False
+        return self.finished
 
     def counters(self) -> dict[str, int]:
         written = self.writer.counters
@@ -110,6 +148,7 @@ class LogSink:
             "log_queued": self.queued,
             "log_dropped": self.dropped,
             "log_errors": self.errors,
+            "log_lost": written.get("lost", 0),
             "log_messages": written.get("messages", 0),
             "log_files": written.get("files", 0),
             "log_bytes": written.get("bytes", 0),

@@ -1,115 +1,36 @@
-"""Zenoh for the service and its clients: keys, session config, the daemon's publishers.
+"""The daemon's Zenoh side: publishers, queryables and the liveliness token.
 
-Keys of vehicle ``V`` (encoding ``application/json``, payload = :mod:`navkf.wire` JSON)::
-
-    navkf/V/estimate   put at every filter step; get → the latest estimate
-    navkf/V/status     put at 1 Hz;               get → the latest status
-    navkf/V/alive      liveliness token while the daemon runs
-
-Every :class:`zenoh.ZError` is re-raised as :class:`~navkf.errors.TransportError`.
+Keys are :mod:`navkf.topics`' (``navkf/<vehicle>/estimate|status|alive``);
+sessions are opened by :mod:`navkf.zenoh_config`. Every :class:`zenoh.ZError`
+is re-raised as :class:`~navkf.errors.TransportError` or counted.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
-import logging
-import re
 import threading
-from collections.abc import Iterator
-from importlib import resources
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import zenoh
 
-from navkf.errors import TransportError
+from navkf.topics import alive_key, estimate_key, status_key
+from navkf.zenoh_config import zenoh_errors
 
-if TYPE_CHECKING:
-    from navkf.service.config import ZenohSettings
+__all__ = ["ServiceTransport", "alive_elsewhere"]
 
-__all__ = [
-    "KEY_ROOT",
-    "ServiceTransport",
-    "alive_key",
-    "estimate_key",
-    "open_session",
-    "session_config",
-    "status_key",
-    "zenoh_errors",
-]
-
-log = logging.getLogger("navkf.service")
-
-KEY_ROOT = "navkf"
-_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 
-def estimate_key(vehicle: str) -> str:
-    return f"{KEY_ROOT}/{vehicle}/estimate"
+def alive_elsewhere(session: zenoh.Session, vehicle: str, timeout_s: float) -> str | None:
+    """The key of a liveliness token of ``vehicle`` already in the network, or None.
 
-
-def status_key(vehicle: str) -> str:
-    return f"{KEY_ROOT}/{vehicle}/status"
-
-
-def alive_key(vehicle: str) -> str:
-    return f"{KEY_ROOT}/{vehicle}/alive"
-
-
-@contextlib.contextmanager
-def zenoh_errors(what: str) -> Iterator[None]:
-    """Map a :class:`zenoh.ZError` raised inside to :class:`TransportError` (``what`` failed)."""
-    try:
-        yield
-    except zenoh.ZError as exc:
-        text = str(exc).strip()
-        first = text.splitlines()[0] if text else type(exc).__name__
-        # drop zenoh's Rust source locations (" at /root/.cargo/.../tcp.rs:61.")
-        first = _RUST_LOCATION.sub("", first).rstrip(" .")
-        raise TransportError(f"{what}: {first}") from exc
-
-
-def _default_json5() -> str:
-    return resources.files("navkf.service").joinpath("zenoh-default.json5").read_text("utf-8")
-
-
-def session_config(settings: ZenohSettings) -> zenoh.Config:
-    """The :class:`zenoh.Config` of ``settings``.
-
-    Without ``config_file``: navkf's default (no multicast scouting) with
-    ``mode``/``listen``/``connect``. With it: the user's file as-is, plus only
-    the keys the user set explicitly.
+    Waits at most ``timeout_s`` (a lone peer gets its empty answer at once).
     """
-    if settings.config_file is not None:
-        with zenoh_errors(f"zenoh config file {settings.config_file}"):
-            config = zenoh.Config.from_file(str(settings.config_file))
-        keys = settings.explicit
-        if config.get_json("scouting/multicast/enabled") != "false":
-            log.warning(
-                "%s does not set scouting/multicast/enabled: false; zenoh's default "
-                "multicast scouting is then ON",
-                settings.config_file,
-            )
-    else:
-        with zenoh_errors("navkf default zenoh config"):
-            config = zenoh.Config.from_json5(_default_json5())
-        keys = frozenset(("mode", "listen", "connect"))
-    with zenoh_errors("zenoh config"):
-        if "mode" in keys:
-            config.insert_json5("mode", json.dumps(settings.mode))
-        if "listen" in keys:
-            config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-        if "connect" in keys:
-            config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    return config
-
-
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a Zenoh session (:class:`TransportError` if it cannot)."""
-    config = session_config(settings)
-    with zenoh_errors("cannot open zenoh session"):
-        return zenoh.open(config)
+    with zenoh_errors(f"cannot query liveliness of vehicle {vehicle!r}"):
+        for reply in session.liveliness().get(alive_key(vehicle), timeout=timeout_s):
+            if reply.ok is not None:
+                return str(reply.ok.key_expr)
+    return None
 
 
 class ServiceTransport:
@@ -149,7 +70,9 @@ class ServiceTransport:
 
     def _on_query(self, query: zenoh.Query) -> None:
         with query:  # leaving the block sends the final response (zenoh-python#459)
-            self.counters["zenoh_queries"] += 1
+            # zenoh calls this from its own threads, several at once
+            with self._lock:
+                self.counters["zenoh_queries"] += 1
             key = str(query.key_expr)
             for own, payload in self._latest.items():
                 if not zenoh.KeyExpr(own).intersects(key):

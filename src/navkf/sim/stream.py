@@ -14,7 +14,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,14 +22,29 @@ from typing import Any
 import numpy as np
 
 from navkf import __version__
+from navkf.logs.info import plural
 from navkf.logs.writer import LogWriter
 from navkf.samples import AccelSample, PositionFix, Truth
 from navkf.sim.scenario import SimBlock, SimConfig, Simulator
 
-__all__ = ["SimLogSummary", "block_samples", "scenario_metadata", "write_sim_log"]
+__all__ = [
+    "CHUNK_S",
+    "SCENARIO_METADATA",
+    "WRITTEN_METADATA",
+    "SimLogSummary",
+    "block_samples",
+    "scenario_metadata",
+    "write_sim_log",
+]
 
 SCENARIO_METADATA = "navkf.scenario"
 """Name of the MCAP metadata record holding the scenario of a simulated log."""
+
+WRITTEN_METADATA = "navkf.sim.written"
+"""Name of the metadata record, written last, with what a simulated log actually holds."""
+
+CHUNK_S = 1.0
+"""Simulated seconds per chunk: the daemon's 1 s flush, so a cut file loses ≈ 1 s."""
 
 
 def block_samples(
@@ -58,10 +73,14 @@ def block_samples(
 
 
 def scenario_metadata(config: SimConfig, duration_s: float) -> dict[str, str]:
-    """The scenario as MCAP metadata (string values; ``accel`` is JSON)."""
+    """The scenario as MCAP metadata (string values; ``accel`` is JSON).
+
+    Written first, before any message: ``requested_duration_s`` is what was
+    asked for; what was actually written is the :data:`WRITTEN_METADATA` record.
+    """
     fields = dataclasses.asdict(config)
     out = {k: json.dumps(v) if isinstance(v, dict) else str(v) for k, v in fields.items()}
-    out["duration_s"] = repr(float(duration_s))
+    out["requested_duration_s"] = repr(float(duration_s))
     out["navkf_version"] = __version__
     return out
 
@@ -72,9 +91,13 @@ class SimLogSummary:
 
     paths: list[Path]
     duration_s: float
+    """Simulated seconds actually written (last stamp; t = 0 included)."""
     topic_counts: dict[str, int]
     bytes_written: int
     elapsed_s: float
+    requested_s: float
+    stopped: bool = False
+    """Stopped early by ``stop()`` (the file is still finished and valid)."""
 
     @property
     def messages(self) -> int:
@@ -83,9 +106,12 @@ class SimLogSummary:
     def describe(self) -> str:
         counts = ", ".join(f"{n} {t.rsplit('/', 1)[-1]}" for t, n in self.topic_counts.items())
         where = str(self.paths[0]) if len(self.paths) == 1 else f"{len(self.paths)} files"
+        simulated = f"{self.duration_s:g} s simulated"
+        if self.stopped:
+            simulated = f"stopped after {self.duration_s:g} of {self.requested_s:g} s simulated"
         return (
-            f"wrote {where}: {self.duration_s:g} s simulated, {counts} "
-            f"({self.messages} messages, {self.bytes_written / 1e6:.2f} MB) "
+            f"wrote {where}: {simulated}, {counts or 'nothing'} "
+            f"({plural(self.messages, 'message')}, {self.bytes_written / 1e6:.2f} MB) "
             f"in {self.elapsed_s:.2f} s"
         )
 
@@ -96,18 +122,28 @@ def write_sim_log(
     config: SimConfig | None = None,
     *,
     source: str = "sim",
-    block_s: float = 60.0,
+    block_s: float = CHUNK_S,
+    stop: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
     **writer_options: Any,
 ) -> SimLogSummary:
     """Simulate ``duration_s`` seconds (t = 0 included) to an MCAP log.
 
-    Writes the accel, position and truth channels with log time = stamp, and
-    the scenario as the ``navkf.scenario`` metadata record. Draws the
-    simulation ``block_s`` at a time, so memory stays bounded. Extra keyword
+    Writes the accel, position and truth channels with log time = stamp, the
+    scenario as the ``navkf.scenario`` metadata record first and, last, the
+    :data:`WRITTEN_METADATA` record (``duration_s`` actually written,
+    ``accel_samples``, ``complete``). The simulation is drawn ``block_s``
+    simulated seconds at a time and each block is closed as its own chunk
+    (default 1 s, like the daemon's 1 s flush), so memory stays bounded and a
+    truncated file loses about one second. ``stop()`` is asked before each
+    block: when true the file is finished there (``stopped``).
+    ``progress(simulated_s)`` is called after each block. Extra keyword
     arguments go to :class:`~navkf.logs.LogWriter`.
     """
     if not (duration_s >= 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+    if not (block_s > 0 and math.isfinite(block_s)):
+        raise ValueError(f"block_s must be finite and > 0, got {block_s!r}")
     config = config or SimConfig()
     if config.trials != 1:
         raise ValueError("a log holds one trial: config.trials must be 1")
@@ -117,17 +153,35 @@ def write_sim_log(
     metadata = {SCENARIO_METADATA: scenario_metadata(config, duration_s)}
     started = time.perf_counter()
     writer = LogWriter(path, metadata=metadata, **writer_options)
+    done = 0
+    stopped = False
     with writer:
-        done = 0
         while done < total:
+            if stop is not None and stop():
+                stopped = True
+                break
             n = min(per_block, total - done)
             for sample in block_samples(sim.generate(n), source):
                 writer.write(sample)
+            writer.flush()  # one chunk per block: log-time chunking, not wall time
             done += n
+            if progress is not None:
+                progress((done - 1) / config.rate_hz)
+        written_s = max(done - 1, 0) / config.rate_hz
+        writer.add_metadata(
+            WRITTEN_METADATA,
+            {
+                "duration_s": repr(written_s),
+                "accel_samples": str(done),
+                "complete": "true" if done == total else "false",
+            },
+        )
     return SimLogSummary(
         list(writer.paths),
-        float(duration_s),
+        written_s,
         dict(writer.topic_counts),
         writer.counters["bytes"],
         time.perf_counter() - started,
+        float(duration_s),
+        stopped,
     )

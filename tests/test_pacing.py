@@ -1,4 +1,4 @@
-"""navkf.replay.pacing: arithmetic on a fake clock; real wall time in slow tests."""
+"""navkf.pacing: arithmetic on a fake clock; real wall time (through a replay) in slow tests."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from navkf.replay import Pacer, replay_log, resolve_filter
-from tests.replay.conftest import SimLog
+from navkf.pacing import Pacer
+from navkf.replay import replay_log, resolve_filter
+from navkf.sim import SimConfig
+from navkf.sim.stream import write_sim_log
 
 
 class FakeClock:
@@ -72,7 +74,7 @@ def test_unpaced_never_sleeps_and_speed_is_validated() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(("duration_s", "speed"), [(10.0, 1.0), (60.0, 10.0)])
 def test_paced_replay_takes_log_time_over_speed_within_one_percent(
-    sim_log: SimLog, tmp_path: Path, duration_s: float, speed: float
+    tmp_path: Path, duration_s: float, speed: float
 ) -> None:
     """Issue requirement: wall time = log span / speed, ±1 %, on the real monotonic clock.
 
@@ -82,7 +84,8 @@ def test_paced_replay_takes_log_time_over_speed_within_one_percent(
     does not accumulate (fake-clock test above), so one late wake-up on a
     loaded machine only bounds ``max_late_s`` loosely.
     """
-    source = sim_log(duration_s)
+    source = tmp_path / "sim.mcap"
+    write_sim_log(source, duration_s, SimConfig())
     setup = resolve_filter()  # validating the config is start-up, not replay: keep it out
     started = time.monotonic()
     summary = replay_log(source, tmp_path / "out.mcap", setup=setup, speed=speed)

@@ -1,0 +1,142 @@
+"""Options and rules shared by the subcommands: one spelling, one range, one overwrite rule.
+
+* Output: ``-o/--out`` everywhere, metavar ``FILE`` or ``DIR``.
+* Inputs: must exist (``click.Path(exists=True)``): a missing input is a usage
+  error, exit code 2, like every other usage error.
+* Overwrite: ``--force`` everywhere something is written. Without it a file
+  output that exists, or a folder output that exists and is not empty, is a
+  usage error (exit 2). With it, only the files the command writes are
+  replaced; nothing else in a folder is touched.
+* ``--duration`` and ``--aid-rate`` of ``sim`` and ``demo``: the same ranges
+  (:data:`MAX_SIM_DURATION_S`, :data:`MAX_AID_RATE_HZ`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from navkf.logs.info import plural
+
+__all__ = [
+    "MAX_AID_RATE_HZ",
+    "MAX_SIM_DURATION_S",
+    "aid_rate_option",
+    "check_out_dir",
+    "check_out_file",
+    "duration_option",
+    "force_option",
+    "in_range",
+    "input_file",
+    "out_dir_option",
+    "out_file_option",
+    "plural",
+]
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+MAX_SIM_DURATION_S = 3600.0
+"""Longest simulated run of ``sim`` and ``demo``: 1 h is ≈ 35 MB of log and ≈ 0.7 GB of
+demo memory (all four approaches are held in memory). Longer live simulations:
+``navkf run --sim-duration S`` (real time, rotating logs)."""
+
+MAX_AID_RATE_HZ = 100.0
+"""The accelerometer rate: an aid rate must divide it."""
+
+input_file = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
+"""An input file: missing → usage error, exit 2."""
+
+
+def out_file_option(help_text: str, *, required: bool = False) -> Callable[[F], F]:
+    return click.option(
+        "-o",
+        "--out",
+        "out",
+        metavar="FILE",
+        required=required,
+        type=click.Path(dir_okay=False, path_type=Path),
+        help=help_text,
+    )
+
+
+def out_dir_option(help_text: str, **kwargs: Any) -> Callable[[F], F]:
+    return click.option(
+        "-o",
+        "--out",
+        "out_dir",
+        metavar="DIR",
+        type=click.Path(file_okay=False, path_type=Path),
+        help=help_text,
+        **kwargs,
+    )
+
+
+def force_option(folder: bool = False) -> Callable[[F], F]:
+    what = (
+        "Write into OUT even if it is not empty (replacing only this command's files)."
+        if folder
+        else "Overwrite OUT if it exists."
+    )
+    return click.option("--force", is_flag=True, help=what)
+
+
+def check_out_file(path: Path, force: bool) -> None:
+    """The overwrite rule for a file output (usage error, exit 2, when it is refused)."""
+    if path.is_dir():
+        raise click.UsageError(f"{path} is a directory, expected a file")
+    if path.exists() and not force:
+        raise click.UsageError(f"{path} already exists (use --force to overwrite)")
+    # no parent folders are created: a mistyped path should fail, not grow a directory tree
+    if not path.parent.is_dir():
+        why = "is not a directory" if path.parent.exists() else "does not exist"
+        raise click.UsageError(f"directory {path.parent} {why}")
+
+
+def check_out_dir(path: Path, force: bool) -> None:
+    """The overwrite rule for a folder output: an existing non-empty folder needs --force."""
+    if path.exists() and not path.is_dir():
+        raise click.UsageError(f"{path} exists and is not a directory")
+    if path.is_dir() and not force and any(path.iterdir()):
+        raise click.UsageError(f"{path} is not empty (use --force to overwrite what is in it)")
+
+
+def in_range(low: float, high: float, unit: str) -> Callable[..., float | None]:
+    """A click callback: ``low < value <= high`` (NaN refused), else a usage error."""
+
+    def check(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+        # `not (low < value <= high)` also refuses NaN
+        if value is not None and not (low < value <= high):
+            raise click.BadParameter(f"must be > {low:g} and <= {high:g} {unit}, got {value:g}")
+        return value
+
+    return check
+
+
+def duration_option(**kwargs: Any) -> Callable[[F], F]:
+    """``--duration S`` of ``sim`` and ``demo``: 0 < S <= :data:`MAX_SIM_DURATION_S`."""
+    return click.option(
+        "--duration",
+        "duration_s",
+        type=float,
+        metavar="S",
+        callback=in_range(0.0, MAX_SIM_DURATION_S, "s"),
+        **kwargs,
+    )
+
+
+def aid_rate_option(**kwargs: Any) -> Callable[[F], F]:
+    """``--aid-rate HZ`` of ``sim`` and ``demo``: 0 < HZ <= 100, and it must divide 100 Hz."""
+    return click.option(
+        "--aid-rate",
+        "aid_rate_hz",
+        type=float,
+        metavar="HZ",
+        default=1.0,
+        show_default=True,
+        callback=in_range(0.0, MAX_AID_RATE_HZ, "Hz"),
+        help="Position aid rate; must divide the 100 Hz accelerometer rate.",
+        **kwargs,
+    )

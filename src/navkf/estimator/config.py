@@ -1,0 +1,172 @@
+"""The vocabulary of the streaming runners: their configuration, outcomes, health, counters.
+
+Cold code (built once, validated on construction) kept apart from the hot runners of
+:mod:`navkf.estimator.navigator`; see that module and ``docs/robustness.md`` for what each
+setting does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from navkf.estimator.model import ErrorStateModel
+from navkf.validation import check_fields
+
+__all__ = [
+    "ACCEL_COUNTERS",
+    "AID_COUNTERS",
+    "AccelOutcome",
+    "AidOutcome",
+    "Health",
+    "NavigatorConfig",
+]
+
+
+class AccelOutcome(StrEnum):
+    """What one accelerometer sample did."""
+
+    STEP = "step"  # accepted; the filter stepped and an estimate was emitted
+    ACCUMULATED = "accumulated"  # accepted into the resampler; no step yet
+    INITIALIZED = "initialized"  # the first sample: time origin
+    REINITIALIZED = "reinitialized"  # accepted as the origin of a new time base
+    REJECTED_INVALID = "rejected_invalid"  # NaN, inf or beyond max_abs_accel_mps2
+    REJECTED_BACKWARDS = "rejected_backwards"  # stamp before the last accepted one
+    REJECTED_DUPLICATE = "rejected_duplicate"  # stamp equal to the last accepted one
+    REJECTED_JUMP = "rejected_jump"  # more than max_time_jump_s after the last accepted one
+    FAILED = "failed"  # the filter raised (numerical failure): contained, filter restarted
+
+
+class AidOutcome(StrEnum):
+    """What one position aid did (``BUFFERED`` is provisional, the rest final)."""
+
+    ACCEPTED = "accepted"
+    INITIALIZED = "initialized"  # the aid that set the position
+    RESET = "reset"  # a rejected aid that reset the position to itself
+    BUFFERED = "buffered"  # ahead of the filter: held until the accelerometer catches up
+    IGNORED = "ignored"  # approaches that use no aid (direct, filtered)
+    REJECTED_GATE = "rejected_gate"  # NIS above nis_gate
+    REJECTED_LATE = "rejected_late"  # older than max_aid_delay_s or than the history
+    REJECTED_EARLY = "rejected_early"  # more than max_aid_lead_s ahead, or buffer full
+    REJECTED_INVALID = "rejected_invalid"  # |position| or std beyond max_abs_position_m, NaN
+    FAILED = "failed"  # the filter raised (numerical failure): contained, filter restarted
+
+
+class Health(StrEnum):
+    """The ``status`` word of estimates and of :class:`~navkf.samples.Status`."""
+
+    OK = "ok"
+    DEGRADED = "degraded"
+    DEAD_RECKONING = "dead_reckoning"
+    INITIALIZING = "initializing"
+    INVALID = "invalid"
+
+
+ACCEL_COUNTERS = (
+    "accel_in",
+    "accel_accepted",
+    "accel_rejected_invalid",
+    "accel_rejected_duplicate",
+    "accel_rejected_backwards",
+    "accel_rejected_jump",
+    "accel_dropouts",
+    "estimates",
+    "reinitialisations",
+    "filter_failures",
+)
+"""Accelerometer counters: ``accel_in = accepted + Σ rejected_*``; ``estimates`` = filter steps."""
+
+AID_COUNTERS = (
+    "aid_in",
+    "aid_accepted",
+    "aid_initialized",
+    "aid_reset",
+    "aid_ignored",
+    "aid_rejected_gate",
+    "aid_rejected_late",
+    "aid_rejected_early",
+    "aid_rejected_invalid",
+    "aid_buffered",
+    "resets",
+    "events_dropped",
+)
+"""Aid counters: ``aid_in`` = Σ of the final outcomes + aids still buffered;
+``aid_buffered`` counts aids that were ever held; ``resets`` = ``aid_reset``."""
+
+
+@dataclass(frozen=True, slots=True)
+class NavigatorConfig:
+    """Robustness settings of :class:`Navigator` (sensor-time seconds, SI). Keys = field names.
+
+    Every field is validated on construction; a bad value raises ``ValueError``
+    naming the field.
+    """
+
+    model: ErrorStateModel = field(default_factory=ErrorStateModel)
+    """Error-state model: accelerometer noise, default aid σ, initial σ (the seed's)."""
+    nis_gate: float = 16.0
+    """χ²(1) gate on ``NIS = z²/S`` [-]; 16 = 4σ, false rejection 6e-5 per aid."""
+    reset_after_rejections: int = 5
+    """Consecutive gate rejections after which the aid resets the position [count]."""
+    reset_after_s: float = 10.0
+    """A gate rejection this long after the last accepted aid resets the position [s]."""
+    reset_velocity_std_mps: float = 1.0
+    """On a reset, the velocity σ is raised to at least this [m/s] (aids carry no velocity)."""
+    max_aid_delay_s: float = 0.5
+    """Aids older than the filter time by more than this are rejected (sizes the history) [s]."""
+    max_aid_lead_s: float = 0.5
+    """Aids newer than the filter time by more than this are rejected, not buffered [s]."""
+    max_pending_aids: int = 8
+    """Aids newer than the filter time held at once; more are rejected [count]."""
+    accel_timeout_s: float = 0.2
+    """No accelerometer for longer: status ``invalid``; a longer gap is a dropout [s]."""
+    max_time_jump_s: float = 1.0
+    """A forward accelerometer gap longer than this re-initialises the filter [s]."""
+    reinit_after_samples: int = 20
+    """Consecutive accelerometer samples on a new timeline (stamps before the last accepted
+    one, or more than ``max_time_jump_s`` after it) that re-initialise the filter on it; fewer
+    are rejected as bad stamps [count]."""
+    reinit_velocity_std_mps: float = 10.0
+    """After a re-initialisation the velocity is kept with this σ [m/s] (motion in the gap)."""
+    max_abs_accel_mps2: float = 1000.0
+    """Accelerometer readings beyond ±this are rejected as invalid [m/s²]."""
+    max_abs_position_m: float = 1.0e7
+    """Position aids beyond ±this (or with σ beyond it) are rejected as invalid [m]."""
+    aid_timeout_s: float = 3.0
+    """No accepted aid for longer: status ``dead_reckoning`` [s]."""
+    max_dead_reckoning_s: float = 30.0
+    """No accepted aid for longer: status ``invalid`` [s]."""
+    degraded_hold_s: float = 5.0
+    """Status ``degraded`` for this long after a reset, a gate rejection or a dropout [s]."""
+    initial_position_m: float | None = None
+    """Known start position [m]: initialized from the first sample; None: from the first aid."""
+    initial_velocity_mps: float = 0.0
+    """Velocity at the first sample [m/s] (σ: ``model.initial_velocity_std_mps``)."""
+    nis_window: int = 20
+    """Accepted aids in the running NIS mean of the status [count]."""
+    max_events: int = 100
+    """Events kept between two status reads; older ones are dropped and counted [count]."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, ErrorStateModel):
+            raise ValueError(f"model must be an ErrorStateModel, got {self.model!r}")
+        # every numeric field against its range (navkf.validation.RANGES), then the pairs
+        check_fields(self)
+        if self.max_time_jump_s < self.accel_timeout_s:
+            raise ValueError(
+                f"max_time_jump_s ({self.max_time_jump_s!r}) must be >= accel_timeout_s "
+                f"({self.accel_timeout_s!r})"
+            )
+        if self.max_dead_reckoning_s < self.aid_timeout_s:
+            raise ValueError(
+                f"max_dead_reckoning_s ({self.max_dead_reckoning_s!r}) must be >= "
+                f"aid_timeout_s ({self.aid_timeout_s!r})"
+            )
+        if (
+            self.initial_position_m is not None
+            and abs(self.initial_position_m) > self.max_abs_position_m
+        ):
+            raise ValueError(
+                f"initial_position_m ({self.initial_position_m!r}) must be within "
+                f"±max_abs_position_m ({self.max_abs_position_m!r})"
+            )

@@ -1,0 +1,176 @@
+"""The ``[filter]`` table: TOML keys → a validated :class:`~navkf.pipeline.PipelineConfig`.
+
+The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.service.config`)
+and ``navkf replay`` (:mod:`navkf.replay.settings`): the same keys, the same
+checks, every problem in one :class:`~navkf.errors.ConfigError`.
+
+The mapping is by introspection: the datasheet keys ``vrw_mg_per_rthz``,
+``bias_instability_mg`` and ``bias_tau_s`` build the :class:`AccelErrorModel`;
+every other key is a field of :class:`ErrorStateModel`,
+:class:`NavigatorConfig` or :class:`PipelineConfig` (a nested dataclass field
+is a sub-table ``[filter.<field>]``), so robustness settings added there are
+configurable without touching this module.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navkf.errors import ConfigError
+from navkf.estimator.config import NavigatorConfig
+from navkf.estimator.model import AccelErrorModel, ErrorStateModel
+from navkf.options import build, field_types
+from navkf.pipeline import PipelineConfig
+from navkf.validation import check_fields
+
+__all__ = [
+    "AccelDatasheet",
+    "build_pipeline",
+    "filter_config",
+    "filter_keys",
+    "filter_levels",
+    "filter_table",
+    "pipeline_config_from_toml",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class AccelDatasheet:
+    """The accelerometer in datasheet units, as ``[filter]`` takes it."""
+
+    vrw_mg_per_rthz: float = 1.0
+    bias_instability_mg: float = 7.0
+    bias_tau_s: float = 6.0
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    def model(self) -> AccelErrorModel:
+        """The SI model; its own checks report a datasheet value out of range."""
+        return AccelErrorModel.from_datasheet(
+            self.vrw_mg_per_rthz, self.bias_instability_mg, self.bias_tau_s
+        )
+
+
+_NOT_KEYS = frozenset({"rate_hz"})
+"""Fields that are no ``[filter]`` key: the model's nominal rate is ``filter_rate_hz``
+(the pipeline passes every step's own Δt, so a separate model rate had no effect)."""
+
+
+def filter_levels() -> list[tuple[type, frozenset[str]]]:
+    """(dataclass, keys it takes from [filter]) from the innermost level out."""
+    levels: list[tuple[type, str | None]] = [
+        (AccelDatasheet, None),
+        (ErrorStateModel, "accel"),
+        (NavigatorConfig, "model"),
+        (PipelineConfig, "navigator"),
+    ]
+    seen: set[str] = set()
+    out: list[tuple[type, frozenset[str]]] = []
+    for cls, inner in levels:
+        keys = frozenset(
+            k for k in field_types(cls) if k != inner and k not in seen and k not in _NOT_KEYS
+        )
+        seen |= keys
+        out.append((cls, keys))
+    return out
+
+
+def filter_keys() -> list[str]:
+    """Every key ``[filter]`` accepts (derived from the estimator's config dataclasses)."""
+    return sorted(k for _, keys in filter_levels() for k in keys)
+
+
+def build_pipeline(
+    table: Mapping[str, Any], problems: list[str]
+) -> tuple[PipelineConfig, AccelDatasheet] | None:
+    """The pipeline config and the datasheet it was built from; ``None`` after a problem.
+
+    Every problem is appended to ``problems`` as one line ``filter.<key>: ...``.
+    """
+    levels = filter_levels()
+    known = {k for _, keys in levels for k in keys}
+    ok = True
+    for key in table:
+        if key not in known:
+            problems.append(f"filter.{key}: unknown key (known: {', '.join(sorted(known))})")
+            ok = False
+    parts = [{k: v for k, v in table.items() if k in keys} for _, keys in levels]
+    sheet = build(AccelDatasheet, parts[0], "filter", problems)
+    accel: AccelErrorModel | None = None
+    if sheet is not None:
+        try:
+            accel = sheet.model()
+        except ValueError as exc:
+            problems.append(f"filter: {exc}")
+    inner_names = ("accel", "model", "navigator")
+    built: Any = accel
+    for (cls, keys), part, inner in zip(levels[1:], parts[1:], inner_names, strict=True):
+        exclude = set(field_types(cls)) - keys
+        extra = {inner: built} if built is not None else {}
+        result = build(cls, part, "filter", problems, exclude=exclude, extra=extra)
+        built = result if built is not None else None
+    if not ok or built is None or sheet is None:
+        return None
+    pipeline: PipelineConfig = built
+    navigator = pipeline.navigator
+    model = dataclasses.replace(navigator.model, rate_hz=pipeline.filter_rate_hz)
+    pipeline = dataclasses.replace(pipeline, navigator=dataclasses.replace(navigator, model=model))
+    return pipeline, sheet
+
+
+def filter_config(table: Mapping[str, Any]) -> tuple[PipelineConfig, dict[str, Any]]:
+    """Validate a ``[filter]`` table: its :class:`PipelineConfig` and effective table."""
+    problems: list[str] = []
+    built = build_pipeline(table, problems)
+    if problems or built is None:
+        raise ConfigError(problems or ["[filter]: invalid"])
+    pipeline, sheet = built
+    return pipeline, filter_table(sheet, pipeline)
+
+
+def pipeline_config_from_toml(text: str) -> PipelineConfig:
+    """The :class:`PipelineConfig` of the ``[filter]`` table of a TOML document.
+
+    For replay: a live log carries its effective configuration in the MCAP
+    metadata record ``navkf.service`` (key ``config_toml``).
+    """
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"invalid TOML: {exc}") from exc
+    return filter_config(table.get("filter", {}))[0]
+
+
+def filter_table(sheet: AccelDatasheet, pipeline: PipelineConfig) -> dict[str, Any]:
+    """The effective [filter] table of a pipeline config (for ``--check`` and log metadata)."""
+    objects: list[Any] = [sheet, pipeline.navigator.model, pipeline.navigator, pipeline]
+    out: dict[str, Any] = {}
+    for (_, keys), obj in zip(filter_levels(), objects, strict=True):
+        for key in sorted(keys):
+            value = _tomlable(getattr(obj, key))
+            if value is not None:
+                out[key] = value
+    return out
+
+
+def _tomlable(value: Any) -> Any:
+    if isinstance(value, enum.Enum):
+        return value.value
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {
+            f.name: v
+            for f in dataclasses.fields(value)
+            if (v := _tomlable(getattr(value, f.name))) is not None
+        }
+    if isinstance(value, tuple | list):
+        return [_tomlable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value

@@ -1,0 +1,63 @@
+"""Every name a navkf message travels under: MCAP topics and Zenoh keys.
+
+The MCAP log and Zenoh carry the same JSON bytes (:mod:`navkf.wire`); this
+module is the one place their names are spelled. Zenoh keys of vehicle ``V``::
+
+    navkf/V/estimate   put at every filter step; get → the latest estimate
+    navkf/V/status     put at 1 Hz;               get → the latest status
+    navkf/V/alive      liveliness token while the daemon runs
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+__all__ = [
+    "ACCEL_TOPIC",
+    "ESTIMATE_TOPIC",
+    "INPUT_TOPICS",
+    "KEY_ROOT",
+    "POSITION_TOPIC",
+    "STATUS_TOPIC",
+    "TOPIC_OF_KIND",
+    "TRUTH_TOPIC",
+    "Kind",
+    "alive_key",
+    "estimate_key",
+    "key_for",
+    "status_key",
+]
+
+# -- MCAP topics -----------------------------------------------------------------------------
+ACCEL_TOPIC = "/navkf/accel"
+POSITION_TOPIC = "/navkf/position"
+ESTIMATE_TOPIC = "/navkf/estimate"
+STATUS_TOPIC = "/navkf/status"
+TRUTH_TOPIC = "/navkf/truth"
+INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC))
+"""What the estimator consumes."""
+
+# -- Zenoh keys ------------------------------------------------------------------------------
+KEY_ROOT = "navkf"
+Kind = Literal["estimate", "status"]
+TOPIC_OF_KIND: dict[str, str] = {"estimate": ESTIMATE_TOPIC, "status": STATUS_TOPIC}
+"""The MCAP topic (hence wire type) of what a Zenoh key's last chunk names."""
+
+
+def estimate_key(vehicle: str) -> str:
+    return f"{KEY_ROOT}/{vehicle}/estimate"
+
+
+def status_key(vehicle: str) -> str:
+    return f"{KEY_ROOT}/{vehicle}/status"
+
+
+def alive_key(vehicle: str) -> str:
+    return f"{KEY_ROOT}/{vehicle}/alive"
+
+
+def key_for(vehicle: str | None, kind: Kind = "estimate") -> str:
+    """``navkf/<vehicle>/<kind>``; every vehicle (``navkf/*/<kind>``) when ``vehicle`` is None."""
+    if kind not in TOPIC_OF_KIND:
+        raise ValueError(f"kind must be 'estimate' or 'status', got {kind!r}")
+    return f"{KEY_ROOT}/{'*' if vehicle is None else vehicle}/{kind}"

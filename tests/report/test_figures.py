@@ -1,0 +1,173 @@
+"""The report's statistics against independent computations, and the one RMS/CSV definition."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navkf.estimator.config import NavigatorConfig
+from navkf.logs.source import LogSource
+from navkf.metrics import RMS_CSV_COLUMNS, RmsRow, rms, write_rms_tables
+from navkf.pipeline import PipelineConfig
+from navkf.replay import replay_samples
+from navkf.report import write_report
+from navkf.report.accuracy import common_start, run_approaches
+from navkf.report.figures import counter_rates, running_mean
+from navkf.report.outcomes import aid_outcomes
+from navkf.report.series import LogSeries
+from navkf.samples import AccelSample, InputSample, PositionFix, Status
+from navkf.sim import SimConfig
+from navkf.sim.stream import write_sim_log
+from navkf.wire import TOPICS
+
+
+def test_rms_leaves_out_nan_and_keeps_inf() -> None:
+    assert rms([3.0, math.nan, -4.0]) == pytest.approx(math.sqrt(12.5), rel=1e-15)
+    assert math.isnan(rms([math.nan, math.nan]))
+    assert math.isnan(rms([]))
+    assert rms([1.0, math.inf]) == math.inf  # a diverged estimate is never averaged away
+    assert rms([0.0, -0.0]) == 0.0
+    assert rms([1e200, -1e200]) == pytest.approx(1e200, rel=1e-15)  # no overflow in x²
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=1000)
+    assert rms(x) == pytest.approx(float(np.sqrt(np.mean(x * x))), rel=1e-13)
+
+
+def test_demo_and_report_write_the_same_csv_columns(tmp_path: Path) -> None:
+    from navkf.demo import run_demo, write_table
+
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    write_table(run_demo(30.0, seed=2, settle_s=5.0), demo)
+    log = tmp_path / "sim.mcap"
+    write_sim_log(log, 30.0, SimConfig(seed=2))
+    report = write_report(log, tmp_path / "report", settle_s=5.0)
+    headers = []
+    for path in (demo / "rms.csv", report.out_dir / "rms.csv"):
+        with path.open(encoding="utf-8") as handle:
+            reader = csv.reader(handle)
+            headers.append(tuple(next(reader)))
+            rows = list(reader)
+        assert [r[0] for r in rows] == ["direct", "filtered", "open_loop", "closed_loop", "raw_aid"]
+        assert all(r[4] == "5.0" for r in rows)  # the settling time is in every row
+    assert headers == [RMS_CSV_COLUMNS, RMS_CSV_COLUMNS]
+
+
+def test_rms_table_cells_round_trip(tmp_path: Path) -> None:
+    rows = [RmsRow("a", 1.25, math.nan, 0.5)]
+    write_rms_tables(rows, 3.0, tmp_path)
+    with (tmp_path / "rms.csv").open(encoding="utf-8") as handle:
+        (row,) = list(csv.DictReader(handle))
+    assert float(row["position_rms_m"]) == 1.25
+    assert math.isnan(float(row["velocity_rms_mps"]))
+    assert "| a | 1.250 | — | 0.5000 |" in (tmp_path / "rms.md").read_text(encoding="utf-8")
+
+
+def test_running_mean_averages_valid_samples_only_and_cuts_at_the_ends() -> None:
+    rng = np.random.default_rng(11)
+    values = rng.chisquare(1, size=57)
+    valid = rng.random(57) > 0.3
+    values[~valid] = 1e6  # a rejected aid's NIS must not leak in, nor be counted as 0
+    window = 7
+    got = running_mean(values, valid, window)
+    index = np.flatnonzero(valid)
+    for rank, i in enumerate(index):  # independent: slice the valid samples by rank
+        lo, hi = max(0, rank - window // 2), min(index.size, rank + window // 2 + 1)
+        assert got[i] == pytest.approx(float(np.mean(values[index[lo:hi]])), rel=1e-12)
+    assert np.isnan(got[~valid]).all()
+    # the ends use fewer samples, not zeros: a constant stays constant up to the edge
+    flat = running_mean(np.full(10, 0.67), np.ones(10, dtype=bool), 21)
+    assert np.allclose(flat, 0.67, rtol=1e-14)
+
+
+def _status(t_s: float, **counters: int) -> Status:
+    return Status(round(t_s * 1e9), "ok", dict(counters), None, None, None)
+
+
+def test_counter_rates_are_differences_over_time() -> None:
+    statuses = [
+        _status(0.0, aid_accepted=0, aid_rejected_gate=0),
+        _status(1.0, aid_accepted=1, aid_rejected_gate=0),
+        _status(2.0, aid_accepted=2, aid_rejected_gate=1),
+        _status(3.0, aid_accepted=2, aid_rejected_gate=3),
+        _status(4.0, aid_accepted=1, aid_rejected_gate=3),  # counters restarted: 1 new
+        _status(4.05, aid_accepted=2, aid_rejected_gate=3),  # closing sliver: merged
+    ]
+    edges, rates = counter_rates(statuses, ["aid_accepted", "aid_rejected_gate"])
+    assert edges.tolist() == pytest.approx([0.0, 1.0, 2.0, 3.0, 4.05])
+    assert rates["aid_accepted"].tolist() == pytest.approx([1.0, 1.0, 0.0, 2.0 / 1.05])
+    assert rates["aid_rejected_gate"].tolist() == pytest.approx([0.0, 1.0, 2.0, 0.0])
+    edges, rates = counter_rates(statuses, ["aid_accepted"], min_interval_s=2.0)
+    assert edges.tolist() == pytest.approx([0.0, 2.0, 4.05])
+    assert rates["aid_accepted"].tolist() == pytest.approx([1.0, 2.0 / 2.05])
+
+
+def _records_with_outliers(tmp_path: Path, bad: set[int]) -> list[tuple[int, InputSample]]:
+    path = tmp_path / "sim.mcap"
+    write_sim_log(path, 40.0, SimConfig(seed=6))
+    out: list[tuple[int, InputSample]] = []
+    k = 0
+    with LogSource(path) as log:
+        for t, s in log.samples(TOPICS):
+            if isinstance(s, PositionFix):
+                k += 1
+                if k in bad:
+                    s = PositionFix(s.stamp_ns, s.position_m + 60.0, s.std_m, s.source)
+                out.append((t, s))
+            elif isinstance(s, AccelSample):
+                out.append((t, s))
+    return out
+
+
+def test_rejected_aids_stay_out_of_the_nis_statistics(tmp_path: Path) -> None:
+    bad = {12, 25}
+    inputs = _records_with_outliers(tmp_path, bad)
+    config = PipelineConfig()
+    outcomes = aid_outcomes(inputs, config)
+    assert len(outcomes) == 41
+    assert outcomes[0] == "initialized"
+    assert [i + 1 for i, o in enumerate(outcomes) if o == "rejected_gate"] == sorted(bad)
+    assert outcomes.count("accepted") == 41 - 1 - len(bad)
+    series = LogSeries.from_records(replay_samples(inputs, config))
+    series = dataclasses.replace(series, aid_outcome=tuple(outcomes))
+    fused = series.innovation_fused()
+    nis = series.innovations.nis
+    rejected_rows = [j for j, i in enumerate(series.innovations.aid_index) if i + 1 in bad]
+    assert len(rejected_rows) == 2 and not fused[rejected_rows].any()
+    assert (nis[rejected_rows] > NavigatorConfig().nis_gate).all()
+    assert int(fused.sum()) == 41 - 1 - len(bad)  # the initialising aid has no finite NIS
+    # the report's mean of fused NIS against the filter's own running mean (same window)
+    window = NavigatorConfig().nis_window
+    fused_nis = nis[fused]
+    last_status = [s for _, s in replay_samples(inputs, config) if isinstance(s, Status)][-1]
+    assert last_status.nis_mean == pytest.approx(float(np.mean(fused_nis[-window:])), rel=1e-9)
+
+
+def test_every_approach_starts_from_the_first_aid(tmp_path: Path) -> None:
+    inputs = _records_with_outliers(tmp_path, set())
+    start = common_start(inputs)
+    first_aid = next(s for _, s in inputs if isinstance(s, PositionFix))
+    assert start is not None and start.position_m == first_aid.position_m
+    series = run_approaches(inputs, PipelineConfig())
+    for name in ("direct", "filtered", "open_loop"):
+        assert series[name].position_m[0] == first_aid.position_m, name
+        assert series[name].velocity_mps[0] == 0.0
+    closed = series["closed_loop"]
+    # the Navigator's first estimate (same stamp as the aid, processed first) has no position
+    assert math.isnan(closed.position_m[0])
+    assert closed.position_m[1] == pytest.approx(first_aid.position_m, abs=0.01)
+    # the KFs do not fuse the starting aid twice: open == closed loop to rounding
+    # (up to the ½Δt² mechanization term: measured 3.6e-4 m, 1.1e-4 m/s over 40 s; fusing
+    # the starting aid twice makes it 0.67 m)
+    assert np.abs(series["open_loop"].position_m[1:] - closed.position_m[1:]).max() < 2e-3
+    assert np.abs(series["open_loop"].velocity_mps[1:] - closed.velocity_mps[1:]).max() < 1e-3
+    # a configured known start is used by all four instead
+    known = PipelineConfig(navigator=NavigatorConfig(initial_position_m=3.5))
+    start = common_start(inputs, known)
+    assert start is not None and start.position_m == 3.5 and start.aid_index is None
+    assert run_approaches(inputs, known, ["direct"])["direct"].position_m[0] == 3.5
