@@ -47,7 +47,7 @@ def _hot_path() -> tuple[str, list[str]]:
     if compiled:
         # the modules are shims: the code is in one shared library beside the package
         # (src/navkf/estimator/x.so → src/<hash>__mypyc.so)
-        root = compiled[0].parents[2]
+        root = Path(str(importlib.import_module("navkf").__file__)).parents[1]
         built = max((lib.stat().st_mtime for lib in root.glob("*__mypyc*.so")), default=0.0)
         problems = [
             f"the compiled hot path is older than {f.with_suffix('').stem}.py: run `make native`"

@@ -21,7 +21,13 @@ from navkf.client import Client, Message, key_for
 from navkf.errors import ConfigError, DecodeError, TransportError
 from navkf.samples import Estimate, Status
 from navkf.service.zenoh_io import ServiceTransport
-from navkf.zenoh_config import ZenohSettings, endpoint_problems, open_session, session_config
+from navkf.zenoh_config import (
+    ZenohSettings,
+    endpoint_problems,
+    key_expr_problem,
+    open_session,
+    session_config,
+)
 from tests.conftest import free_port
 
 
@@ -267,6 +273,24 @@ def test_echo_connect_bogus_prints_one_clean_line_and_exits_2() -> None:
         "navkf: config error: connect[0]: 'bogus' is not an endpoint like 'tcp/127.0.0.1:7447'"
     ], proc.stderr
     assert proc.stdout == ""
+
+
+@pytest.mark.parametrize(
+    ("args", "hint"),
+    [(["--key", "a//b"], "--key"), (["--vehicle", "a/b*"], "--vehicle")],
+)
+def test_echo_refuses_a_bad_key_expression_with_exit_2(args: list[str], hint: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "navkf", "echo", *args, "--timeout", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert f"Invalid value for {hint}: Invalid Key Expr" in proc.stderr
+    assert ".rs:" not in proc.stderr and "Traceback" not in proc.stderr
+    assert key_expr_problem("navkf/*/estimate") is None
 
 
 def test_latest_whose_reply_does_not_decode_is_a_transport_error() -> None:

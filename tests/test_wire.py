@@ -378,3 +378,22 @@ def test_the_good_messages_used_above_are_valid() -> None:
         message = _good(topic)
         _validator(topic).validate(message)
         assert type(wire.from_dict(topic, message)) is wire.TOPICS[topic].sample_type
+
+
+def test_numpy_scalars_and_ints_encode_like_python_floats() -> None:
+    # drivers and the simulator may hand over numpy values: same bytes as plain Python ones
+    plain = [
+        AccelSample(5_000_000_001, 0.5, "x"),
+        PositionFix(7, 2.0, 2.5, "gps"),
+        Estimate(9, 3, 0.1, 1.0, 2.0, 3.0, 4.0, math.nan, "ok"),
+        Truth(11, 1.0, -2.0, 0.25, 0.0),
+    ]
+    numpy_made = [
+        AccelSample(np.int64(5_000_000_001), np.float64(0.5), "x"),  # type: ignore[arg-type]
+        PositionFix(np.int64(7), 2, np.float32(2.5), "gps"),  # type: ignore[arg-type]
+        Estimate(np.int64(9), 3, np.float64(0.1), 1, 2, 3, 4, np.float64("nan"), "ok"),  # type: ignore[arg-type]
+        Truth(np.int64(11), np.float64(1.0), -2, np.float32(0.25), 0),  # type: ignore[arg-type]
+    ]
+    for a, b in zip(plain, numpy_made, strict=True):
+        assert wire.encode(b) == wire.encode(a), type(a).__name__
+    assert b'"sec":5,"nsec":1' in wire.encode(plain[0])

@@ -430,7 +430,7 @@ def _fig_ins(plt: Any, result: DemoResult, name: str) -> tuple[Any, str]:
             err,
             color=color,
             lw=0.8,
-            label=f"estimate − true (max |·| {np.max(np.abs(err)):.3g})",
+            label=f"estimate − true (max |·| {np.max(np.abs(err)):.3g} {unit})",
         )
         ax.axhline(0.0, color="black", lw=0.6)
         ax.set(title=f"{label.capitalize()} errors", ylabel=f"error ({unit})")
@@ -459,7 +459,7 @@ def _fig_ins(plt: Any, result: DemoResult, name: str) -> tuple[Any, str]:
                 lw=1.0,
                 label=f"KF error estimate\n(max |·| {np.max(np.abs(gap)):.3g} {unit})",
             )
-            title = f"{label.capitalize()} correction (estimate − INS): grows"
+            title = f"{label.capitalize()} correction, never fed back"
         ax.axhline(0.0, color="black", lw=0.6)
         ax.set(title=title, xlabel="time (s)", ylabel=f"correction ({unit})")
         legend_outside(ax)

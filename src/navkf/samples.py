@@ -4,9 +4,12 @@ Every driver (simulator, MAVLink, CAN, MCAP log) produces these records and
 every sink (estimator pipeline, MCAP writer, Zenoh publisher) consumes them.
 Times are integer nanoseconds of *sensor* time (``stamp_ns``); quantities are
 SI with the unit in the field name. :class:`AccelSample`, :class:`PositionFix`,
-:class:`Truth` (frozen, slotted dataclasses) and :class:`Estimate` (a named
-tuple) hold only numbers and strings: immutable, cheap to create at 100 Hz and
-safe to share between threads. :class:`Status` is frozen at the top level
+:class:`Truth` and :class:`Estimate` are named tuples of numbers and strings:
+immutable, safe to share between threads, and cheap to create — each message of
+a replay makes one, and a frozen dataclass costs ~0.4-1 µs to build where a named
+tuple costs ~0.15 µs (``_replace``/``_fields`` stand in for
+``dataclasses.replace``/``fields``; records of different types never compare
+equal, their lengths differ). :class:`Status` is frozen at the top level
 only: its ``counters`` and ``sources`` are dicts and ``events`` a list, built
 fresh for every status and never changed after it is handed on; a consumer
 must treat them as read-only (copy before changing) — nothing stops a write.
@@ -31,8 +34,7 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True, slots=True)
-class AccelSample:
+class AccelSample(NamedTuple):
     """One accelerometer reading along the line of motion.
 
     ``accel_mps2`` is the specific force along the axis, as the sensor reports
@@ -45,8 +47,7 @@ class AccelSample:
     source: str = ""
 
 
-@dataclass(frozen=True, slots=True)
-class PositionFix:
+class PositionFix(NamedTuple):
     """One absolute position aid along the line, with its 1-σ uncertainty."""
 
     stamp_ns: int
@@ -55,8 +56,7 @@ class PositionFix:
     source: str = ""
 
 
-@dataclass(frozen=True, slots=True)
-class Truth:
+class Truth(NamedTuple):
     """Simulator ground truth at ``stamp_ns`` (simulated logs only)."""
 
     stamp_ns: int
@@ -73,11 +73,6 @@ class Estimate(NamedTuple):
     ``initializing``, ``invalid`` (see :mod:`navkf.estimator.navigator`);
     ``approach`` names the estimator that produced it. What each aid did
     (``accepted``, ``rejected_gate``...) goes to the status counters and events.
-
-    A named tuple rather than a frozen dataclass: it is made 100 times a second
-    on the hot path, and a frozen dataclass costs ~1 µs to build (~0.15 µs here).
-    Immutable all the same; ``_replace`` and ``_fields`` stand in for
-    ``dataclasses.replace``/``fields``.
     """
 
     stamp_ns: int

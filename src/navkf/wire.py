@@ -158,12 +158,12 @@ def stamp_to_ns(stamp: Any) -> int:
     raise DecodeError(f"bad stamp {stamp!r}: need {{'sec', 'nsec'}}", reason="bad_stamp")
 
 
-def _num(value: float | None) -> float | None:
+def _num(value: Any) -> float | None:
     # float() so ints and numpy scalars serialize as JSON numbers that decode to the same float
     return float(value) if value is not None and math.isfinite(value) else None
 
 
-def _f(value: float) -> float | None:
+def _f(value: Any) -> float | None:
     # the common case first: a finite Python float goes out as it is
     if type(value) is float and value - value == 0.0:
         return value
@@ -171,10 +171,13 @@ def _f(value: float) -> float | None:
 
 
 # -- sample -> wire dictionary: one builder per type, keys in the contract's order ----------
+# int() on stamps and float() in _num: numpy scalars go out as plain JSON numbers. The
+# samples come in as Any: compiled (mypyc), a typed read of ``stamp_ns: int`` would refuse
+# the numpy.int64 a driver may hand over.
 
 
-def _accel_dict(s: AccelSample) -> dict[str, Any]:
-    sec, nsec = divmod(s.stamp_ns, _NS)
+def _accel_dict(s: Any) -> dict[str, Any]:
+    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
         "stamp": {"sec": sec, "nsec": nsec},
@@ -183,8 +186,8 @@ def _accel_dict(s: AccelSample) -> dict[str, Any]:
     }
 
 
-def _position_dict(s: PositionFix) -> dict[str, Any]:
-    sec, nsec = divmod(s.stamp_ns, _NS)
+def _position_dict(s: Any) -> dict[str, Any]:
+    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
         "stamp": {"sec": sec, "nsec": nsec},
@@ -194,8 +197,8 @@ def _position_dict(s: PositionFix) -> dict[str, Any]:
     }
 
 
-def _estimate_dict(s: Estimate) -> dict[str, Any]:
-    sec, nsec = divmod(s.stamp_ns, _NS)
+def _estimate_dict(s: Any) -> dict[str, Any]:
+    sec, nsec = divmod(int(s.stamp_ns), _NS)
     # _f inlined (a finite float goes out as it is): one estimate per filter step
     return {
         "schema_version": SCHEMA_VERSION,
@@ -218,8 +221,8 @@ def _estimate_dict(s: Estimate) -> dict[str, Any]:
     }
 
 
-def _truth_dict(s: Truth) -> dict[str, Any]:
-    sec, nsec = divmod(s.stamp_ns, _NS)
+def _truth_dict(s: Any) -> dict[str, Any]:
+    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
         "stamp": {"sec": sec, "nsec": nsec},
@@ -230,8 +233,8 @@ def _truth_dict(s: Truth) -> dict[str, Any]:
     }
 
 
-def _status_dict(s: Status) -> dict[str, Any]:
-    sec, nsec = divmod(s.stamp_ns, _NS)
+def _status_dict(s: Any) -> dict[str, Any]:
+    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
         "stamp": {"sec": sec, "nsec": nsec},

@@ -32,6 +32,7 @@ __all__ = [
     "ZenohSettings",
     "check_settings",
     "endpoint_problems",
+    "key_expr_problem",
     "open_session",
     "session_config",
     "settings_problems",
@@ -118,6 +119,16 @@ def check_settings(settings: ZenohSettings, where: str = "zenoh") -> None:
     problems = settings_problems(settings, where)
     if problems:
         raise ConfigError(problems)
+
+
+def key_expr_problem(key_expr: str) -> str | None:
+    """Why ``key_expr`` is not a Zenoh key expression (zenoh's own words), or None."""
+    try:
+        zenoh.KeyExpr(key_expr)
+    except zenoh.ZError as exc:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return _RUST_LOCATION.sub("", text).rstrip(" .")
+    return None
 
 
 @contextlib.contextmanager

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import click
@@ -13,6 +18,7 @@ from navkf.cli import COMMANDS, cli
 from navkf.estimator.approaches import APPROACHES
 from navkf.sim import PROFILES
 from navkf.sim.stream import write_sim_log
+from navkf.validation import problem
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
@@ -198,3 +204,57 @@ def test_the_readme_has_one_exit_code_table_with_every_code() -> None:
     table = text[text.index("| exit code |") :].split("\n\n", 1)[0]
     codes = re.findall(r"^\| `?(\d+)`? \|", table, flags=re.MULTILINE)
     assert codes == ["0", "1", "2", "130", "143"]
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_stops_a_paced_replay_and_leaves_no_half_written_output(
+    tmp_path: Path, sig: str
+) -> None:
+    log = tmp_path / "s.mcap"
+    write_sim_log(log, 30.0)
+    out = tmp_path / "r.mcap"
+    cmd = [sys.executable, "-c", "import sys; from navkf.cli import main; sys.exit(main())"]
+    proc = subprocess.Popen(
+        [*cmd, "replay", str(log), "--speed", "1", "-o", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # a shell starts background jobs with SIGINT ignored: restore the default, as a
+        # terminal's Ctrl-C would see it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 20.0
+        while not out.exists() and time.monotonic() < deadline:  # replay under way
+            time.sleep(0.05)
+        assert out.exists()
+        time.sleep(0.5)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == (143 if sig == "SIGTERM" else 130), err
+    assert not out.exists()  # the same for both: nothing half-written left behind
+    assert "Traceback" not in err
+    assert ("terminated" if sig == "SIGTERM" else "aborted") in err
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["sim", "--seed", "{seed}", "-o", "x.mcap"],
+        ["demo", "--seed", "{seed}"],
+        ["run", "--sim-seed", "{seed}", "--check"],
+    ],
+)
+@pytest.mark.parametrize("seed", [10**18 + 1, -1])
+def test_every_seed_option_has_the_config_files_range(
+    tmp_path: Path, args: list[str], seed: int
+) -> None:
+    argv = [str(tmp_path / a) if a.endswith(".mcap") else a.format(seed=seed) for a in args]
+    result = CliRunner().invoke(cli, argv)
+    assert result.exit_code == 2, result.output
+    assert "must be an integer >= 0 and <= 1e+18" in result.output
+    assert problem("seed", 10**18) is None  # the bound itself is a seed

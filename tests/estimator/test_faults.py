@@ -169,9 +169,7 @@ def test_outliers_are_gated_counted_and_change_nothing(block: SimBlock, clean: R
     offsets_m = {10: 25.0, 30: -25.0, 31: 100.0, 50: -100.0, 70: 25.0, 90: 100.0}  # 10σ, 100 m
     faulty = replace_aids(
         samples,
-        lambda a: dataclasses.replace(
-            a, position_m=a.position_m + offsets_m.get(a.stamp_ns // S, 0)
-        ),
+        lambda a: a._replace(position_m=a.position_m + offsets_m.get(a.stamp_ns // S, 0)),
     )
     without = replace_aids(samples, lambda a: None if a.stamp_ns // S in offsets_m else a)
     got, ref = run(faulty), run(without)
@@ -200,11 +198,7 @@ def test_persistent_jump_of_the_aid_resets_after_five_rejections(block: SimBlock
     jump_s, jump_m = 60, 100.0
     samples = replace_aids(
         clean_stream(block),
-        lambda a: (
-            dataclasses.replace(a, position_m=a.position_m + jump_m)
-            if a.stamp_ns >= jump_s * S
-            else a
-        ),
+        lambda a: a._replace(position_m=a.position_m + jump_m) if a.stamp_ns >= jump_s * S else a,
     )
     got = run(samples)
     c = got.counters
@@ -232,7 +226,7 @@ def test_outlier_after_a_long_silence_resets_at_once(block: SimBlock) -> None:
         lambda a: (
             None
             if 40 * S <= a.stamp_ns < 52 * S
-            else dataclasses.replace(a, position_m=a.position_m + 100.0)
+            else a._replace(position_m=a.position_m + 100.0)
             if a.stamp_ns == 52 * S
             else a
         ),
@@ -403,10 +397,10 @@ def test_non_finite_samples_are_rejected_and_counted(
     n_bad_aids = 0
     for i, s in enumerate(samples):
         if i in bad_at:
-            faulty.append(dataclasses.replace(s, accel_mps2=bad_at[i]))
+            faulty.append(s._replace(accel_mps2=bad_at[i]))
         elif isinstance(s, PositionFix) and s.stamp_ns // S % 10 == 5:
-            faulty.append(dataclasses.replace(s, position_m=bad_aids[n_bad_aids % 2]))
-            faulty.append(dataclasses.replace(s, std_m=0.0 if n_bad_aids % 2 else float("nan")))
+            faulty.append(s._replace(position_m=bad_aids[n_bad_aids % 2]))
+            faulty.append(s._replace(std_m=0.0 if n_bad_aids % 2 else float("nan")))
             n_bad_aids += 2
         else:
             faulty.append(s)
@@ -432,14 +426,14 @@ def test_all_faults_together(block: SimBlock, rng: np.random.Generator) -> None:
             if 20 * S <= t < 25 * S:
                 continue  # outage
             if t // S in (40, 80):
-                s = dataclasses.replace(s, position_m=s.position_m + 100.0)
+                s = s._replace(position_m=s.position_m + 100.0)
                 injected["gate"] += 1
             late[t + 20 * STEP_NS] = s
             continue
         if 60 * S < t <= 60 * S + 30 * STEP_NS:
             continue  # 0.3 s dropout
         if rng.random() < 0.002:
-            stream.append(dataclasses.replace(s, accel_mps2=float("nan")))
+            stream.append(s._replace(accel_mps2=float("nan")))
             injected["invalid_accel"] += 1
             continue
         stream.append(s)

@@ -17,7 +17,7 @@ from navkf.pipeline import PipelineConfig
 from navkf.replay import replay_samples
 from navkf.report import write_report
 from navkf.report.accuracy import common_start, run_approaches
-from navkf.report.figures import counter_rates, running_mean
+from navkf.report.figures import _moving_rms, counter_rates, running_mean
 from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import LogSeries
 from navkf.samples import AccelSample, InputSample, PositionFix, Status
@@ -171,3 +171,43 @@ def test_every_approach_starts_from_the_first_aid(tmp_path: Path) -> None:
     start = common_start(inputs, known)
     assert start is not None and start.position_m == 3.5 and start.aid_index is None
     assert run_approaches(inputs, known, ["direct"])["direct"].position_m[0] == 3.5
+
+
+@pytest.mark.parametrize("duration_s", [0.5, 1.0, 1.99])
+def test_a_log_shorter_than_the_rms_window_still_reports(tmp_path: Path, duration_s: float) -> None:
+    # the approaches figure's 2 s sliding RMS window used to be longer than the log
+    log = tmp_path / "short.mcap"
+    write_sim_log(log, duration_s, SimConfig(seed=3))
+    result = write_report(log, tmp_path / "rep", settle_s=0.0)
+    pngs = sorted(p.name for p in result.figures if p.suffix == ".png")
+    assert "approaches.png" in pngs and len(pngs) >= 5
+    assert all((tmp_path / "rep" / name).stat().st_size > 1000 for name in pngs)
+
+
+def test_moving_rms_clamps_its_window_to_a_short_series() -> None:
+    x = np.array([3.0, 4.0, math.nan, 0.0])
+    got = _moving_rms(x, 200)  # window longer than the series: clamped to its length, 4
+    assert got.shape == x.shape
+
+    def ref(i: int) -> float:  # np.convolve(mode="same") centres a 4-window on [i-2, i+1]
+        window = [v for v in x[max(0, i - 2) : i + 2] if math.isfinite(v)]
+        return math.sqrt(sum(v * v for v in window) / len(window))
+
+    np.testing.assert_allclose(got, [ref(i) for i in range(4)], rtol=1e-15)
+    inner = _moving_rms(np.arange(10.0), 3)
+    assert inner.shape == (10,) and inner[5] == pytest.approx(math.sqrt((16 + 25 + 36) / 3))
+
+
+def test_a_report_over_an_earlier_one_leaves_none_of_its_files(tmp_path: Path) -> None:
+    long_log, short_log, out = tmp_path / "long.mcap", tmp_path / "short.mcap", tmp_path / "r"
+    write_sim_log(long_log, 130.0, SimConfig(seed=4))  # long enough for states_zoom.png
+    write_sim_log(short_log, 5.0, SimConfig(seed=4))
+    first = write_report(long_log, out)
+    assert (out / "states_zoom.png").exists() and (out / "errors.png").exists()
+    (out / "notes.txt").write_text("mine")  # not a report file: kept
+    second = write_report(short_log, out)
+    names = {p.name for p in (*second.figures, *second.tables)}
+    assert "states_zoom.png" not in names
+    left = {p.name for p in out.iterdir()}
+    assert left == names | {"notes.txt"}
+    assert len(first.figures) == len(second.figures) + 1

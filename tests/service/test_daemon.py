@@ -67,6 +67,9 @@ class LiveRun:
     got_status: Estimate | Status | None = None
     echo_rc: int | None = None
     echo_out: bytes = b""
+    piped_line: bytes = b""
+    piped_rc: int | None = None
+    piped_err: bytes = b""
     rc: int | None = None
     stderr: str = ""
     notify: list[str] = field(default_factory=list)
@@ -136,6 +139,23 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRun]:
             run.got_status = nk.latest(VEHICLE, "status", timeout_s=5)
             run.echo_out, _ = echo.communicate(timeout=30)
             run.echo_rc = echo.returncode
+            # `navkf echo --json | head -n 1`: the reader goes away after one line
+            piped = subprocess.Popen(
+                navkf("echo", "--connect", endpoint, "--vehicle", VEHICLE, "--json"),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                env=_env(),
+            )
+            assert piped.stdout is not None and piped.stderr is not None
+            run.piped_line = piped.stdout.readline()
+            piped.stdout.close()
+            try:
+                run.piped_rc = piped.wait(timeout=20)
+            finally:
+                if piped.poll() is None:
+                    piped.kill()
+                    piped.wait()
+            run.piped_err = piped.stderr.read()
             daemon.send_signal(signal.SIGTERM)
             run.rc = daemon.wait(timeout=30)
             run.disappeared = watch.wait(VEHICLE, False, timeout_s=10)
@@ -239,6 +259,13 @@ def test_echo_subprocess_prints_json_lines(live_run: LiveRun) -> None:
     samples = [wire.decode("/navkf/estimate", line.encode()) for line in lines]
     seqs = [s.seq for s in samples if isinstance(s, Estimate)]
     assert seqs == list(range(seqs[0], seqs[0] + 5))
+
+
+@slow
+def test_echo_into_a_closed_pipe_is_a_normal_end(live_run: LiveRun) -> None:
+    assert live_run.piped_line.startswith(b'{"schema_version":1')
+    assert live_run.piped_rc == 0  # like `| head -n 1`: not a failure
+    assert b"Traceback" not in live_run.piped_err and b"Error" not in live_run.piped_err
 
 
 @slow

@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import signal
 import sys
+import threading
+from types import FrameType
 from typing import Any
 
 import click
@@ -69,10 +72,31 @@ def cli() -> None:
     """
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised where the program is so that it unwinds like Ctrl-C does."""
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> Any:
-    """Console entry point: no traceback for a user mistake."""
+    """Console entry point: no traceback for a user mistake.
+
+    SIGTERM unwinds every command as SIGINT does (a replay removes its half-written
+    output, ...) and exits 143; ``navkf run`` and ``navkf sim`` install their own
+    handlers (they finish their files).
+    """
+    if (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    ):
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return cli.main(args=argv, prog_name="navkf", standalone_mode=False)
+    except Terminated:
+        click.echo("navkf: terminated", err=True)
+        sys.exit(143)
     except click.exceptions.Abort:
         click.echo("navkf: aborted", err=True)
         sys.exit(130)

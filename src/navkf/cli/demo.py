@@ -13,6 +13,7 @@ from navkf.cli.options import (
     duration_option,
     force_option,
     out_dir_option,
+    seed_option,
 )
 from navkf.sim import PROFILES
 
@@ -25,7 +26,7 @@ from navkf.sim import PROFILES
     show_default=True,
     help=f"Simulated seconds, at most {MAX_SIM_DURATION_S:g} (everything is held in memory).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@seed_option(default=0, show_default=True, help="Random seed.")
 @click.option(
     "--profile",
     type=click.Choice(sorted(PROFILES)),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections import deque
@@ -136,12 +137,16 @@ def echo(
     stderr what it waits for and where, and gives up after --timeout.
     """
     from navkf.client import Client, key_for
+    from navkf.zenoh_config import key_expr_problem
 
     if vehicle is not None and key_expr is not None:
         raise click.UsageError("give --vehicle or --key, not both")
     if key_expr is not None and not key_expr.strip():
         raise click.BadParameter("must not be empty", param_hint="--key")
     key = key_expr or key_for(vehicle, "status" if want_status else "estimate")
+    why = key_expr_problem(key)
+    if why is not None:  # a user's value: exit 2, before any session is opened
+        raise click.BadParameter(why, param_hint="--key" if key_expr else "--vehicle")
     live = sys.stdout.isatty() and not as_json
     out = sys.stdout
     shown = 0
@@ -182,6 +187,11 @@ def echo(
                 shown += 1
     except KeyboardInterrupt:
         pass
+    except BrokenPipeError:
+        # the reader went away (`| head -n 1`): a normal end. Point stdout at /dev/null so
+        # that the interpreter's last flush does not fail again (Python docs, "SIGPIPE").
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return
     finally:
         if live and shown:
             out.write("\n")

@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 import click
 
 from navkf.logs.info import plural
+from navkf.validation import problem
 
 __all__ = [
     "MAX_AID_RATE_HZ",
@@ -140,3 +141,20 @@ def aid_rate_option(**kwargs: Any) -> Callable[[F], F]:
         help="Position aid rate; must divide the 100 Hz accelerometer rate.",
         **kwargs,
     )
+
+
+def _validated(name: str) -> Callable[..., Any]:
+    """A click callback checking a value against its range in :data:`navkf.validation.RANGES`."""
+
+    def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+        why = None if value is None else problem(name, value)
+        if why is not None:
+            raise click.BadParameter(why.removeprefix(f"{name} "))
+        return value
+
+    return check
+
+
+def seed_option(flag: str = "--seed", **kwargs: Any) -> Callable[[F], F]:
+    """A simulator seed, in the same range as the ``seed`` key of a ``[sources.*]`` table."""
+    return click.option(flag, type=int, metavar="N", callback=_validated("seed"), **kwargs)

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from navkf.cli.options import input_file
+from navkf.cli.options import input_file, seed_option
 from navkf.samples import Estimate, Status
 from navkf.sim.profiles import PROFILES
 
@@ -94,7 +94,7 @@ class _LiveLine:
 @click.option(
     "--sim-profile", type=click.Choice(sorted(PROFILES)), help="Motion profile of every sim source."
 )
-@click.option("--sim-seed", type=int, help="Seed of every sim source.")
+@seed_option("--sim-seed", help="Seed of every sim source.")
 @click.option(
     "--sim-aid-rate",
     "sim_aid_rate_hz",

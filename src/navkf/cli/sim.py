@@ -18,6 +18,7 @@ from navkf.cli.options import (
     duration_option,
     force_option,
     out_file_option,
+    seed_option,
 )
 from navkf.sim.profiles import PROFILES
 from navkf.sim.scenario import SimConfig
@@ -81,7 +82,7 @@ def _progress(
 )
 @out_file_option("The MCAP file to write.", required=True)
 @force_option()
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@seed_option(default=0, show_default=True, help="Random seed.")
 @aid_rate_option()
 @click.option(
     "--profile",

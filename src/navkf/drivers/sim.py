@@ -130,7 +130,7 @@ class SimDriver(Driver):
                 continue
             due = sample.stamp_ns + (self._latency_ns if isinstance(sample, PositionFix) else 0)
             if self._epoch_ns:
-                sample = dataclasses.replace(sample, stamp_ns=sample.stamp_ns + self._epoch_ns)
+                sample = sample._replace(stamp_ns=sample.stamp_ns + self._epoch_ns)
             heapq.heappush(self._heap, (due, self._order, sample))
             self._order += 1
 

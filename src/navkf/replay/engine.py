@@ -78,7 +78,6 @@ class Replayer:
         self, config: PipelineConfig | None = None, *, status_period_ns: int = STATUS_PERIOD_NS
     ) -> None:
         self.pipeline = Pipeline(config)
-        self._feed = self.pipeline.feed  # bound once: called for every input
         self.status_period_ns = status_period_ns
         self.inputs = 0
         self.estimates = 0
@@ -91,7 +90,7 @@ class Replayer:
         self._inputs_at_status = 0
 
     def feed(self, sample: InputSample) -> tuple[Estimate | None, Status | None]:
-        estimate = self._feed(sample)
+        estimate = self.pipeline.feed(sample)
         self.inputs += 1
         if estimate is not None:
             self.estimates += 1

@@ -96,6 +96,7 @@ def write_report(
         plot_status(series, name, out / "status.png"),
     ]
     if series.truth is None:
+        _remove_stale(out, figures)
         return ReportResult(log, out, figures)
     settle = min(settle_s, 0.5 * series.duration_s)
     figures.append(plot_errors(series, name, out / "errors.png"))
@@ -115,7 +116,29 @@ def write_report(
     )
     rows = rms_rows(by_approach, series, series.truth, settle)
     tables = write_rms_tables(rows, settle, out)
+    _remove_stale(out, [*figures, *tables])
     return ReportResult(log, out, figures, tables, rows, settle)
+
+
+REPORT_FILES = (
+    "states.png",
+    "states_zoom.png",
+    "innovations.png",
+    "status.png",
+    "errors.png",
+    "approaches.png",
+    "rms.md",
+    "rms.csv",
+)
+"""Every file a report may write: one it did not write this time is an earlier log's."""
+
+
+def _remove_stale(out: Path, written: list[Path]) -> None:
+    """Remove the report files of an earlier run that this run did not write (``--force``)."""
+    keep = {p.name for p in written}
+    for name in REPORT_FILES:
+        if name not in keep:
+            (out / name).unlink(missing_ok=True)
 
 
 def _rerun_note(log: LoadedLog, by_approach: dict[str, EstimateSeries]) -> str:

@@ -507,7 +507,9 @@ def plot_errors(log: LogSeries, name: str, path: Path) -> Path:
 def _moving_rms(x: Array, window: int) -> Array:
     """Centered RMS over ``window`` samples (NaN-aware; NaN where the window is empty)."""
     ok = np.isfinite(x)
-    kernel = np.ones(window)
+    # np.convolve(mode="same") returns max(len(x), window) values: clamp the window to a
+    # log shorter than it
+    kernel = np.ones(max(1, min(window, x.size)))
     total = np.convolve(np.where(ok, x * x, 0.0), kernel, mode="same")
     count = np.convolve(ok.astype(np.float64), kernel, mode="same")
     with np.errstate(invalid="ignore", divide="ignore"):
