@@ -9,6 +9,7 @@ from __future__ import annotations
 import ast
 import importlib
 import os
+import signal
 import socket
 from pathlib import Path
 
@@ -79,6 +80,15 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"public test data folder not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+def terminal_sigint() -> None:
+    """``preexec_fn``: SIGINT as a terminal's Ctrl-C sees it.
+
+    A shell without job control starts background jobs with SIGINT ignored, and a child
+    inherits that (CI may run so): a test that sends SIGINT restores the default first.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def free_port() -> int:

@@ -199,23 +199,16 @@ def _position_dict(s: Any) -> dict[str, Any]:
 
 def _estimate_dict(s: Any) -> dict[str, Any]:
     sec, nsec = divmod(int(s.stamp_ns), _NS)
-    # _f inlined (a finite float goes out as it is): one estimate per filter step
     return {
         "schema_version": SCHEMA_VERSION,
         "stamp": {"sec": sec, "nsec": nsec},
         "seq": s.seq,
-        "position_m": v if type(v := s.position_m) is float and v - v == 0.0 else _num(v),
-        "velocity_mps": v if type(v := s.velocity_mps) is float and v - v == 0.0 else _num(v),
-        "accel_bias_mps2": (
-            v if type(v := s.accel_bias_mps2) is float and v - v == 0.0 else _num(v)
-        ),
-        "position_std_m": v if type(v := s.position_std_m) is float and v - v == 0.0 else _num(v),
-        "velocity_std_mps": (
-            v if type(v := s.velocity_std_mps) is float and v - v == 0.0 else _num(v)
-        ),
-        "accel_bias_std_mps2": (
-            v if type(v := s.accel_bias_std_mps2) is float and v - v == 0.0 else _num(v)
-        ),
+        "position_m": _f(s.position_m),
+        "velocity_mps": _f(s.velocity_mps),
+        "accel_bias_mps2": _f(s.accel_bias_mps2),
+        "position_std_m": _f(s.position_std_m),
+        "velocity_std_mps": _f(s.velocity_std_mps),
+        "accel_bias_std_mps2": _f(s.accel_bias_std_mps2),
         "status": s.status,
         "approach": s.approach,
     }

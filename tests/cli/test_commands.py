@@ -19,6 +19,7 @@ from navkf.estimator.approaches import APPROACHES
 from navkf.sim import PROFILES
 from navkf.sim.stream import write_sim_log
 from navkf.validation import problem
+from tests.conftest import terminal_sigint
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
@@ -219,9 +220,7 @@ def test_a_signal_stops_a_paced_replay_and_leaves_no_half_written_output(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        # a shell starts background jobs with SIGINT ignored: restore the default, as a
-        # terminal's Ctrl-C would see it
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        preexec_fn=terminal_sigint,
     )
     try:
         deadline = time.monotonic() + 20.0

@@ -17,7 +17,7 @@ from navkf import wire
 from navkf.samples import Estimate
 from navkf.service.zenoh_io import ServiceTransport
 from navkf.zenoh_config import ZenohSettings, open_session
-from tests.conftest import free_port
+from tests.conftest import free_port, terminal_sigint
 
 
 def navkf(*args: str) -> list[str]:
@@ -133,6 +133,7 @@ def test_echo_timeout_0_waits_until_interrupted() -> None:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=terminal_sigint,
     )
     try:
         assert proc.stderr is not None
@@ -158,6 +159,7 @@ def test_echo_exits_cleanly_on_ctrl_c() -> None:
         navkf("echo", "--connect", f"tcp/127.0.0.1:{port}", "--json"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
+        preexec_fn=terminal_sigint,
     )
     try:
         # publish until echo prints a line: it is then past start-up, in its receive loop
