@@ -7,10 +7,18 @@ Also says which estimator hot path the suite runs (compiled by mypyc, or pure Py
 from __future__ import annotations
 
 import ast
+import fcntl
 import importlib
 import os
+import pty
+import select
 import signal
 import socket
+import struct
+import subprocess
+import sys
+import termios
+import time
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +88,42 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"public test data folder not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+def run_navkf(*args: str | Path, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    """``python -m navkf ARGS`` as a subprocess, output captured, bounded in time."""
+    return subprocess.run(
+        [sys.executable, "-m", "navkf", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
+def on_a_terminal(args: list[str], timeout_s: float = 120.0, columns: int = 120) -> tuple[int, str]:
+    """Run navkf with stdout and stderr on a pseudo-terminal; exit code and all it printed."""
+    pid, fd = pty.fork()
+    if pid == 0:  # child
+        fcntl.ioctl(1, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+        os.execv(sys.executable, [sys.executable, "-m", "navkf", *args])
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if not ready:
+            continue
+        try:
+            data = os.read(fd, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    if time.monotonic() >= deadline:
+        os.kill(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status), b"".join(chunks).decode("utf-8", "replace")
 
 
 def terminal_sigint() -> None:

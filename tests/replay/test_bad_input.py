@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from navkf.logs import LogReader
 from navkf.replay import replay_log
 from navkf.report.load import load_log
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
-from tests.conftest import free_port
+from tests.conftest import free_port, run_navkf
 
 ACCEL_N = 1000  # 10 s at 100 Hz
 AID_EVERY = 100  # 1 Hz
@@ -107,13 +106,7 @@ def raw(path: Path, topic: str) -> list[tuple[int, bytes]]:
 
 
 def navkf(*args: str | Path, timeout_s: float = 90.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "navkf", *map(str, args)],
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        check=False,
-    )
+    return run_navkf(*args, timeout_s=timeout_s)
 
 
 def test_replay_rejects_bad_stamps_counts_them_and_replays_the_rest(tmp_path: Path) -> None:

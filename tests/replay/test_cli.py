@@ -2,15 +2,7 @@
 
 from __future__ import annotations
 
-import fcntl
-import os
-import pty
-import select
-import struct
 import subprocess
-import sys
-import termios
-import time
 from pathlib import Path
 
 import pytest
@@ -19,18 +11,13 @@ from click.testing import CliRunner
 from navkf.cli import cli
 from navkf.logs import LogReader, LogWriter
 from navkf.samples import Truth
+from tests.conftest import on_a_terminal, run_navkf
 from tests.replay.conftest import SimLog
 from tests.replay.test_verify import tamper
 
 
 def navkf(*args: str | Path, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "navkf", *map(str, args)],
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        check=False,
-    )
+    return run_navkf(*args, timeout_s=timeout_s)
 
 
 def estimates(path: Path) -> list[bytes]:
@@ -197,27 +184,6 @@ def test_progress_bar_on_a_terminal(sim_log: SimLog, tmp_path: Path) -> None:
     """stderr on a pseudo-terminal: tqdm draws a bar for a replay longer than 0.5 s."""
     source = sim_log(900.0)
     out = tmp_path / "o.mcap"
-    pid, fd = pty.fork()
-    if pid == 0:  # child: stdout and stderr are the terminal, 100 columns wide
-        fcntl.ioctl(1, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
-        os.execv(
-            sys.executable,
-            [sys.executable, "-m", "navkf", "replay", str(source), "--out", str(out)],
-        )
-    chunks: list[bytes] = []
-    deadline = time.monotonic() + 120.0
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([fd], [], [], 1.0)
-        if not ready:
-            continue
-        try:
-            data = os.read(fd, 4096)
-        except OSError:  # the child closed the terminal
-            break
-        if not data:
-            break
-        chunks.append(data)
-    _, status = os.waitpid(pid, 0)
-    text = b"".join(chunks).decode("utf-8", "replace")
-    assert os.waitstatus_to_exitcode(status) == 0, text
+    code, text = on_a_terminal(["replay", str(source), "--out", str(out)], columns=100)
+    assert code == 0, text
     assert "replay:" in text and "s of log" in text and "%|" in text, text

@@ -2,16 +2,10 @@
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
-import pty
-import select
 import signal
-import struct
 import subprocess
 import sys
-import termios
 import time
 from pathlib import Path
 
@@ -32,6 +26,7 @@ from navkf.sim.stream import (
     block_samples,
     write_sim_log,
 )
+from tests.conftest import on_a_terminal
 
 # the real console entry point, in a separate process
 NAVKF = [sys.executable, "-c", "import sys; from navkf.cli import main; sys.exit(main())"]
@@ -267,35 +262,12 @@ def test_navkf_sim_finishes_its_file_on_sigterm_and_sigint(
     assert f"stopped after {float(written['duration_s']):g} of 3600 s simulated" in stdout
 
 
-def _on_a_terminal(args: list[str], timeout_s: float = 120.0) -> tuple[int, str]:
-    """Run navkf with stdout and stderr on a pseudo-terminal; exit code and all it printed."""
-    pid, fd = pty.fork()
-    if pid == 0:  # child
-        fcntl.ioctl(1, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
-        os.execv(sys.executable, [sys.executable, "-m", "navkf", *args])
-    chunks: list[bytes] = []
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([fd], [], [], 1.0)
-        if not ready:
-            continue
-        try:
-            data = os.read(fd, 4096)
-        except OSError:  # the child closed the terminal
-            break
-        if not data:
-            break
-        chunks.append(data)
-    _, status = os.waitpid(pid, 0)
-    return os.waitstatus_to_exitcode(status), b"".join(chunks).decode("utf-8", "replace")
-
-
 @pytest.mark.slow
 def test_navkf_sim_shows_progress_on_a_terminal_only(tmp_path: Path) -> None:
-    code, text = _on_a_terminal(["sim", "--duration", "2400", "-o", str(tmp_path / "a.mcap")])
+    code, text = on_a_terminal(["sim", "--duration", "2400", "-o", str(tmp_path / "a.mcap")])
     assert code == 0, text
     assert "sim:" in text and "s simulated [" in text and "%|" in text, text
-    code, text = _on_a_terminal(
+    code, text = on_a_terminal(
         ["sim", "--duration", "2400", "-o", str(tmp_path / "b.mcap"), "--no-progress"]
     )
     assert code == 0 and "%|" not in text and "wrote" in text, text
