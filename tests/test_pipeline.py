@@ -251,6 +251,8 @@ def test_a_numerical_failure_is_contained_counted_and_recovers(
             estimates.append(estimate)
     c = pipeline.counters
     assert c["filter_failures"] >= 100  # each accelerometer step in the window, counted
+    rejected = sum(v for k, v in c.items() if k.startswith("accel_rejected_"))
+    assert c["accel_in"] == c["accel_accepted"] + rejected  # a failed step was accepted first
     assert AccelOutcome.FAILED in outcomes
     # while failing, only the first sample of each restart emits, and says it knows nothing
     inside = [e for e in estimates if 10 * S <= e.stamp_ns < 12 * S]

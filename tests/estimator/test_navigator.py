@@ -456,3 +456,22 @@ def test_config_is_frozen_and_replaceable() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.nis_gate = 1.0  # type: ignore[misc]
     assert dataclasses.replace(cfg, nis_gate=9.0).nis_gate == 9.0
+
+
+@pytest.mark.parametrize(
+    ("origin_ns", "outcome"),
+    [(5 * S, "aid_rejected_late"), (5 * T, "aid_rejected_early")],  # jump ahead / clock reset
+)
+def test_buffered_aids_on_a_new_time_base(origin_ns: int, outcome: str) -> None:
+    # an aid buffered ahead of the filter at 1.2 s, then the timeline moves: after a jump to
+    # 5 s the aid is judged against the new history (too old: late); after a clock reset to
+    # 0.05 s it lies ahead of the new time base (early)
+    nav = Navigator(NavigatorConfig(reinit_after_samples=1))
+    feed(nav, 0, 101)
+    nav.on_position(100 * T, 0.0, 2.5)
+    assert nav.on_position(120 * T, 0.0, 2.5) is AidOutcome.BUFFERED
+    assert nav.on_accel(origin_ns, 0.0)[0] is AccelOutcome.REINITIALIZED
+    c = nav.counters
+    assert c[outcome] == 1 and nav.pending_aids == 0
+    other = "aid_rejected_early" if outcome == "aid_rejected_late" else "aid_rejected_late"
+    assert c[other] == 0

@@ -199,7 +199,7 @@ class StreamRunner:
     def _reinit(self, stamp_ns: int, why: str) -> None:
         self._counts["reinitialisations"] += 1
         self._event(stamp_ns, f"re-initialised: {why}; waiting for an aid")
-        self._restart()
+        self._restart(stamp_ns)
         self._start(stamp_ns)
 
     def contain(self, stamp_ns: int, exc: BaseException) -> None:
@@ -213,7 +213,7 @@ class StreamRunner:
         if not self._failing:
             self._failing = True
             self._event(stamp_ns, f"filter failure ({type(exc).__name__}: {exc}); restarted")
-        self._restart()
+        self._restart(None)
         self.last_accel_ns = None
         self._off_count = 0
 
@@ -269,7 +269,8 @@ class StreamRunner:
     def _start(self, stamp_ns: int) -> None:
         raise NotImplementedError
 
-    def _restart(self) -> None:
+    def _restart(self, origin_ns: int | None) -> None:
+        """A new filter; ``origin_ns``: the stamp of the new time base, if there is one."""
         raise NotImplementedError
 
     def _step(self, stamp_ns: int, accel_mps2: float, dt_s: float) -> Estimate:
@@ -514,8 +515,12 @@ class Navigator(StreamRunner):
         if self._pending:
             self._release()
 
-    def _restart(self) -> None:
-        """A new filter: position from the next aid; velocity kept but uncertain; bias prior."""
+    def _restart(self, origin_ns: int | None) -> None:
+        """A new filter: position from the next aid; velocity kept but uncertain; bias prior.
+
+        Buffered aids stamped after a new time base's ``origin_ns`` belong to the old one:
+        rejected (``early``); the others are judged against the new history.
+        """
         velocity = self.kf.velocity_mps
         if not math.isfinite(velocity):
             velocity = float(self.config.initial_velocity_mps)
@@ -524,9 +529,8 @@ class Navigator(StreamRunner):
         std = self.config.reinit_velocity_std_mps
         kf.P = (kf.P[0], 0.0, 0.0, std * std, 0.0, kf.P[5])
         keep = []
-        stamp = self.stamp_ns
-        for aid in self._pending:  # aids of the old time base
-            if stamp is not None and aid[0] > stamp:
+        for aid in self._pending:
+            if origin_ns is not None and aid[0] > origin_ns:
                 self._counts["aid_rejected_early"] += 1
                 self._event(aid[0], "aid rejected: ahead of the new time base")
             else:
@@ -722,9 +726,9 @@ class ApproachRunner(StreamRunner):
         super().__init__(config, filter_rate_hz)
         self.approach = approach
         self._options = {"cutoff_hz": filtered_cutoff_hz} if approach == "filtered" else {}
-        self._restart()
+        self._restart(None)
 
-    def _restart(self) -> None:
+    def _restart(self, origin_ns: int | None) -> None:
         cfg = self.config
         self.estimator: Approach = make_approach(
             self.approach,
