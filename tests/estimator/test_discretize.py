@@ -15,6 +15,7 @@ from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
 from navkf.estimator import ErrorStateModel, discretize, first_order, van_loan
+from navkf.estimator.discretize import seed_exact
 
 MODEL = ErrorStateModel()
 TC = MODEL.accel.bias_tau_s
@@ -169,3 +170,41 @@ def test_the_default_is_exact_for_every_step_the_pipeline_takes(dt_s: float) -> 
     assert (err < 1e-4) if dt_s <= 0.0125 else (err > 2e-3)
     if dt_s == 1.0:
         assert 0.2 < err < 0.25  # the 22 % of docs/estimator.md
+
+
+@pytest.mark.parametrize("dt_s", [1e-6, 1e-3, 0.01, 0.0125, 0.1, 1.0, 6.0, 30.0, 600.0])
+def test_seed_exact_matches_the_closed_form_and_quadrature_oracles(dt_s: float) -> None:
+    # what ErrorStateModel.discrete runs for "van_loan": no matrix exponential
+    Phi, Qd = seed_exact(TC, MODEL.accel.white_psd, MODEL.accel.bias_psd, dt_s)
+    assert rel_err(Phi, phi_closed_form(dt_s)) < 1e-14
+    # quad_vec's tolerance is relative to the whole matrix: its tiny elements (Q₀₂ ∝ Δt³)
+    # are checked elementwise against Van Loan in the next test
+    assert rel_err(Qd, qd_quadrature(dt_s)) < 1e-12
+    np.testing.assert_allclose(Qd, Qd.T, rtol=0, atol=0)
+    assert np.all(np.linalg.eigvalsh(Qd) > -1e-18 * np.max(np.abs(Qd)))  # PSD to rounding
+
+
+def test_seed_exact_equals_van_loan_where_the_matrix_exponential_works() -> None:
+    for dt_s in (1e-6, 0.001, 0.01, 0.25, 1.0, 6.0):
+        Phi, Qd = seed_exact(TC, MODEL.accel.white_psd, MODEL.accel.bias_psd, dt_s)
+        Phi_vl, Qd_vl = van_loan(MODEL.F(), MODEL.G(), MODEL.Qc(), dt_s)
+        assert rel_err(Phi, Phi_vl) < 1e-14
+        # elementwise: Q₀₂ at 1e-6 s is -2.6e-22, checked to 1e-12 of itself
+        np.testing.assert_allclose(Qd, Qd_vl, rtol=1e-12, atol=0)
+    # ... which stops working for steps of many T_c (e^{+Δt/T_c} in the Van Loan matrix):
+    # the closed form does not
+    with np.errstate(all="ignore"):
+        _, Qd_vl = van_loan(MODEL.F(), MODEL.G(), MODEL.Qc(), 600.0)
+    _, Qd = seed_exact(TC, MODEL.accel.white_psd, MODEL.accel.bias_psd, 600.0)
+    assert not rel_err(Qd_vl, qd_quadrature(600.0)) < 1e-6
+    assert rel_err(Qd, qd_quadrature(600.0)) < 1e-12
+
+
+def test_the_model_runs_seed_exact_for_van_loan() -> None:
+    model = ErrorStateModel()  # van_loan, the default
+    Phi, Qd = model.discrete(0.01)
+    Phi_x, Qd_x = seed_exact(TC, model.accel.white_psd, model.accel.bias_psd, 0.01)
+    np.testing.assert_array_equal(Phi, Phi_x)
+    np.testing.assert_array_equal(Qd, Qd_x)
+    with pytest.raises(ValueError, match="dt_s"):
+        seed_exact(TC, 1.0, 1.0, 0.0)

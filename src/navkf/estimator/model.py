@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from navkf.estimator.discretize import discretize
+from navkf.estimator.discretize import discretize, seed_exact
 from navkf.validation import check, check_fields
 
 __all__ = [
@@ -168,11 +168,15 @@ class ErrorStateModel:
     def discrete(
         self, dt_s: float | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(Φ, Q_d)`` for a step of ``dt_s`` (default 1/F_s), both shape (3, 3)."""
-        return discretize(
-            self.F(),
-            self.G(),
-            self.Qc(),
-            self.dt_s if dt_s is None else dt_s,
-            method=self.discretization,
-        )
+        """``(Φ, Q_d)`` for a step of ``dt_s`` (default 1/F_s), both shape (3, 3).
+
+        Exact (``van_loan``) is evaluated in closed form for this F
+        (:func:`~navkf.estimator.discretize.seed_exact`): the same numbers as Van
+        Loan's matrix exponential to rounding, without its overflow for steps of
+        many T_c or SciPy's import at the first step.
+        """
+        step_s = self.dt_s if dt_s is None else dt_s
+        if self.discretization == "van_loan":
+            accel = self.accel
+            return seed_exact(accel.bias_tau_s, accel.white_psd, accel.bias_psd, step_s)
+        return discretize(self.F(), self.G(), self.Qc(), step_s, method=self.discretization)
