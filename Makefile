@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 # The compiled hot path (setup.py: mypyc where a C compiler exists, else pure Python) is
 # rebuilt in place whenever the estimator's source changes, so it never runs stale code.
 NATIVE := $(VENV)/.native
-NATIVE_SRC := setup.py $(wildcard src/navkf/*.py src/navkf/estimator/*.py)
+NATIVE_SRC := setup.py $(shell find src/navkf -name '*.py')
 PURE   := build/pure
 
 .PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv

@@ -15,14 +15,15 @@ from typing import Any
 from setuptools import setup
 from setuptools.command.build_ext import build_ext
 
-# The per-sample path of Pipeline.feed (live and replay) and the wire form every message
-# goes through; the config, the seed's array approaches (Monte Carlo on NumPy arrays) and
-# everything else stay interpreted.
+# The per-sample path of Pipeline.feed (live and replay), the wire form every message goes
+# through and replay's per-message loop; the config, the seed's array approaches (Monte
+# Carlo on NumPy arrays) and everything else stay interpreted.
 HOT_PATH = [
     "src/navkf/estimator/covariance.py",
     "src/navkf/estimator/resample.py",
     "src/navkf/estimator/navigator.py",
     "src/navkf/wire.py",
+    "src/navkf/replay/replayer.py",
 ]
 
 

@@ -11,13 +11,13 @@ The log is read through :class:`navkf.logs.source.LogSource` and paced by
 """
 
 from navkf.replay.engine import (
-    Replayer,
     ReplayError,
     ReplaySummary,
     default_out_path,
     replay_log,
     replay_samples,
 )
+from navkf.replay.replayer import Replayer
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.replay.verify import Mismatch, VerifyResult, first_mismatch, verify_log
 

@@ -1,9 +1,7 @@
 """Replaying a log's inputs through the pipeline, to a new log or in memory.
 
-:class:`Replayer` is the whole estimation side of a replay: one
-:class:`~navkf.pipeline.Pipeline` fed input samples in the order given, plus
-one :class:`~navkf.samples.Status` per second of *sensor* time (at the first
-input at or after each whole second, and after the last input).
+:class:`~navkf.replay.replayer.Replayer` is the whole estimation side of a
+replay (one pipeline, one status per second of sensor time).
 :func:`replay_log` drives it from a log in log-time order (the processing
 order of the run that wrote the log) and writes a self-contained output log:
 the inputs (bytes copied unchanged), the simulator truth, every estimate and
@@ -25,93 +23,29 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navkf import __version__, wire
-from navkf.errors import DecodeError, NavkfError
+from navkf import __version__
+from navkf.errors import NavkfError
 from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
 from navkf.pacing import Pacer
-from navkf.pipeline import Pipeline, PipelineConfig
+from navkf.pipeline import PipelineConfig
+from navkf.replay.replayer import Progress, Replayer, run_log
 from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, Status
-from navkf.topics import (
-    ACCEL_TOPIC,
-    ESTIMATE_TOPIC,
-    INPUT_TOPICS,
-    POSITION_TOPIC,
-    STATUS_TOPIC,
-    TRUTH_TOPIC,
-)
+from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status
 
 __all__ = [
     "ReplayError",
     "ReplaySummary",
-    "Replayer",
     "default_out_path",
     "replay_log",
     "replay_samples",
 ]
 
-STATUS_PERIOD_NS = 1_000_000_000
-"""A status per second of sensor time."""
-
 _WRITER_META = "navkf"  # the LogWriter's own record: every file gets a fresh one
-
-Progress = Callable[[int], None]
-"""Called with the log time (ns) reached, about once per second of log time."""
 
 
 class ReplayError(NavkfError):
     """A log that cannot be replayed (no inputs...)."""
-
-
-class Replayer:
-    """One pipeline fed in order; statuses once per second of sensor time.
-
-    ``feed`` returns ``(estimate or None, status or None)`` for one input. A
-    status is due at the first input stamped at or after the next whole
-    second; a stamp more than one period *before* the last status (sensor
-    time restarted) re-anchors the schedule at once, while a delayed aid a
-    fraction of a second back does not.
-    """
-
-    def __init__(
-        self, config: PipelineConfig | None = None, *, status_period_ns: int = STATUS_PERIOD_NS
-    ) -> None:
-        self.pipeline = Pipeline(config)
-        self.status_period_ns = status_period_ns
-        self.inputs = 0
-        self.estimates = 0
-        self.statuses = 0
-        self.last_stamp_ns: int | None = None
-        """Stamp of the last input fed."""
-        # no status while earliest_ns <= stamp < due_ns; the empty interval makes the first due
-        self._earliest_ns = 1
-        self._due_ns = 0
-        self._inputs_at_status = 0
-
-    def feed(self, sample: InputSample) -> tuple[Estimate | None, Status | None]:
-        estimate = self.pipeline.feed(sample)
-        self.inputs += 1
-        if estimate is not None:
-            self.estimates += 1
-        stamp = self.last_stamp_ns = sample.stamp_ns
-        if self._earliest_ns <= stamp < self._due_ns:
-            return estimate, None
-        return estimate, self._status(stamp)
-
-    def finish(self) -> Status | None:
-        """The closing status at the last stamp, unless no input came since the last one."""
-        if self.last_stamp_ns is None or self.inputs == self._inputs_at_status:
-            return None
-        return self._status(self.last_stamp_ns)
-
-    def _status(self, stamp_ns: int) -> Status:
-        self.statuses += 1
-        self._inputs_at_status = self.inputs
-        period = self.status_period_ns
-        self._earliest_ns = stamp_ns - period
-        self._due_ns = (stamp_ns // period + 1) * period
-        return self.pipeline.status(stamp_ns)
 
 
 def replay_samples(
@@ -238,6 +172,7 @@ def replay_log(
         if progress is not None and span is not None:
             tick = progress(*span)
         summary = ReplaySummary(source_path, out_path, setup.approach, setup.origin, speed)
+        replayer = Replayer(setup.pipeline)
         started = time.perf_counter()
         try:
             # at max speed chunks close by size only (a 1 MiB chunk fills in milliseconds;
@@ -246,11 +181,14 @@ def replay_log(
             with LogWriter(
                 out_path, metadata=_metadata(log, setup, speed), flush_interval_s=flush_s
             ) as writer:
-                _run(log, writer, Replayer(setup.pipeline), pacer, summary, tick, copy_truth)
+                done = run_log(log, writer, replayer, pacer, tick, copy_truth)
         except BaseException:
             out_path.unlink(missing_ok=True)  # never leave a half-written output behind
             raise
         summary.wall_s = time.perf_counter() - started
+        summary.inputs, summary.truth, summary.log_span_s, summary.final_status = done
+        summary.estimates = replayer.estimates
+        summary.statuses = replayer.statuses
         summary.max_late_s = pacer.max_late_ns * 1e-9
         summary.paced_s = pacer.paced_ns * 1e-9
         summary.problem_counts = log.problem_counts()
@@ -259,64 +197,3 @@ def replay_log(
         out_path.unlink(missing_ok=True)
         raise ReplayError(f"{source_path}: the log has input channels but no readable inputs")
     return summary
-
-
-def _run(
-    log: LogSource,
-    writer: LogWriter,
-    replayer: Replayer,
-    pacer: Pacer,
-    summary: ReplaySummary,
-    tick: Progress | None,
-    copy_truth: bool,
-) -> None:
-    """The hot loop: one pass over the log, one write per message."""
-    topics = set(INPUT_TOPICS)
-    if copy_truth:
-        topics.add(TRUTH_TOPIC)
-    write_raw = writer.write_raw
-    encode = wire.encode
-    decode = wire.decode
-    feed = replayer.feed
-    wait = pacer.wait if pacer.paced else None
-    counts = {ACCEL_TOPIC: 0, POSITION_TOPIC: 0}
-    truth = 0
-    first_ns: int | None = None
-    log_time = last_ns = 0
-    # the reader's raw iterator, decoded inline: this loop runs ~10^6 times per hour of log
-    for topic, log_time, data in log.reader.iter_raw(topics):
-        if topic == TRUTH_TOPIC:  # copied as recorded, never decoded
-            write_raw(topic, data, log_time)
-            truth += 1
-            continue
-        try:
-            sample = decode(topic, data)
-        except DecodeError as exc:
-            log.decode_failed(topic, log_time, exc)
-            continue
-        if wait is not None:
-            wait(log_time)
-        if first_ns is None:
-            first_ns = log_time
-        last_ns = log_time
-        counts[topic] += 1
-        write_raw(topic, data, log_time, sample.stamp_ns)
-        estimate, status = feed(sample)  # type: ignore[arg-type]
-        if estimate is not None:
-            write_raw(ESTIMATE_TOPIC, encode(estimate), log_time, estimate.stamp_ns)
-        if status is not None:
-            write_raw(STATUS_TOPIC, encode(status), log_time, status.stamp_ns)
-            summary.final_status = status
-            if tick is not None:
-                tick(log_time)
-    closing = replayer.finish()
-    if closing is not None:
-        write_raw(STATUS_TOPIC, encode(closing), log_time, closing.stamp_ns)
-        summary.final_status = closing
-    if tick is not None:
-        tick(log_time)
-    summary.inputs = {t: n for t, n in counts.items() if n}
-    summary.estimates = replayer.estimates
-    summary.statuses = replayer.statuses
-    summary.truth = truth
-    summary.log_span_s = 0.0 if first_ns is None else (last_ns - first_ns) * 1e-9

@@ -29,7 +29,8 @@ from typing import Any
 
 from navkf.logs.recover import RECOVERED_METADATA
 from navkf.logs.source import LogSource
-from navkf.replay.engine import Replayer, ReplayError
+from navkf.replay.engine import ReplayError
+from navkf.replay.replayer import Replayer
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.samples import Estimate
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS
