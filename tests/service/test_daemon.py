@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Iterator
@@ -105,8 +106,21 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRun]:
     # systemd's notify protocol, played by this process: a datagram socket
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(tmp / "notify.sock"))
-    notify.setblocking(False)
+    notify.settimeout(0.1)
+    # read as systemd does, all along: the kernel queues only max_dgram_qlen datagrams
+    listening = threading.Event()
+    listening.set()
+
+    def listen() -> None:
+        while listening.is_set():
+            try:
+                run.notify.append(notify.recv(4096).decode())
+            except TimeoutError:
+                continue
+
+    listener = threading.Thread(target=listen, daemon=True)
     env = {**_env(), "NOTIFY_SOCKET": str(tmp / "notify.sock"), "WATCHDOG_USEC": "1000000"}
+    listener.start()
     with open(err_path, "wb") as err:
         daemon = subprocess.Popen(
             navkf("run", "--config", str(config_path)),
@@ -167,7 +181,10 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveRun]:
         if echo is not None:
             stop(echo)
         stop(daemon)
-        while True:
+        listening.clear()
+        listener.join(timeout=5)
+        notify.setblocking(False)
+        while True:  # what came after the listener's last read
             try:
                 run.notify.append(notify.recv(4096).decode())
             except BlockingIOError:

@@ -14,7 +14,13 @@ __all__ = ["notify", "watchdog_interval_s"]
 
 
 def notify(state: str) -> bool:
-    """Send ``state`` to ``$NOTIFY_SOCKET``; ``False`` if not under systemd or it failed."""
+    """Send ``state`` to ``$NOTIFY_SOCKET``; ``False`` if not under systemd or it failed.
+
+    Never blocks: a receiver that does not read (its queue holds only
+    ``net.unix.max_dgram_qlen`` datagrams, 10 on some kernels) would otherwise stall
+    the estimation loop that sends the watchdog pings. A ping dropped then is
+    followed by the next one half a watchdog period later.
+    """
     address = os.environ.get("NOTIFY_SOCKET")
     if not address:
         return False
@@ -22,9 +28,10 @@ def notify(state: str) -> bool:
         address = "\0" + address[1:]  # abstract namespace socket
     try:
         with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+            sock.setblocking(False)
             sock.connect(address)
-            sock.sendall(state.encode())
-    except OSError:
+            sock.send(state.encode())
+    except OSError:  # BlockingIOError included: the receiver's queue is full
         return False
     return True
 
