@@ -30,6 +30,7 @@ WRITERS = {
     ("replay",): "FILE",
     ("report",): "DIR",
     ("log", "recover"): "FILE",
+    ("log", "convert"): "FILE",
 }
 
 

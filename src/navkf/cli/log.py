@@ -1,4 +1,4 @@
-"""``navkf log info FILE`` and ``navkf log recover FILE -o OUT``."""
+"""``navkf log info FILE``, ``navkf log recover FILE -o OUT``, ``navkf log convert IN -o OUT``."""
 
 from __future__ import annotations
 
@@ -12,13 +12,14 @@ from navkf.cli.options import check_out_file, force_option, input_file, out_file
 from navkf.logs.info import WALL_CLOCK_NS, iso_utc, log_info
 from navkf.logs.recover import RecoverReport
 from navkf.logs.recover import recover as recover_log
+from navkf.replay.imports import convert_log, is_mcap, prepared
 
 __all__ = ["describe_recovery", "log"]
 
 
 @click.group("log")
 def log() -> None:
-    """Inspect and recover MCAP logs."""
+    """Inspect, recover and convert logs."""
 
 
 @log.command("info")
@@ -31,7 +32,14 @@ def log() -> None:
     help="Decode every navkf message against its schema and count failures by reason.",
 )
 @click.option("-v", "--verbose", is_flag=True, help="Metadata values in full (e.g. the config).")
-def info(file: Path, as_json: bool, check: bool, verbose: bool) -> None:
+@click.option(
+    "--config",
+    "config_path",
+    type=input_file,
+    metavar="FILE",
+    help="For a foreign log: TOML whose [sources.<name>] table maps its messages.",
+)
+def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Path | None) -> None:
     """Topics, counts, rates, time span, schemas and problems of FILE.
 
     Reads every message, so it also works on files that were never finished
@@ -39,12 +47,64 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool) -> None:
     does and counts those that do not decode, by topic and reason. Times are
     seconds from the first message; the absolute start is printed once. Exit
     code 0 even when problems are found (they are listed).
+
+    A foreign log (.tlog, .ulg, .bin, CAN .log/.asc/.blf/.trc) is converted
+    first, as by `navkf log convert`: the output says what navkf maps from it
+    and lists the converted log (its raw topics hold what was read).
     """
-    result = log_info(file, decode=check)
-    if as_json:
-        click.echo(json.dumps(result.to_dict(), indent=2))
-    else:
+    with prepared(file, config_path) as (path, conversion):
+        result = log_info(path, decode=check)
+        if as_json:
+            out = result.to_dict()
+            if conversion is not None:
+                out["path"] = str(file)
+                out["import"] = {
+                    "importer": conversion.importer,
+                    "config_origin": conversion.config_origin,
+                    "inputs": conversion.inputs,
+                    "raw": conversion.raw,
+                    "mapping": conversion.mapping,
+                    "counters": conversion.counters,
+                    "rejected_by_reason": conversion.rejected_by_reason,
+                    "events": conversion.events,
+                }
+            click.echo(json.dumps(out, indent=2))
+            return
+        if conversion is not None:
+            click.echo(conversion.describe().replace(f" -> {path}", "", 1))
+            click.echo("as navkf would log it:")
         click.echo(result.describe(verbose=verbose))
+
+
+@log.command("convert")
+@click.argument("file", type=input_file)
+@out_file_option("The sample-bus MCAP file to write.", required=True)
+@force_option()
+@click.option(
+    "--config",
+    "config_path",
+    type=input_file,
+    metavar="FILE",
+    help="TOML whose [sources.<name>] table (with the log's driver) maps its messages.",
+)
+def convert(file: Path, out: Path, force: bool, config_path: Path | None) -> None:
+    """Convert a foreign log into the sample-bus MCAP that replay and report take.
+
+    FILE is chosen by type: MAVLink .tlog, PX4 .ulg, ArduPilot DataFlash .bin,
+    CAN .log (candump), .asc, .blf, .trc. OUT holds the mapped /navkf/accel and
+    /navkf/position (log time = the foreign log's time), the raw messages on
+    their own topics (nothing is lost) and a navkf.import metadata record
+    (file, importer, options, mapping). Without --config the defaults map the
+    vertical channel; a CAN log needs --config with its DBC mapping unless it
+    uses the shipped navkf.dbc.
+    """
+    if is_mcap(file):
+        raise click.UsageError(f"{file} is already an MCAP log: replay or report it directly")
+    if out.exists() and out.resolve() == file.resolve():
+        raise click.UsageError(f"{out}: the output must not be the file being converted")
+    check_out_file(out, force)
+    summary = convert_log(file, out, config_path=config_path)
+    click.echo(summary.describe())
 
 
 @log.command("recover")

@@ -13,6 +13,8 @@ from navkf.cli.options import check_out_file, force_option, input_file, out_file
 from navkf.errors import DecodeError
 from navkf.estimator.approaches import APPROACHES
 from navkf.logs.reader import LogReader
+from navkf.logs.source import LogSource
+from navkf.replay.imports import is_mcap, prepared, require_mapped
 from navkf.samples import Estimate
 
 __all__ = ["replay"]
@@ -106,7 +108,8 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
     "config_path",
     type=input_file,
     metavar="FILE",
-    help="TOML whose [filter] table configures the estimator (as for `navkf run`).",
+    help="TOML whose [filter] table configures the estimator (as for `navkf run`) and, for a "
+    "foreign log, whose [sources.<name>] table maps its messages.",
 )
 @click.option(
     "--verify",
@@ -131,12 +134,18 @@ def replay(
     no_truth: bool,
     progress: bool | None,
 ) -> None:
-    """Re-run the inputs of an MCAP log through the estimator.
+    """Re-run the inputs of a log through the estimator.
 
     Feeds /navkf/accel and /navkf/position to the pipeline in log-time order
     (the processing order of the run that wrote SOURCE) and writes a new,
     self-contained log: the inputs, the truth, every estimate and a status per
     second of sensor time. Same log and config: bit-identical estimates.
+
+    SOURCE may also be a log of another tool, chosen by its type: MAVLink
+    .tlog, PX4 .ulg, ArduPilot DataFlash .bin, CAN .log/.asc/.blf/.trc. It is
+    first converted as by `navkf log convert` (the mapping from --config's
+    [sources] table with that driver, else the defaults: the vertical
+    channel), and the output keeps its raw messages out (convert keeps them).
 
     With --verify nothing is written: the estimates SOURCE recorded are
     compared field by field with the replayed ones; the first mismatch is
@@ -148,6 +157,11 @@ def replay(
     if speed is not None and max_speed:
         raise click.UsageError("--speed and --max exclude each other")
     if verify:
+        if not is_mcap(source):
+            raise click.UsageError(
+                f"--verify compares with the estimates a navkf log recorded; {source} is not an "
+                "MCAP log: replay it (the output is one), then --verify that"
+            )
         if out is not None or speed is not None:
             raise click.UsageError("--verify writes nothing and does not pace: drop --out/--speed")
         recorded = _recorded_approach(source) if approach is not None else None
@@ -164,22 +178,25 @@ def replay(
             sys.exit(1)
         return
 
-    from navkf.logs.source import LogSource
-
-    # open once up front: a missing file or a non-MCAP fails here with one line
-    with LogSource(source) as log:
-        log.require_inputs()
-        setup = resolve_filter(config_path, log.metadata, approach)
     target = out if out is not None else default_out_path(source)
     check_out_file(target, force)  # the summary below names it: printed once
-    summary = replay_log(
-        source,
-        target,
-        setup=setup,
-        speed=speed,
-        progress=_progress_bar(progress),
-        copy_truth=not no_truth,
-    )
+    with prepared(source, config_path) as (log_path, conversion):
+        if conversion is not None:
+            click.echo(conversion.describe())
+            require_mapped(conversion)
+        # open once up front: a missing file or a non-MCAP fails here with one line
+        with LogSource(log_path) as log:
+            log.require_inputs()
+            setup = resolve_filter(config_path, log.metadata, approach)
+        summary = replay_log(
+            log_path,
+            target,
+            setup=setup,
+            speed=speed,
+            progress=_progress_bar(progress),
+            copy_truth=not no_truth,
+            label=source,
+        )
     click.echo(summary.describe())
     if summary.speed is not None:
         click.echo(

@@ -1,4 +1,4 @@
-"""``navkf report``: PNG figures and an RMS table from an MCAP log."""
+"""``navkf report``: PNG figures and an RMS table from a log."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from navkf.cli.options import check_out_dir, force_option, input_file, out_dir_option
+from navkf.replay.imports import prepared, require_mapped
 
 __all__ = ["report"]
 
@@ -23,18 +24,33 @@ __all__ = ["report"]
     show_default=True,
     help="RMS errors are taken from this many seconds on (at most half the log).",
 )
-def report(source: Path, out_dir: Path | None, force: bool, settle_s: float) -> None:
-    """Plot an MCAP log: estimates with ±1σ, innovations and NIS, health.
+@click.option(
+    "--config",
+    "config_path",
+    type=input_file,
+    metavar="FILE",
+    help="For a foreign log: TOML whose [sources.<name>] table maps its messages.",
+)
+def report(
+    source: Path, out_dir: Path | None, force: bool, settle_s: float, config_path: Path | None
+) -> None:
+    """Plot a log: estimates with ±1σ, innovations and NIS, health.
 
     With simulator truth (/navkf/truth) also the errors with ±1σ and the four
     approaches run over the same inputs, with an RMS table (printed, and saved
     as rms.md and rms.csv). A log without estimates is replayed in memory.
-    An OUT that is not empty needs --force.
+    An OUT that is not empty needs --force. A foreign log (.tlog, .ulg, .bin,
+    CAN logs) is converted first, as by `navkf log convert`.
     """
     from navkf.report import default_report_dir, write_report
 
-    check_out_dir(out_dir if out_dir is not None else default_report_dir(source), force)
-    result = write_report(source, out_dir, settle_s=settle_s)
+    target = out_dir if out_dir is not None else default_report_dir(source)
+    check_out_dir(target, force)
+    with prepared(source, config_path) as (path, conversion):
+        if conversion is not None:
+            click.echo(conversion.describe().replace(f" -> {path}", "", 1))
+            require_mapped(conversion)
+        result = write_report(path, target, settle_s=settle_s)
     log = result.log
     how = "replayed in memory" if log.replayed else "as recorded"
     click.echo(

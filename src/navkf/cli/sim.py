@@ -1,4 +1,4 @@
-"""``navkf sim``: simulate the seed scenario to an MCAP log."""
+"""``navkf sim``: simulate the seed scenario to an MCAP log, or stream it as a vehicle link."""
 
 from __future__ import annotations
 
@@ -20,9 +20,12 @@ from navkf.cli.options import (
     out_file_option,
     seed_option,
 )
+from navkf.drivers.emulator import EMULATORS, Emulator, open_emulator
+from navkf.errors import ConfigError
+from navkf.pacing import Pacer
 from navkf.sim.profiles import PROFILES
-from navkf.sim.scenario import SimConfig
-from navkf.sim.stream import write_sim_log
+from navkf.sim.scenario import SimConfig, Simulator
+from navkf.sim.stream import block_samples, write_sim_log
 
 __all__ = ["sim"]
 
@@ -74,13 +77,41 @@ def _progress(
     return tick, bar.close
 
 
+_LINKS = ", ".join(f"{scheme}:..." for scheme in sorted(EMULATORS))
+
+
 @click.command("sim")
 @duration_option(
-    required=True,
     help=f"Simulated seconds, at most {MAX_SIM_DURATION_S:g} (1 h, ≈ 35 MB); t = 0 is "
-    "included, so 100 Hz × 60 s = 6001 samples.",
+    "included, so 100 Hz × 60 s = 6001 samples. Required with -o; with --to, the default "
+    "is to stream until stopped.",
 )
-@out_file_option("The MCAP file to write.", required=True)
+@out_file_option("The MCAP file to write.")
+@click.option(
+    "--to",
+    "to",
+    metavar="LINK",
+    help=f"Stream to a vehicle link instead of a file ({_LINKS}), e.g. "
+    "mavlink:udpout:127.0.0.1:14550 or can:slcan:/dev/pts/7.",
+)
+@click.option(
+    "--max",
+    "max_speed",
+    is_flag=True,
+    help="With --to: send as fast as the link takes it instead of in real time.",
+)
+@click.option(
+    "--sign",
+    "sign",
+    metavar="KEYFILE",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="With --to mavlink:...: sign every packet with the 32-byte key in KEYFILE.",
+)
+@click.option(
+    "--protocol",
+    type=click.Choice(["dbc", "dronecan"]),
+    help="With --to can:...: frames of the shipped navkf.dbc (default) or DroneCAN.",
+)
 @force_option()
 @seed_option(default=0, show_default=True, help="Random seed.")
 @aid_rate_option()
@@ -97,27 +128,54 @@ def _progress(
     help="Progress bar on stderr (default: only when stderr is a terminal).",
 )
 def sim(
-    duration_s: float,
-    out: Path,
+    duration_s: float | None,
+    out: Path | None,
+    to: str | None,
+    max_speed: bool,
+    sign: Path | None,
+    protocol: str | None,
     force: bool,
     seed: int,
     aid_rate_hz: float,
     profile: str,
     progress: bool | None,
 ) -> None:
-    """Simulate the seed scenario to an MCAP log.
+    """Simulate the seed scenario to an MCAP log (-o) or stream it to a link (--to).
 
-    Writes /navkf/accel, /navkf/position and /navkf/truth (log time = stamp),
-    one chunk per simulated second, the scenario as the `navkf.scenario`
-    metadata record and, last, `navkf.sim.written` (the duration actually
-    written). SIGINT or SIGTERM stops it early: the file is finished and
-    valid, and the exit code is 128 + the signal number (130, 143).
+    With -o: writes /navkf/accel, /navkf/position and /navkf/truth (log time
+    = stamp), one chunk per simulated second, the scenario as the
+    `navkf.scenario` metadata record and, last, `navkf.sim.written` (the
+    duration actually written).
+
+    With --to: sends the same scenario as a vehicle would over that link, in
+    real time (or --max), for --duration seconds or until stopped; the same
+    seed gives the same samples as -o.
+
+    SIGINT or SIGTERM stops it early: the file is finished and valid, and the
+    exit code is 128 + the signal number (130, 143).
     """
-    check_out_file(out, force)
+    if (out is None) == (to is None):
+        raise click.UsageError("give exactly one of -o FILE (a log) or --to LINK (a live link)")
+    if to is None and (max_speed or sign is not None or protocol is not None):
+        raise click.UsageError("--max, --sign and --protocol apply to --to LINK only")
+    if out is not None and duration_s is None:
+        raise click.UsageError("-o FILE needs --duration S")
     try:
         config = SimConfig(profile=profile, aid_rate_hz=aid_rate_hz, seed=seed)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
+    if to is not None:
+        try:
+            emulator = open_emulator(to, sign=sign, protocol=protocol, rate_hz=config.rate_hz)
+        except ConfigError as exc:
+            raise click.UsageError(str(exc)) from exc
+        with emulator, _stop_on_signals() as received:
+            sent_s = _stream(emulator, config, duration_s, max_speed, lambda: bool(received))
+        click.echo(f"streamed {sent_s:.2f} s of simulation; {emulator.describe()}")
+        _exit_if_stopped(received, "the link is closed")
+        return
+    assert out is not None and duration_s is not None
+    check_out_file(out, force)
     tick, close_bar = _progress(progress, duration_s)
     with _stop_on_signals() as received:
         try:
@@ -127,7 +185,37 @@ def sim(
         finally:
             close_bar()
     click.echo(summary.describe())
+    _exit_if_stopped(received, f"{out} is finished and valid")
+
+
+def _stream(
+    emulator: Emulator,
+    config: SimConfig,
+    duration_s: float | None,
+    max_speed: bool,
+    stop: Callable[[], bool],
+) -> float:
+    """Send the scenario one simulated second at a time, paced on the stamps; seconds sent."""
+    simulator = Simulator(config)
+    pacer = Pacer(None if max_speed else 1.0)
+    block_n = max(1, round(config.rate_hz))
+    total = None if duration_s is None else round(duration_s * config.rate_hz) + 1
+    sent = 0
+    last_ns = 0
+    while not stop() and (total is None or sent < total):
+        n = block_n if total is None else min(block_n, total - sent)
+        for sample in block_samples(simulator.generate(n)):
+            if stop():
+                break
+            pacer.wait(sample.stamp_ns)
+            emulator.send(sample)
+            last_ns = sample.stamp_ns
+        sent += n
+    return last_ns * 1e-9
+
+
+def _exit_if_stopped(received: list[int], what: str) -> None:
     if received:
         name = signal.Signals(received[0]).name
-        click.echo(f"navkf sim: stopped by {name}; {out} is finished and valid", err=True)
+        click.echo(f"navkf sim: stopped by {name}; {what}", err=True)
         sys.exit(128 + received[0])

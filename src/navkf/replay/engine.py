@@ -128,10 +128,12 @@ def default_out_path(source: str | os.PathLike[str], approach: str | None = None
     return path.with_name(f"{stem}.{tag}.mcap")
 
 
-def _metadata(log: LogSource, setup: FilterSetup, speed: float | None) -> dict[str, dict[str, str]]:
+def _metadata(
+    log: LogSource, setup: FilterSetup, speed: float | None, label: Path
+) -> dict[str, dict[str, str]]:
     out = {name: dict(values) for name, values in log.metadata.items() if name != _WRITER_META}
     out[REPLAY_METADATA] = {
-        "source": str(log.path),
+        "source": str(label),
         "approach": setup.approach,
         "filter_origin": setup.origin,
         "filter_toml": setup.toml(),
@@ -149,6 +151,7 @@ def replay_log(
     speed: float | None = None,
     progress: Callable[[int, int], Progress] | None = None,
     copy_truth: bool = True,
+    label: str | os.PathLike[str] | None = None,
 ) -> ReplaySummary:
     """Replay the inputs of ``source`` into the log ``out`` (default :func:`default_out_path`).
 
@@ -157,9 +160,12 @@ def replay_log(
     log time at ``speed`` × real time. ``progress(start_ns, end_ns)`` may
     return a callback fed the log time reached. Raises :class:`LogError` for
     a missing or unreadable file and :class:`ReplayError` if it has no inputs;
-    problems inside the file are counted in the summary.
+    problems inside the file are counted in the summary. ``label`` names the
+    source in the summary and metadata (the foreign log a temporary MCAP was
+    converted from; default ``source``).
     """
     source_path = Path(source)
+    shown = Path(label) if label is not None else source_path
     with LogSource(source_path) as log:
         log.require_inputs()
         setup = setup or resolve_filter(metadata=log.metadata)
@@ -171,7 +177,7 @@ def replay_log(
         tick: Progress | None = None
         if progress is not None and span is not None:
             tick = progress(*span)
-        summary = ReplaySummary(source_path, out_path, setup.approach, setup.origin, speed)
+        summary = ReplaySummary(shown, out_path, setup.approach, setup.origin, speed)
         replayer = Replayer(setup.pipeline)
         started = time.perf_counter()
         try:
@@ -179,7 +185,7 @@ def replay_log(
             # a failed replay deletes its output anyway): no clock read per message
             flush_s = None if speed is None else 1.0
             with LogWriter(
-                out_path, metadata=_metadata(log, setup, speed), flush_interval_s=flush_s
+                out_path, metadata=_metadata(log, setup, speed, shown), flush_interval_s=flush_s
             ) as writer:
                 done = run_log(log, writer, replayer, pacer, tick, copy_truth)
         except BaseException:
@@ -195,5 +201,5 @@ def replay_log(
         summary.problems = log.problems()
     if not sum(summary.inputs.values()):
         out_path.unlink(missing_ok=True)
-        raise ReplayError(f"{source_path}: the log has input channels but no readable inputs")
+        raise ReplayError(f"{shown}: no readable inputs: {log.refusal_report(summary.inputs)}")
     return summary

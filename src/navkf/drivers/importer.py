@@ -1,0 +1,169 @@
+"""Logs written by other tools (tlog, ULog, DataFlash, CAN logs) read as sample streams.
+
+A :class:`LogImporter` reads one foreign log file and yields, in log-time
+order, the samples it maps (:class:`~navkf.samples.AccelSample`,
+:class:`~navkf.samples.PositionFix`) and the raw messages they came from
+(:class:`RawRecord`, on the importer's own topics, so a converted log loses
+nothing). It uses the same mapping code as the live driver of that protocol
+(a tlog goes through the MAVLink driver's mapper), so a log and a live link
+give the same samples.
+
+Importers are found by file suffix in :data:`IMPORTERS`, like drivers by name:
+``suffix → (module, class)``, imported on first use. ``navkf replay``,
+``navkf report`` and ``navkf log convert`` take any of them
+(:mod:`navkf.replay.imports`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, NamedTuple
+
+from navkf.closing import Closing
+from navkf.errors import ConfigError, LogFormatError
+from navkf.samples import AccelSample, PositionFix
+
+__all__ = [
+    "IMPORTERS",
+    "MCAP_MAGIC",
+    "ImportRecord",
+    "LogImporter",
+    "RawRecord",
+    "RawTopic",
+    "importer_class",
+    "is_mcap",
+    "open_importer",
+]
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+#: file suffix (lower case) → (module, class) of its importer
+IMPORTERS: dict[str, tuple[str, str]] = {
+    ".tlog": ("navkf.drivers.mavlink.tlog", "TlogImporter"),
+    ".ulg": ("navkf.drivers.ulog", "UlogImporter"),
+    ".bin": ("navkf.drivers.dataflash", "DataflashImporter"),
+    ".log": ("navkf.drivers.can.logfile", "CanLogImporter"),
+    ".asc": ("navkf.drivers.can.logfile", "CanLogImporter"),
+    ".blf": ("navkf.drivers.can.logfile", "CanLogImporter"),
+    ".trc": ("navkf.drivers.can.logfile", "CanLogImporter"),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class RawTopic:
+    """A channel for an importer's raw messages (declared with ``LogWriter.add_topic``)."""
+
+    topic: str
+    schema_name: str
+    schema_data: bytes = b""
+    schema_encoding: str = ""
+    message_encoding: str = "json"
+
+
+class RawRecord(NamedTuple):
+    """One raw message of the foreign log, already encoded for its :class:`RawTopic`."""
+
+    topic: str
+    data: bytes
+
+
+ImportRecord = tuple[int, AccelSample | PositionFix | RawRecord]
+"""``(log_time_ns, item)``: a mapped input sample or a raw message."""
+
+
+class LogImporter(Closing, ABC):
+    """One foreign log file, read once, front to back.
+
+    ``options`` are the keys of the matching ``[sources.<name>]`` table of a
+    ``--config`` file (its ``url``/``path``/``channel`` replaced by the file),
+    validated like the live driver's: :class:`~navkf.errors.ConfigError` for a
+    bad option, :class:`~navkf.errors.LogError` (or ``LogFormatError``) for a
+    file that cannot be read at all. Damage inside the file is counted in
+    :attr:`counters` / :attr:`rejected_by_reason` and what is valid is kept.
+    """
+
+    #: the driver whose ``[sources.<name>]`` table configures this importer
+    driver: ClassVar[str] = ""
+
+    def __init__(self, path: str | os.PathLike[str], *, source: str = "", **options: Any) -> None:
+        self.path = Path(path)
+        self.source = source or self.driver
+        self.options = options
+        self.counters: Counter[str] = Counter()
+        """``received`` (raw messages read), ``mapped`` (samples made), ``rejected``,
+        and ``messages.<TYPE>`` per message type."""
+        self.rejected_by_reason: Counter[str] = Counter()
+        self.events: list[str] = []
+        """Notes a user must see (a level assumption, a fused-estimate aid...)."""
+
+    @property
+    @abstractmethod
+    def raw_topics(self) -> tuple[RawTopic, ...]:
+        """The channels :meth:`records` puts raw messages on."""
+
+    @abstractmethod
+    def records(self) -> Iterator[ImportRecord]:
+        """Samples and raw messages in log-time order (one pass)."""
+
+    def describe(self) -> list[str]:
+        """What was read and mapped (for after :meth:`records`): one line each."""
+        return []
+
+    def metadata(self) -> dict[str, str]:
+        """Recorded in the converted log (``navkf.import``): where it came from, how mapped."""
+        return {"importer": type(self).__name__, "path": str(self.path), "source": self.source}
+
+    def reject(self, reason: str) -> None:
+        self.counters["rejected"] += 1
+        self.rejected_by_reason[reason] += 1
+
+    def close(self) -> None:
+        """Release the file."""
+
+
+def is_mcap(path: str | os.PathLike[str]) -> bool:
+    """True when the file starts with the MCAP magic (whatever its name)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    except OSError:
+        return False
+
+
+def importer_class(path: str | os.PathLike[str]) -> type[LogImporter]:
+    """The importer of ``path`` by suffix. :class:`LogFormatError` for an unknown type."""
+    suffix = Path(path).suffix.lower()
+    try:
+        module_name, class_name = IMPORTERS[suffix]
+    except KeyError:
+        known = ", ".join(["mcap", *sorted(s.lstrip(".") for s in IMPORTERS)])
+        raise LogFormatError(
+            f"{path}: not an MCAP file and no importer for {suffix or 'files without a suffix'!r} "
+            f"(readable: {known})"
+        ) from None
+    cls: type[LogImporter] = getattr(importlib.import_module(module_name), class_name)
+    return cls
+
+
+def open_importer(path: str | os.PathLike[str], table: dict[str, Any] | None = None) -> LogImporter:
+    """The importer of ``path`` configured by a ``[sources.<name>]`` ``table`` (or defaults).
+
+    A ``driver`` key in ``table`` must match the importer's (a CAN table for a
+    CAN log): :class:`ConfigError` otherwise.
+    """
+    cls = importer_class(path)
+    options = dict(table or {})
+    driver = options.pop("driver", cls.driver)
+    source = str(options.pop("name", "") or "")
+    if driver != cls.driver:
+        raise ConfigError(
+            f"{path}: a {Path(path).suffix} log is read by the {cls.driver!r} driver's mapping, "
+            f"but the config's source uses driver {driver!r}"
+        )
+    return cls(path, source=source, **options)

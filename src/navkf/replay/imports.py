@@ -1,0 +1,213 @@
+"""Foreign logs (tlog, ULog, DataFlash, CAN logs) into the sample-bus MCAP, and back out.
+
+``navkf log convert`` writes what a :class:`~navkf.drivers.importer.LogImporter`
+maps: the inputs on ``/navkf/accel`` and ``/navkf/position`` with the foreign
+log's times as log times, the raw messages on the importer's own topics (so
+nothing is lost), and a ``navkf.import`` metadata record (the file, the
+importer, its options, what it mapped). ``navkf replay``, ``navkf report``
+and ``navkf log info`` take a foreign file by converting it first to a
+temporary MCAP (:func:`prepared`) and then read that like any navkf log: one
+replay path for every source. The conversion reads no clock and draws no
+random numbers, so replaying the same file twice gives identical estimates.
+
+The mapping comes from the ``--config`` file's ``[sources.<name>]`` table
+whose ``driver`` is the importer's (its ``url``/``path``/``channel`` keys are
+the live link's and are replaced by the file); without one, the importer's
+defaults (the vertical channel).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navkf import __version__
+from navkf.drivers.importer import LogImporter, RawRecord, importer_class, is_mcap, open_importer
+from navkf.errors import ConfigError
+from navkf.logs import LogWriter
+from navkf.replay.engine import ReplayError
+from navkf.samples import AccelSample
+from navkf.tomlfile import read_toml
+from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC
+
+__all__ = [
+    "IMPORT_METADATA",
+    "ConvertSummary",
+    "convert_log",
+    "is_mcap",
+    "prepared",
+    "require_mapped",
+    "source_table",
+]
+
+IMPORT_METADATA = "navkf.import"
+"""Name of the metadata record of a converted log: where it came from, how it was mapped."""
+
+# keys of a live link's table that a log file replaces
+_LINK_KEYS = ("url", "path", "interface", "channel", "bitrate", "baud")
+
+
+@dataclass(slots=True)
+class ConvertSummary:
+    """What a conversion read and wrote."""
+
+    source: Path
+    out: Path
+    importer: str
+    config_origin: str
+    inputs: dict[str, int] = field(default_factory=dict)
+    raw: dict[str, int] = field(default_factory=dict)
+    log_span_s: float = 0.0
+    mapping: list[str] = field(default_factory=list)
+    counters: dict[str, int] = field(default_factory=dict)
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)
+
+    def describe(self) -> str:
+        inputs = ", ".join(f"{n} {t.rsplit('/', 1)[-1]}" for t, n in sorted(self.inputs.items()))
+        raw = sum(self.raw.values())
+        lines = [
+            f"converted {self.source} -> {self.out}: {self.log_span_s:.3f} s of log, "
+            f"{inputs or 'no inputs'}; {raw} raw messages on {len(self.raw)} topics",
+            f"  read by {self.importer}, mapping from {self.config_origin}",
+        ]
+        lines += [f"  {line}" for line in self.mapping]
+        if self.rejected_by_reason:
+            why = ", ".join(f"{r} {n}" for r, n in sorted(self.rejected_by_reason.items()))
+            lines.append(f"  rejected: {why}")
+        lines += [f"  note: {event}" for event in self.events]
+        return "\n".join(lines)
+
+
+def source_table(config_path: str | os.PathLike[str] | None, driver: str) -> dict[str, Any]:
+    """The ``[sources.<name>]`` table of ``config_path`` with this ``driver`` ({} = defaults).
+
+    The link keys (``url``, ``channel``...) are dropped: the file replaces them.
+    :class:`ConfigError` when the file holds several such tables (which one is meant?).
+    """
+    if config_path is None:
+        return {}
+    path = Path(config_path)
+    sources = read_toml(path).get("sources", {})
+    if not isinstance(sources, dict):
+        raise ConfigError(f"{path}: [sources] is not a table")
+    found = [
+        (name, table)
+        for name, table in sources.items()
+        if isinstance(table, dict) and table.get("driver") == driver
+    ]
+    if not found:
+        return {}
+    if len(found) > 1:
+        names = ", ".join(f"sources.{n}" for n, _ in found)
+        raise ConfigError(f'{path}: several tables with driver = "{driver}" ({names}): keep one')
+    name, table = found[0]
+    options = {k: v for k, v in table.items() if k not in _LINK_KEYS}
+    options["name"] = name
+    return options
+
+
+def _open(source: Path, config_path: str | os.PathLike[str] | None) -> tuple[LogImporter, str]:
+    cls = importer_class(source)
+    table = source_table(config_path, cls.driver)
+    origin = f"--config {config_path}" if table else "defaults"
+    return open_importer(source, table), origin
+
+
+def convert_log(
+    source: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    config_path: str | os.PathLike[str] | None = None,
+) -> ConvertSummary:
+    """Write the sample-bus MCAP ``out`` of the foreign log ``source``.
+
+    :class:`~navkf.errors.LogFormatError` for a file no importer reads,
+    :class:`ConfigError` for a bad mapping; damage inside the file is counted
+    (``rejected_by_reason``) and what is valid is kept. A failed conversion
+    leaves no ``out`` behind.
+    """
+    source_path, out_path = Path(source), Path(out)
+    importer, origin = _open(source_path, config_path)
+    summary = ConvertSummary(source_path, out_path, type(importer).__name__, origin)
+    inputs: Counter[str] = Counter()
+    raw: Counter[str] = Counter()
+    first_ns: int | None = None
+    last_ns = 0
+    try:
+        with importer, LogWriter(out_path, flush_interval_s=None) as writer:
+            for topic in importer.raw_topics:
+                writer.add_topic(
+                    topic.topic,
+                    topic.schema_name,
+                    topic.schema_data,
+                    schema_encoding=topic.schema_encoding,
+                    message_encoding=topic.message_encoding,
+                )
+            for log_time_ns, item in importer.records():
+                if type(item) is RawRecord:
+                    writer.write_raw(item.topic, item.data, log_time_ns)
+                    raw[item.topic] += 1
+                    continue
+                assert not isinstance(item, RawRecord)
+                writer.write(item, log_time_ns)
+                inputs[ACCEL_TOPIC if type(item) is AccelSample else POSITION_TOPIC] += 1
+                if first_ns is None:
+                    first_ns = log_time_ns
+                last_ns = log_time_ns
+            summary.mapping = importer.describe()
+            summary.counters = dict(importer.counters)
+            summary.rejected_by_reason = dict(importer.rejected_by_reason)
+            summary.events = list(importer.events)
+            meta = {
+                **importer.metadata(),
+                "options": json.dumps(importer.options, sort_keys=True, default=str),
+                "config_origin": origin,
+                "mapping": "\n".join(summary.mapping),
+                "events": "\n".join(summary.events),
+                "navkf_version": __version__,
+            }
+            writer.add_metadata(IMPORT_METADATA, meta)
+    except BaseException:
+        out_path.unlink(missing_ok=True)
+        raise
+    summary.inputs = dict(inputs)
+    summary.raw = dict(raw)
+    summary.log_span_s = 0.0 if first_ns is None else (last_ns - first_ns) * 1e-9
+    return summary
+
+
+def require_mapped(conversion: ConvertSummary) -> None:
+    """:class:`~navkf.replay.ReplayError` when nothing of the log became an estimator input."""
+    if conversion.inputs:
+        return
+    read = conversion.counters.get("received", 0)
+    raise ReplayError(
+        f"{conversion.source}: none of its {read} messages mapped to an accelerometer sample or "
+        "a position fix (the mapping is printed above; --config with a [sources.<name>] table "
+        "changes it)"
+    )
+
+
+@contextlib.contextmanager
+def prepared(
+    source: str | os.PathLike[str], config_path: str | os.PathLike[str] | None = None
+) -> Iterator[tuple[Path, ConvertSummary | None]]:
+    """``(mcap_path, conversion)``: an MCAP file as it is, a foreign log converted.
+
+    The converted file lives in a temporary folder removed on exit.
+    """
+    path = Path(source)
+    if path.suffix.lower() == ".mcap" or is_mcap(path):  # a damaged .mcap: the reader says why
+        yield path, None
+        return
+    with tempfile.TemporaryDirectory(prefix="navkf-import-") as folder:
+        target = Path(folder) / f"{path.name}.mcap"
+        yield target, convert_log(path, target, config_path=config_path)

@@ -1,0 +1,125 @@
+"""navkf.drivers.axis: rotations, gravity compensation and projections, against closed forms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from navkf.drivers.axis import (
+    AXES,
+    G_MPS2,
+    LEVEL,
+    axis_unit_ned,
+    dcm_from_euler,
+    dcm_from_quaternion,
+    geodetic_to_ned_m,
+    kinematic_accel_mps2,
+    line_position_m,
+    ned_along_axis,
+)
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """ZYX Euler → quaternion, the textbook formula (an independent path to the DCM)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def rot(axis: int, angle: float) -> np.ndarray:
+    """Frame rotation matrices R_x, R_y, R_z (body-to-nav of one elementary rotation)."""
+    c, s = math.cos(angle), math.sin(angle)
+    if axis == 0:
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    if axis == 1:
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("angles", [(0.3, -0.2, 1.1), (-1.2, 0.7, -2.9), (0.0, 0.0, 0.0)])
+def test_euler_and_quaternion_give_the_same_rotation_as_composed_elementary_ones(
+    angles: tuple[float, float, float],
+) -> None:
+    roll, pitch, yaw = angles
+    expected = rot(2, yaw) @ rot(1, pitch) @ rot(0, roll)
+    np.testing.assert_allclose(np.array(dcm_from_euler(*angles)), expected, atol=1e-15)
+    w, x, y, z = quat_from_euler(*angles)
+    np.testing.assert_allclose(np.array(dcm_from_quaternion(w, x, y, z)), expected, atol=1e-15)
+    # a quaternion off unit length (telemetry rounding) is normalised, not a scaled rotation
+    np.testing.assert_allclose(
+        np.array(dcm_from_quaternion(2 * w, 2 * x, 2 * y, 2 * z)), expected, atol=1e-15
+    )
+
+
+def test_zero_or_nan_quaternion_is_refused() -> None:
+    with pytest.raises(ValueError, match="no direction"):
+        dcm_from_quaternion(0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="no direction"):
+        dcm_from_quaternion(math.nan, 0.0, 0.0, 1.0)
+
+
+def test_a_level_vehicle_at_rest_reads_zero_on_every_axis() -> None:
+    f_rest = (0.0, 0.0, -G_MPS2)  # an accelerometer at rest measures -g along body z (FRD)
+    for axis in AXES:
+        assert kinematic_accel_mps2(f_rest, LEVEL, axis) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_tilted_vehicle_at_rest_still_reads_zero_with_attitude_and_the_tilt_error_without() -> None:
+    tilt = math.radians(20.0)
+    c_bn = dcm_from_euler(tilt, 0.0, 0.7)
+    # at rest the specific force is -g expressed in the body: C_bnᵀ (0, 0, -G)
+    f_body = tuple(float(v) for v in np.array(c_bn).T @ np.array([0.0, 0.0, -G_MPS2]))
+    assert kinematic_accel_mps2(f_body, c_bn, "up") == pytest.approx(0.0, abs=1e-12)  # type: ignore[arg-type]
+    # assumed level, "up" reads -G (1 - cos θ): the tilted sensor sees only G cos θ of gravity
+    level_up = kinematic_accel_mps2(f_body, LEVEL, "up")  # type: ignore[arg-type]
+    assert level_up == pytest.approx(-G_MPS2 * (1 - math.cos(tilt)), rel=1e-12)
+
+
+def test_climbing_at_2_mps2_reads_plus_2_up_minus_2_down() -> None:
+    f_body = (0.0, 0.0, -(G_MPS2 + 2.0))
+    assert kinematic_accel_mps2(f_body, LEVEL, "up") == pytest.approx(2.0, abs=1e-12)
+    assert kinematic_accel_mps2(f_body, LEVEL, "down") == pytest.approx(-2.0, abs=1e-12)
+    assert kinematic_accel_mps2(f_body, LEVEL, "body_z") == pytest.approx(-2.0, abs=1e-12)
+
+
+def test_horizontal_axes_follow_the_bearing() -> None:
+    # heading east (yaw 90°), accelerating forward at 1.5 m/s²
+    c_bn = dcm_from_euler(0.0, 0.0, math.radians(90.0))
+    f_body = (1.5, 0.0, -G_MPS2)
+    assert kinematic_accel_mps2(f_body, c_bn, "east") == pytest.approx(1.5, abs=1e-12)
+    assert kinematic_accel_mps2(f_body, c_bn, "north") == pytest.approx(0.0, abs=1e-12)
+    assert kinematic_accel_mps2(f_body, c_bn, "body_x") == pytest.approx(1.5, abs=1e-12)
+    # a line at bearing 60°: the eastward 1.5 m/s² projects by cos 30°
+    along = kinematic_accel_mps2(f_body, c_bn, "north", line_bearing_deg=60.0)
+    assert along == pytest.approx(1.5 * math.cos(math.radians(30.0)), abs=1e-12)
+    assert axis_unit_ned("east", 60.0) == pytest.approx((math.cos(2.6179938779914944), 0.5, 0.0))
+    with pytest.raises(ValueError, match="not a navigation-frame axis"):
+        axis_unit_ned("body_x")
+
+
+def test_ned_and_geodetic_projections() -> None:
+    assert ned_along_axis(3.0, 4.0, -5.0, "up") == 5.0
+    assert ned_along_axis(3.0, 4.0, -5.0, "down") == -5.0
+    assert ned_along_axis(3.0, 4.0, -5.0, "north", 90.0) == pytest.approx(4.0)
+    # one arc-minute of latitude at 45° N is 1852 m (the nautical mile) within 0.5 %
+    north, east = geodetic_to_ned_m(45.0 + 1 / 60, 7.0, 45.0, 7.0)
+    assert north == pytest.approx(1852.0, rel=5e-3) and east == 0.0
+    # the geodesists' series for a degree of latitude: 111132.954 - 559.822 cos 2φ + 1.175 cos 4φ
+    phi = math.radians(45.0)
+    degree_m = 111132.954 - 559.822 * math.cos(2 * phi) + 1.175 * math.cos(4 * phi)
+    assert north == pytest.approx(degree_m / 60, abs=0.01)
+    # east: N cos φ dλ; across the antimeridian the short way round
+    _, east = geodetic_to_ned_m(0.0, -179.999, 0.0, 179.999)
+    assert east == pytest.approx(2 * 0.001 * math.pi / 180 * 6378137.0, rel=1e-9)
+    assert line_position_m(45.0, 7.0, 312.5, "up") == 312.5
+    assert line_position_m(45.0, 7.0, 312.5, "down") == -312.5
+    pos = line_position_m(45.0 + 1 / 60, 7.0, 0.0, "north", (45.0, 7.0), line_bearing_deg=0.0)
+    assert pos == pytest.approx(north, rel=1e-12)

@@ -1,0 +1,192 @@
+"""navkf.replay.imports: a foreign log → the sample-bus MCAP → replay, with a test importer.
+
+The importer here reads a tiny text format made up for the test (one message
+per line), so the conversion plumbing is checked on its own: what the real
+importers (tlog, ULog, DataFlash, CAN logs) map is tested beside them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import pytest
+
+from navkf import wire
+from navkf.drivers import importer as importer_module
+from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
+from navkf.errors import ConfigError, LogFormatError
+from navkf.logs import LogReader
+from navkf.replay import ReplayError, replay_log
+from navkf.replay.imports import (
+    IMPORT_METADATA,
+    convert_log,
+    prepared,
+    require_mapped,
+    source_table,
+)
+from navkf.samples import AccelSample, PositionFix
+from navkf.sim import SimConfig, simulate
+from navkf.sim.stream import block_samples
+
+RAW = "/textlog/lines"
+
+
+class TextImporter(LogImporter):
+    """``A <t_ns> <accel>`` / ``P <t_ns> <pos> <std>`` lines; log time = t + 1 ms; `x` lines bad."""
+
+    driver: ClassVar[str] = "textlog"
+
+    def __init__(self, path: Any, *, source: str = "", **options: Any) -> None:
+        unknown = set(options) - {"gain"}
+        if unknown:
+            raise ConfigError([f"sources.{source}: unknown key {k!r}" for k in sorted(unknown)])
+        super().__init__(path, source=source, **options)
+        self.gain = float(options.get("gain", 1.0))
+
+    @property
+    def raw_topics(self) -> tuple[RawTopic, ...]:
+        return (RawTopic(RAW, "textlog.line", b"", "", "text"),)
+
+    def records(self) -> Iterator[ImportRecord]:
+        for line in self.path.read_text().splitlines():
+            self.counters["received"] += 1
+            fields = line.split()
+            stamp = int(fields[1])
+            log_time = stamp + 1_000_000
+            yield log_time, RawRecord(RAW, line.encode())
+            if fields[0] == "A":
+                self.counters["mapped"] += 1
+                yield log_time, AccelSample(stamp, self.gain * float(fields[2]), self.source)
+            elif fields[0] == "P":
+                self.counters["mapped"] += 1
+                yield log_time, PositionFix(stamp, float(fields[2]), float(fields[3]), self.source)
+            else:
+                self.reject("bad_line")
+
+    def describe(self) -> list[str]:
+        return [f"gain {self.gain:g}"]
+
+
+@pytest.fixture(autouse=True)
+def textlog_registered(monkeypatch: pytest.MonkeyPatch) -> None:
+    registry = dict(importer_module.IMPORTERS)
+    registry[".txtlog"] = (__name__, "TextImporter")
+    monkeypatch.setattr(importer_module, "IMPORTERS", registry)
+
+
+def write_textlog(path: Path, seconds: float = 30.0) -> list[AccelSample | PositionFix]:
+    """The simulator's inputs as a text log; one malformed line; returns the inputs."""
+    block = simulate(seconds, SimConfig(seed=3))
+    inputs = [s for s in block_samples(block) if isinstance(s, AccelSample | PositionFix)]
+    lines = []
+    for s in inputs:
+        if isinstance(s, AccelSample):
+            lines.append(f"A {s.stamp_ns} {s.accel_mps2!r}")
+        else:
+            lines.append(f"P {s.stamp_ns} {s.position_m!r} {s.std_m!r}")
+    lines.insert(len(lines) // 2, f"x {inputs[len(inputs) // 2].stamp_ns} garbage")
+    path.write_text("\n".join(lines) + "\n")
+    return inputs
+
+
+def test_convert_writes_inputs_raw_lines_and_metadata(tmp_path: Path) -> None:
+    src = tmp_path / "flight.txtlog"
+    inputs = write_textlog(src)
+    out = tmp_path / "flight.mcap"
+    summary = convert_log(src, out)
+    n_accel = sum(isinstance(s, AccelSample) for s in inputs)
+    assert summary.inputs == {"/navkf/accel": n_accel, "/navkf/position": len(inputs) - n_accel}
+    assert summary.raw == {RAW: len(inputs) + 1}  # every line, the malformed one too
+    assert summary.rejected_by_reason == {"bad_line": 1}
+    assert summary.log_span_s == pytest.approx(30.0, abs=1e-9)
+    with LogReader(out) as reader:
+        got = [(t, wire.decode(topic, data)) for topic, t, data in reader.iter_raw(wire.TOPICS)]
+        lines = [data.decode() for _, _, data in reader.iter_raw([RAW])]
+        meta = reader.metadata[IMPORT_METADATA]
+    # samples unchanged, in order, each logged 1 ms after its stamp (the importer's log time)
+    assert [s for _, s in got] == [s._replace(source="textlog") for s in inputs]
+    assert all(t == s.stamp_ns + 1_000_000 for t, s in got)
+    assert lines[0].startswith("A 0 ") and sum(line.startswith("x ") for line in lines) == 1
+    assert meta["importer"] == "TextImporter" and meta["path"] == str(src)
+    assert meta["config_origin"] == "defaults" and meta["mapping"] == "gain 1"
+    assert "converted" in summary.describe() and "bad_line 1" in summary.describe()
+
+
+def test_replay_of_the_converted_log_equals_replay_of_the_same_inputs(tmp_path: Path) -> None:
+    src = tmp_path / "flight.txtlog"
+    write_textlog(src)
+    estimates = []
+    for run in range(2):
+        with prepared(src) as (path, conversion):
+            assert conversion is not None and path.suffix == ".mcap"
+            out = tmp_path / f"r{run}.mcap"
+            summary = replay_log(path, out, label=src)
+            assert summary.source == src  # the user's file, not the temporary one
+        assert not path.exists()  # the temporary conversion is gone
+        with LogReader(out) as reader:
+            estimates.append([d for _, _, d in reader.iter_raw(["/navkf/estimate"])])
+            assert reader.metadata["navkf.replay"]["source"] == str(src)
+    assert len(estimates[0]) == 3001 and estimates[0] == estimates[1]  # deterministic
+
+
+def test_config_table_maps_and_its_link_keys_are_dropped(tmp_path: Path) -> None:
+    config = tmp_path / "map.toml"
+    config.write_text(
+        '[sources.fc]\ndriver = "textlog"\nurl = "udpin:127.0.0.1:14550"\ngain = 2.0\n'
+        '[sources.other]\ndriver = "sim"\n'
+    )
+    assert source_table(config, "textlog") == {"driver": "textlog", "gain": 2.0, "name": "fc"}
+    assert source_table(config, "can") == {}
+    src = tmp_path / "flight.txtlog"
+    inputs = write_textlog(src, seconds=2.0)
+    out = tmp_path / "flight.mcap"
+    summary = convert_log(src, out, config_path=config)
+    assert summary.config_origin == f"--config {config}"
+    with LogReader(out) as reader:
+        accel = [s for _, s in reader.iter_samples(["/navkf/accel"])]
+    first = next(s for s in inputs if isinstance(s, AccelSample))
+    assert accel[0] == AccelSample(first.stamp_ns, 2.0 * first.accel_mps2, "fc")
+
+
+def test_bad_mapping_and_two_tables_are_config_errors_and_leave_no_output(tmp_path: Path) -> None:
+    src = tmp_path / "flight.txtlog"
+    write_textlog(src, seconds=1.0)
+    out = tmp_path / "flight.mcap"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[sources.fc]\ndriver = "textlog"\nbogus = 1\n')
+    with pytest.raises(ConfigError, match="bogus"):
+        convert_log(src, out, config_path=bad)
+    two = tmp_path / "two.toml"
+    two.write_text('[sources.a]\ndriver = "textlog"\n[sources.b]\ndriver = "textlog"\n')
+    with pytest.raises(ConfigError, match=r"several tables .*sources\.a, sources\.b"):
+        convert_log(src, out, config_path=two)
+    assert not out.exists()
+
+
+def test_a_log_that_maps_nothing_is_refused_with_the_reason(tmp_path: Path) -> None:
+    src = tmp_path / "empty.txtlog"
+    src.write_text("x 0 a\nx 10 b\n")
+    with prepared(src) as (_, conversion):
+        assert conversion is not None
+        with pytest.raises(ReplayError, match="none of its 2 messages mapped"):
+            require_mapped(conversion)
+
+
+def test_unknown_file_types_and_mcap_files(tmp_path: Path) -> None:
+    odd = tmp_path / "notes.xyz"
+    odd.write_text("hello")
+    with (
+        pytest.raises(LogFormatError, match=r"no importer for '\.xyz'.*readable: mcap"),
+        prepared(odd),
+    ):
+        pass
+    src = tmp_path / "flight.txtlog"
+    write_textlog(src, seconds=1.0)
+    mcap = tmp_path / "flight.mcap"
+    convert_log(src, mcap)
+    renamed = tmp_path / "flight.data"  # an MCAP file is read as one whatever its name
+    renamed.write_bytes(mcap.read_bytes())
+    with prepared(renamed) as (path, conversion):
+        assert path == renamed and conversion is None
