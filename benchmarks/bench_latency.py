@@ -23,12 +23,18 @@ Latency of the daemon, two ways, both on the one system clock:
 The peer's send → subscriber latency is the floor any Zenoh publisher pays on
 this box; the report gives the daemon's figures as ratios to it.
 
+``--foxglove idle`` runs the daemon with its Foxglove live view on (a free
+loopback port, nobody connected); ``--foxglove client`` also starts a
+WebSocket client process that subscribes to every channel and reads every
+frame, as Foxglove does. ``benchmarks/bench_foxglove.py`` alternates the modes.
+
     .venv/bin/python benchmarks/bench_latency.py --duration 110
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import itertools
 import json
 import math
@@ -96,6 +102,43 @@ def run_peer(port: int, payload_size: int, rate_hz: float) -> None:
     session.close()
 
 
+# -- a Foxglove client: subscribes to every channel, counts the frames -------------------------
+def run_ws_client(port: int) -> None:
+    import websockets
+
+    async def main() -> dict[str, int]:
+        stop = asyncio.Event()
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+        url = f"ws://127.0.0.1:{port}"
+        for _ in range(150):
+            try:
+                ws = await websockets.connect(url, subprotocols=["foxglove.sdk.v1"])  # type: ignore[list-item]
+                break
+            except OSError:
+                await asyncio.sleep(0.2)
+        else:
+            raise SystemExit(f"no Foxglove server at {url}")
+        topics: dict[int, str] = {}
+        while len(topics) < 5:  # accel, position, truth, estimate, status
+            message = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            topics |= {c["id"]: c["topic"] for c in message.get("channels", [])}
+        subs = [{"id": cid, "channelId": cid} for cid in topics]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        print("subscribed", flush=True)
+        counts = dict.fromkeys(topics.values(), 0)
+        while not stop.is_set():
+            try:
+                data = await asyncio.wait_for(ws.recv(), 0.5)
+            except TimeoutError:
+                continue
+            if isinstance(data, bytes) and data[0] == 0x01:
+                counts[topics[int.from_bytes(data[1:5], "little")]] += 1
+        await ws.close()
+        return counts
+
+    print(json.dumps(asyncio.run(main())), flush=True)
+
+
 # -- measurement --------------------------------------------------------------------------------
 def percentiles_ms(values_ns: list[int]) -> dict[str, float]:
     if not values_ns:
@@ -132,9 +175,19 @@ def main() -> int:
     parser.add_argument("--keep-log", action="store_true", help="keep the daemon's MCAP log")
     parser.add_argument("--peer", type=int, help=argparse.SUPPRESS)  # internal: run the peer
     parser.add_argument("--peer-size", type=int, default=330, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--foxglove",
+        choices=["off", "idle", "client"],
+        default="off",
+        help="the daemon's Foxglove live view: off, on with nobody connected, on with a client",
+    )
+    parser.add_argument("--ws-client", type=int, help=argparse.SUPPRESS)  # internal
     args = parser.parse_args()
     if args.peer is not None:
         run_peer(args.peer, args.peer_size, 100.0)
+        return 0
+    if args.ws_client is not None:
+        run_ws_client(args.ws_client)
         return 0
     if args.duration < 3:
         parser.error("--duration: at least 3 s (CPU and RSS are sampled once a second)")
@@ -143,11 +196,15 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="navkf-bench-"))
     log_dir = tmp / "logs"
     env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
+    ws_port = free_port()
+    live = [] if args.foxglove == "off" else ["--foxglove-listen", f"127.0.0.1:{ws_port}"]
     daemon = subprocess.Popen(
         [sys.executable, "-m", "navkf", "run", "--quiet", "--vehicle", "bench",
-         "--listen", f"tcp/127.0.0.1:{daemon_port}", "--log-dir", str(log_dir)],
+         "--listen", f"tcp/127.0.0.1:{daemon_port}", "--log-dir", str(log_dir), *live],
         env=env,
     )  # fmt: skip
+    ws_client: subprocess.Popen[str] | None = None
+    ws_frames: dict[str, int] = {}
     peer = subprocess.Popen(
         [sys.executable, __file__, "--peer", str(peer_port)],
         env=env,
@@ -161,6 +218,16 @@ def main() -> int:
         with Client([f"tcp/127.0.0.1:{daemon_port}", f"tcp/127.0.0.1:{peer_port}"]) as nk:
             if not nk.wait_alive("bench", timeout_s=30):
                 raise SystemExit("daemon did not come up")
+            if args.foxglove == "client":
+                ws_client = subprocess.Popen(
+                    [sys.executable, __file__, "--ws-client", str(ws_port)],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                    env=env,
+                )
+                assert ws_client.stdout is not None
+                if ws_client.stdout.readline().strip() != "subscribed":
+                    raise SystemExit("the Foxglove client did not subscribe")
 
             def on_estimate(message: Any) -> None:
                 sample = message.sample
@@ -192,7 +259,14 @@ def main() -> int:
                 time.sleep(1.0)
             window_start_ns = time.time_ns() - round(args.duration * 1e9)
             peer_sub.undeclare()
+            if ws_client is not None:  # before the daemon stops: what it read while measured
+                ws_client.send_signal(signal.SIGTERM)
+                out, _ = ws_client.communicate(timeout=30)
+                ws_frames = json.loads(out.strip().splitlines()[-1])
     finally:
+        if ws_client is not None and ws_client.poll() is None:
+            ws_client.kill()
+            ws_client.wait(timeout=10)
         for p in (daemon, peer):
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -228,6 +302,8 @@ def main() -> int:
 
     results = {
         "duration_s": args.duration,
+        "foxglove": args.foxglove,
+        "foxglove_client_frames": ws_frames,
         "estimates": len(measured),
         "seq_gaps": gaps,
         "daemon_receive_to_subscriber": percentiles_ms(from_receive),
@@ -264,6 +340,10 @@ def show(r: dict[str, Any]) -> None:
         )
 
     print()
+    if r["foxglove"] != "off":
+        frames = r["foxglove_client_frames"]
+        got = ", ".join(f"{t} {n}" for t, n in sorted(frames.items())) if frames else "no client"
+        print(f"foxglove live view {r['foxglove']}: frames read by the client: {got}")
     print(f"navkf run latency over {r['duration_s']:g} s at 100 Hz ({r['estimates']} estimates, "
           f"{r['seq_gaps']} seq gaps)   ratios vs peer: p50 / p99")  # fmt: skip
     print(row("daemon receive → subscriber", r["daemon_receive_to_subscriber"]))

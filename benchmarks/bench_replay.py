@@ -12,6 +12,14 @@ then times, each as a fresh subprocess pinned to one CPU core:
   uses: chunks closed by size only) — the MCAP I/O a replay cannot avoid, with
   nothing decoded or estimated.
 
+Both for the navkf-written log and for the same hour written by another
+program (``--no-foreign`` skips it): the ``mcap`` package's own ``Writer`` with
+its defaults (1 MiB chunks, zstd), pretty-printed JSON (``indent=2``), keys in
+another order, no ``source`` nor ``schema_version``, one extra key per
+message, its own schema names — the wire contract's minimum
+(docs/logs.md, "MCAP from other writers"). Each log's replay is judged
+against the copy of that same file, in the same run.
+
 Runs are interleaved (replay, copy, replay, ...); min and median are reported
 as replay/copy (the goal: ≤ 2.5; a replay also writes the estimates, half as
 much again as it reads, so ~1.5 is the floor) and × real time (log seconds /
@@ -24,7 +32,7 @@ estimator's share from the replay machinery's (read, decode, encode, write).
 ``--profile`` a cProfile of one in-process replay, grouped by package;
 ``--pacing`` paced replays (10 s at 1x, 20 s and 60 s at 10x) against the clock.
 
-Run: ``.venv/bin/python benchmarks/bench_replay.py [--seconds 3600] [--repeats 3]
+Run: ``.venv/bin/python benchmarks/bench_replay.py [--seconds 3600] [--repeats 3] [--no-foreign]
 [--stages] [--profile] [--pacing] [--json PATH]``.
 Not a test: nothing is asserted; the goal is printed.
 """
@@ -46,6 +54,8 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import orjson
+
 GOAL_X_REAL_TIME = 1000.0
 GOAL_RATIO = 2.5
 """replay / copy, both end to end from the same file"""
@@ -60,6 +70,31 @@ with LogReader(sys.argv[1]) as reader, LogWriter(
     for topic, log_time, data in reader.iter_raw():
         write(topic, data, log_time)
 """
+
+
+def write_foreign(source: Path, path: Path) -> int:
+    """``source``'s messages as another MCAP writer would store them; bytes written."""
+    from mcap.writer import Writer
+
+    from navkf.logs import LogReader
+
+    with LogReader(source) as reader, open(path, "wb") as f:
+        writer = Writer(f)  # the package's defaults: chunk_size 1 MiB, zstd
+        writer.start(profile="", library="another-writer 1.0")
+        channels: dict[str, int] = {}
+        for topic, log_time, data in reader.iter_raw():
+            channel = channels.get(topic)
+            if channel is None:
+                schema = writer.register_schema(f"other.{topic}", "jsonschema", b"{}")
+                channel = channels[topic] = writer.register_channel(topic, "json", schema)
+            msg = orjson.loads(data)
+            del msg["schema_version"]
+            msg.pop("source", None)
+            body = {"frame_id": "base_link", **dict(reversed(list(msg.items())))}
+            out = json.dumps(body, indent=2).encode()
+            writer.add_message(channel, log_time=log_time, data=out, publish_time=log_time)
+        writer.finish()  # type: ignore[no-untyped-call]
+    return path.stat().st_size
 
 
 def _pin_one_core() -> None:
@@ -233,6 +268,9 @@ def main() -> None:
     parser.add_argument("--stages", action="store_true", help="also time in-process stages")
     parser.add_argument("--pacing", action="store_true", help="also time paced replays (~14 s)")
     parser.add_argument("--json", type=Path, help="write the numbers here")
+    parser.add_argument(
+        "--no-foreign", action="store_true", help="skip the log written by the mcap Writer"
+    )
     args = parser.parse_args()
 
     from navkf.sim.stream import write_sim_log
@@ -243,83 +281,111 @@ def main() -> None:
         log = folder / "hour.mcap"
         summary = write_sim_log(log, args.seconds)
         print(summary.describe())
-        replay_argv = [
-            python,
-            "-m",
-            "navkf",
-            "replay",
-            str(log),
-            "--max",
-            "--force",
-            "--out",
-            str(folder / "replayed.mcap"),
-        ]
-        copy_argv = [python, "-c", COPY_SCRIPT, str(log), str(folder / "copy.mcap")]
+        logs = {"navkf-written": log}
+        if not args.no_foreign:
+            started = time.perf_counter()
+            foreign = folder / "foreign.mcap"
+            size = write_foreign(log, foreign)
+            logs["foreign-written"] = foreign
+            print(
+                f"wrote {foreign.name}: the same messages by mcap.writer.Writer, pretty JSON, "
+                f"{size / 1e6:.0f} MB (navkf's: {log.stat().st_size / 1e6:.0f} MB) "
+                f"in {time.perf_counter() - started:.1f} s"
+            )
+
+        def replay_argv(path: Path) -> list[str]:
+            out = str(folder / "replayed.mcap")
+            return [python, "-m", "navkf", "replay", str(path), "--max", "--force", "--out", out]
+
+        def copy_argv(path: Path) -> list[str]:
+            return [python, "-c", COPY_SCRIPT, str(path), str(folder / "copy.mcap")]
+
         startup_argv = [python, "-c", "import navkf.cli, navkf.replay"]
-        replay_s: list[float] = []
-        copy_s: list[float] = []
+        replay_s: dict[str, list[float]] = {name: [] for name in logs}
+        copy_s: dict[str, list[float]] = {name: [] for name in logs}
         startup_s: list[float] = []
         load_before = _load()
         for _ in range(args.repeats):
-            replay_s.append(timed(replay_argv))
-            copy_s.append(timed(copy_argv))
+            for name, path in logs.items():
+                replay_s[name].append(timed(replay_argv(path)))
+                copy_s[name].append(timed(copy_argv(path)))
             startup_s.append(timed(startup_argv))
         load_after = _load()
         _pin_one_core()
         feed_s = feed_only(log, args.repeats)
-        replay_med, copy_med = statistics.median(replay_s), statistics.median(copy_s)
-        replay_min, copy_min = min(replay_s), min(copy_s)
-        ratio_med, ratio_min = replay_med / copy_med, replay_min / copy_min
-        x_real, x_real_best = args.seconds / replay_med, args.seconds / replay_min
+
+        def verdict(ok: bool) -> str:
+            return "met" if ok else "NOT met"
+
         result: dict[str, Any] = {
             "log_seconds": args.seconds,
             "messages": summary.messages,
             "log_mb": summary.bytes_written / 1e6,
-            "replay_s": replay_s,
-            "copy_s": copy_s,
             "startup_s": startup_s,
             "feed_only_s": feed_s,
-            "replay_x_real_time": x_real,
-            "replay_x_real_time_best": x_real_best,
-            "copy_x_real_time": args.seconds / copy_med,
-            "replay_over_copy": ratio_med,
-            "replay_over_copy_min": ratio_min,
             "load_before": load_before,
             "load_after": load_after,
             "python": platform.python_version(),
             "machine": platform.machine(),
             "cpus": os.cpu_count(),
+            "logs": {},
         }
-
-        def verdict(ok: bool) -> str:
-            return "met" if ok else "NOT met"
-
         print(
             f"\none core, {args.repeats} interleaved runs, {args.seconds:g} s of log "
             f"(load average before {load_before}; after {load_after}):"
         )
-        print(
-            f"  navkf replay --max  : min {replay_min:6.2f} s, median {replay_med:6.2f} s "
-            f"-> {x_real_best:5.0f}x / {x_real:5.0f}x real time "
-            f"(goal >= {GOAL_X_REAL_TIME:g}x: {verdict(x_real >= GOAL_X_REAL_TIME)})"
-        )
-        print(
-            f"  raw MCAP copy (peer): min {copy_min:6.2f} s, median {copy_med:6.2f} s "
-            f"-> {args.seconds / copy_min:5.0f}x / {args.seconds / copy_med:5.0f}x real time"
-        )
-        print(
-            f"  replay / copy       : {ratio_min:.2f} (min/min), {ratio_med:.2f} (median) "
-            f"(goal <= {GOAL_RATIO:g}: {verdict(ratio_med <= GOAL_RATIO)}; floor ~1.5)"
-        )
+        for name, path in logs.items():
+            runs, copies = replay_s[name], copy_s[name]
+            replay_med, copy_med = statistics.median(runs), statistics.median(copies)
+            replay_min, copy_min = min(runs), min(copies)
+            ratio_med, ratio_min = replay_med / copy_med, replay_min / copy_min
+            x_real, x_real_best = args.seconds / replay_med, args.seconds / replay_min
+            result["logs"][name] = {
+                "file_mb": path.stat().st_size / 1e6,
+                "replay_s": runs,
+                "copy_s": copies,
+                "replay_x_real_time": x_real,
+                "replay_x_real_time_best": x_real_best,
+                "copy_x_real_time": args.seconds / copy_med,
+                "replay_over_copy": ratio_med,
+                "replay_over_copy_min": ratio_min,
+            }
+            print(f"  {name} log ({path.stat().st_size / 1e6:.0f} MB):")
+            print(
+                f"    navkf replay --max  : min {replay_min:6.2f} s, median {replay_med:6.2f} s "
+                f"-> {x_real_best:5.0f}x / {x_real:5.0f}x real time "
+                f"(goal >= {GOAL_X_REAL_TIME:g}x: {verdict(x_real >= GOAL_X_REAL_TIME)})"
+            )
+            print(
+                f"    raw MCAP copy (peer): min {copy_min:6.2f} s, median {copy_med:6.2f} s "
+                f"-> {args.seconds / copy_min:5.0f}x / {args.seconds / copy_med:5.0f}x real time"
+            )
+            print(
+                f"    replay / copy       : {ratio_min:.2f} (min/min), {ratio_med:.2f} (median) "
+                f"(goal <= {GOAL_RATIO:g}: {verdict(ratio_med <= GOAL_RATIO)}; floor ~1.5)"
+            )
+            print(
+                f"    runs: replay {[round(x, 2) for x in runs]}, "
+                f"copy {[round(x, 2) for x in copies]}"
+            )
+        own = result["logs"]["navkf-written"]
+        own_median = statistics.median(replay_s["navkf-written"])
+        for name, row in result["logs"].items():
+            if name != "navkf-written":
+                row["replay_over_own_replay"] = statistics.median(replay_s[name]) / own_median
+                print(
+                    f"  {name} / navkf-written replay: {row['replay_over_own_replay']:.2f} "
+                    "(median; <= 1: at least as fast)"
+                )
+        replay_min = min(replay_s["navkf-written"])
+        copy_min = min(copy_s["navkf-written"])
         print(
             f"  of which Pipeline.feed alone: {feed_s:5.2f} s in-process; replay without it "
-            f"{(replay_min - feed_s) / copy_min:.2f}x the copy (min/min)"
+            f"{(replay_min - feed_s) / copy_min:.2f}x the copy (min/min, navkf-written)"
         )
         print(f"  interpreter + imports: {statistics.median(startup_s):5.2f} s (included above)")
-        print(
-            f"  runs: replay {[round(s, 2) for s in replay_s]}, "
-            f"copy {[round(s, 2) for s in copy_s]}"
-        )
+        # the keys earlier versions wrote, for the navkf-written log
+        result.update({k: v for k, v in own.items() if k != "file_mb"})
         if args.pacing:
             result["pacing"] = pacing(folder)
         if args.stages:

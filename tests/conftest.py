@@ -90,10 +90,29 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+def navkf_argv(*args: str | Path) -> list[str]:
+    """The argv of ``python -m navkf ARGS`` (this interpreter, this checkout)."""
+    return [sys.executable, "-m", "navkf", *map(str, args)]
+
+
+def daemon_env() -> dict[str, str]:
+    """This environment without ``NOTIFY_SOCKET``: a daemon under test never notifies our init."""
+    env = dict(os.environ)
+    env.pop("NOTIFY_SOCKET", None)
+    return env
+
+
+def kill_process(proc: subprocess.Popen[bytes]) -> None:
+    """SIGKILL ``proc`` if it still runs and reap it (a test's last-resort teardown)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
 def run_navkf(*args: str | Path, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
     """``python -m navkf ARGS`` as a subprocess, output captured, bounded in time."""
     return subprocess.run(
-        [sys.executable, "-m", "navkf", *map(str, args)],
+        navkf_argv(*args),
         capture_output=True,
         text=True,
         timeout=timeout_s,

@@ -34,6 +34,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.pipeline",
             "navkf.filter_config",
             "navkf.sim",
+            "navkf.identify.allan",  # the Allan-deviation fit: pure computation
         ),
         False,
     ),
@@ -55,7 +56,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
     ),
     ("drivers", ("navkf.drivers",), False),
     ("apps", ("navkf.service", "navkf.replay", "navkf.client"), True),
-    ("reports", ("navkf.report", "navkf.demo"), True),  # a report re-runs logs through replay
+    # a report re-runs logs through replay; identify reads any log through replay's importers
+    ("reports", ("navkf.report", "navkf.demo", "navkf.identify"), True),
     ("cli", ("navkf.cli", "navkf.__main__"), False),
 )
 

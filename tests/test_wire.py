@@ -95,7 +95,8 @@ def test_every_to_dict_output_validates_and_has_exactly_the_schema_keys(
         message = orjson.loads(wire.encode(sample))
         _validator(topic).validate(message)
         assert set(message) == set(wire.schema(topic)["properties"])
-    assert {wire.topic_of(s) for s in samples} == set(wire.TOPICS)
+    # /navkf/smoothed reuses the Estimate type: an Estimate's own topic is /navkf/estimate
+    assert {wire.topic_of(s) for s in samples} == set(wire.TOPICS) - {"/navkf/smoothed"}
 
 
 def test_status_enum_is_the_health_states() -> None:
@@ -147,6 +148,7 @@ def _good(topic: str) -> dict[str, Any]:
         "/navkf/position": PositionFix(1_000_000_123, 3.0, 2.5, "sim"),
         "/navkf/truth": Truth(1_000_000_123, 1.0, 2.0, 3.0, 4.0),
         "/navkf/estimate": Estimate(1_000_000_123, 3, 1, 2, 3, 4, 5, 6, "ok"),
+        "/navkf/smoothed": Estimate(1_000_000_123, 3, 1, 2, 3, 4, 5, 6, "ok"),
         "/navkf/status": Status(1_000_000_123, "degraded", {"accel_accepted": 4}),
     }[topic]
     out: dict[str, Any] = orjson.loads(wire.encode(sample))
@@ -208,7 +210,7 @@ MALFORMED: list[tuple[str, Any, str, str]] = [
     ),
     (
         "/navkf/accel",
-        _with("/navkf/accel", schema_version=_DROP),
+        _with("/navkf/accel", schema_version="1"),  # absent means 1; a string is refused
         "unsupported schema_version",
         "schema_version",
     ),

@@ -14,6 +14,12 @@ A small layer over zenoh-python that speaks navkf's keys and JSON::
                 if msg.sample.seq >= 1000:
                     break
         nk.subscribe(key="navkf/*/status", callback=lambda m: print(m.key, m.sample.status))
+        print(nk.vehicles())                         # live vehicles, from liveliness
+
+Through a router with mutual TLS (docs/deployment.md)::
+
+    tls = TlsFiles(Path("ca.pem"), Path("ground.pem"), Path("ground.key"))
+    with Client("tls/router.example:7447", tls=tls, connect_timeout_s=5) as nk: ...
 
 A :class:`Message` carries the Zenoh key, the decoded
 :class:`~navkf.samples.Estimate` or :class:`~navkf.samples.Status`, the raw
@@ -46,6 +52,7 @@ from navkf.samples import Estimate, Status
 from navkf.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
 from navkf.zenoh_config import (
     DEFAULT_ENDPOINT,
+    TlsFiles,
     ZenohSettings,
     check_settings,
     open_session,
@@ -57,6 +64,7 @@ __all__ = [
     "Client",
     "Message",
     "Subscription",
+    "TlsFiles",
     "Watch",
     "key_for",
 ]
@@ -93,6 +101,12 @@ def decode_message(key: str, payload: bytes, received_ns: int) -> Message:
 
 
 _CLOSED = object()
+
+
+def _vehicle_of(key: str) -> str:
+    """The vehicle chunk of ``navkf/<vehicle>/alive`` (the whole key if it is not one)."""
+    parts = key.split("/")
+    return parts[1] if len(parts) >= 3 else key
 
 
 class Subscription(Closing):
@@ -208,8 +222,7 @@ class Watch(Closing):
             )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        parts = str(sample.key_expr).split("/")
-        vehicle = parts[1] if len(parts) >= 3 else str(sample.key_expr)
+        vehicle = _vehicle_of(str(sample.key_expr))
         is_alive = sample.kind == zenoh.SampleKind.PUT
         with self._changed:
             if is_alive:
@@ -236,6 +249,10 @@ class Client(Closing):
     ``connect`` lists endpoints of a daemon (or a zenohd router) to connect to;
     ``config_file`` (a zenoh JSON5 file) replaces navkf's client config, as
     ``navkf run --zenoh-config`` does (``connect`` is then applied on top if given).
+    ``tls``: mutual TLS with these PEM files (``tls/`` endpoints). ``connect_timeout_s``:
+    raise :class:`TransportError` if no endpoint accepts this session within that time
+    (a refused certificate looks the same); without it a peer-mode client opens at once
+    and keeps trying in the background.
     """
 
     def __init__(
@@ -244,6 +261,8 @@ class Client(Closing):
         *,
         config_file: str | Path | None = None,
         mode: Literal["peer", "client"] | None = None,
+        tls: TlsFiles | None = None,
+        connect_timeout_s: float | None = None,
     ) -> None:
         endpoints = (connect,) if isinstance(connect, str) else tuple(connect or ())
         explicit = ({"mode"} if mode else set()) | ({"connect"} if endpoints else set())
@@ -255,6 +274,8 @@ class Client(Closing):
             listen=(),
             connect=endpoints,
             explicit=frozenset(explicit),
+            tls=tls,
+            connect_timeout_s=connect_timeout_s,
         )
         # the same checks as `navkf run`'s [zenoh]: a bad endpoint is one clear line
         check_settings(settings, where="")
@@ -313,6 +334,24 @@ class Client(Closing):
         watch = Watch(self.session, alive_key(vehicle or "*"), callback)
         self._owned.append(watch)
         return watch
+
+    def vehicles(self, timeout_s: float = 1.0) -> list[str]:
+        """Names of the vehicles whose service is alive now (a liveliness get), sorted.
+
+        A client-mode session asks its router, which knows every token. A peer answers
+        from what it has learnt, which right after connecting can still be nothing
+        (measured: half the time): an empty answer is asked again until ``timeout_s``.
+        """
+        key = alive_key("*")
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.01)
+            with zenoh_errors(f"liveliness get {key}"):
+                replies = list(self.session.liveliness().get(key, timeout=remaining))
+            names = {_vehicle_of(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+            if names or time.monotonic() >= deadline:
+                return sorted(names)
+            time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
 
     def wait_alive(self, vehicle: str, timeout_s: float = 5.0, *, alive: bool = True) -> bool:
         """``True`` once the service of ``vehicle`` is alive (or gone, ``alive=False``)."""

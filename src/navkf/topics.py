@@ -18,6 +18,7 @@ __all__ = [
     "INPUT_TOPICS",
     "KEY_ROOT",
     "POSITION_TOPIC",
+    "SMOOTHED_TOPIC",
     "STATUS_TOPIC",
     "TOPIC_OF_KIND",
     "TRUTH_TOPIC",
@@ -34,6 +35,8 @@ POSITION_TOPIC = "/navkf/position"
 ESTIMATE_TOPIC = "/navkf/estimate"
 STATUS_TOPIC = "/navkf/status"
 TRUTH_TOPIC = "/navkf/truth"
+SMOOTHED_TOPIC = "/navkf/smoothed"
+"""RTS-smoothed estimates (``navkf replay --smooth``): the estimate schema, never live."""
 INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC))
 """What the estimator consumes."""
 

@@ -72,9 +72,13 @@ TOPICS: dict[str, TopicSpec] = {
         TopicSpec(topics.ESTIMATE_TOPIC, "estimate", "navkf.Estimate", Estimate),
         TopicSpec(topics.STATUS_TOPIC, "status", "navkf.Status", Status),
         TopicSpec(topics.TRUTH_TOPIC, "truth", "navkf.Truth", Truth),
+        TopicSpec(topics.SMOOTHED_TOPIC, "estimate", "navkf.Estimate", Estimate),
     )
 }
-_TOPIC_BY_TYPE: dict[type, str] = {spec.sample_type: t for t, spec in TOPICS.items()}
+# an Estimate is written to /navkf/estimate unless a caller names /navkf/smoothed
+_TOPIC_BY_TYPE: dict[type, str] = {
+    spec.sample_type: t for t, spec in TOPICS.items() if t != topics.SMOOTHED_TOPIC
+}
 
 
 def topic_of(sample: Sample) -> str:
@@ -320,8 +324,12 @@ def _opt(msg: dict[str, Any], key: str) -> float | None:
 
 
 def _stamp_ns(msg: dict[str, Any]) -> int:
-    """What every message starts with: the schema version, then the stamp (checked)."""
-    version = msg.get("schema_version")
+    """What every message starts with: the schema version, then the stamp (checked).
+
+    An absent ``schema_version`` means 1 (a foreign writer that follows the
+    contract's minimum); a present one must be exactly the integer 1.
+    """
+    version = msg.get("schema_version", SCHEMA_VERSION)
     if version != SCHEMA_VERSION or type(version) is not int:
         raise DecodeError(
             f"unsupported schema_version {version!r} (this reader: {SCHEMA_VERSION})",
@@ -332,21 +340,27 @@ def _stamp_ns(msg: dict[str, Any]) -> int:
 
 def _accel(msg: dict[str, Any]) -> AccelSample:
     # _stamp_ns, _nullable and _str inlined: this runs for every accelerometer sample
-    if msg.get("schema_version") != SCHEMA_VERSION or type(msg["schema_version"]) is not int:
+    version = msg.get("schema_version", SCHEMA_VERSION)
+    if version != SCHEMA_VERSION or type(version) is not int:
         _stamp_ns(msg)  # raises the schema_version error
     stamp_ns = stamp_to_ns(msg.get("stamp"))
     accel = msg.get("accel_mps2")
     if type(accel) is not float:
         accel = _number(msg, "accel_mps2", True)
-    source = msg.get("source")
+    source = msg.get("source", "")
     if type(source) is not str:
         source = _str(msg, "source")
     return AccelSample(stamp_ns, accel, source)
 
 
+def _source(msg: dict[str, Any]) -> str:
+    """``source`` is optional on the inputs (a foreign writer has no driver name): ``""``."""
+    return _str(msg, "source") if "source" in msg else ""
+
+
 def _position(msg: dict[str, Any]) -> PositionFix:
     return PositionFix(
-        _stamp_ns(msg), _nullable(msg, "position_m"), _nullable(msg, "std_m"), _str(msg, "source")
+        _stamp_ns(msg), _nullable(msg, "position_m"), _nullable(msg, "std_m"), _source(msg)
     )
 
 
@@ -418,6 +432,7 @@ _FROM_DICT: dict[str, Callable[[dict[str, Any]], Sample]] = {
     "/navkf/position": _position,
     "/navkf/truth": _truth,
     "/navkf/estimate": _estimate,
+    "/navkf/smoothed": _estimate,
     "/navkf/status": _status,
 }
 assert set(_FROM_DICT) == set(TOPICS)
@@ -428,7 +443,9 @@ def from_dict(topic: str, msg: Any) -> Sample:
 
     Checks what the JSON Schema requires of each field that the sample keeps
     (presence, type, nullability, enum, the stamp's range); unknown extra keys
-    are ignored so a reader stays tolerant of additive changes. The error's
+    are ignored so a reader stays tolerant of additive changes; an absent
+    ``schema_version`` means 1 and the inputs' ``source`` may be absent (``""``):
+    the contract's minimum, what another MCAP writer may send. The error's
     ``reason`` is one of :data:`DECODE_REASONS`.
     """
     if type(msg) is not dict:

@@ -6,6 +6,13 @@ One validation for every endpoint navkf is given (``[zenoh] listen/connect``,
 it, zenoh's own parse of the whole session config (:func:`settings_problems`).
 Both say what is wrong in one line per problem, never zenoh's Rust debug text.
 
+Security (docs/deployment.md): :class:`TlsFiles` turns on mutual TLS for
+every link of the session (both directions: this side checks the peer's
+certificate against ``root_ca`` and presents its own), and
+``connect_timeout_s`` makes an unanswered or refused connect a clear
+:class:`~navkf.errors.TransportError` instead of a silent background retry.
+Access control lives on the router (its own JSON5, ``docker/zenohd.json5``).
+
 Every :class:`zenoh.ZError` raised here is re-raised as
 :class:`~navkf.errors.TransportError`.
 """
@@ -29,6 +36,9 @@ from navkf.errors import ConfigError, TransportError
 
 __all__ = [
     "DEFAULT_ENDPOINT",
+    "MAX_CONNECT_TIMEOUT_S",
+    "TLS_SCHEMES",
+    "TlsFiles",
     "ZenohSettings",
     "check_settings",
     "endpoint_problems",
@@ -48,6 +58,39 @@ _ENDPOINT_RE = re.compile(
     r"^(?P<proto>[a-z0-9]+)/(?P<host>\[[^\]]+\]|[^:/?#\[\]]+):(?P<port>\d+)(?P<rest>[?#].*)?$"
 )
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+_UNREACHABLE = "Unable to connect to any of"  # zenoh's words when connect/exit_on_failure fires
+
+TLS_SCHEMES = ("tls", "quic")
+"""Endpoint protocols that run over TLS (and use :class:`TlsFiles`)."""
+MAX_CONNECT_TIMEOUT_S = 3600.0
+"""The longest `connect_timeout_s` accepted (an hour: longer means "keep trying")."""
+
+
+@dataclass(frozen=True, slots=True)
+class TlsFiles:
+    """PEM files for mutual TLS: the CA that signs every party, this party's certificate and key.
+
+    The same pair serves both directions (zenoh's ``listen_*`` and ``connect_*``); the
+    certificate's common name is this party's identity for the router's access control.
+    """
+
+    root_ca: Path
+    cert: Path
+    key: Path
+
+    def problems(self, where: str) -> list[str]:
+        """One line per file that is missing or not PEM (zenoh only reads them at open)."""
+        out: list[str] = []
+        for name in ("root_ca", "cert", "key"):
+            path: Path = getattr(self, name)
+            try:
+                head = path.read_bytes()[:4096]
+            except OSError as exc:
+                out.append(f"{where}.{name}: {str(path)!r} cannot be read ({exc.strerror})")
+                continue
+            if b"-----BEGIN " not in head:
+                out.append(f"{where}.{name}: {str(path)!r} is not a PEM file")
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +106,9 @@ class ZenohSettings:
     listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     connect: tuple[str, ...] = ()
     explicit: frozenset[str] = frozenset()
+    tls: TlsFiles | None = None
+    connect_timeout_s: float | None = None
+    """None: zenoh's default (a peer keeps retrying in the background, a client tries once)."""
 
 
 def endpoint_problems(endpoints: Iterable[str], where: str, *, listen: bool) -> list[str]:
@@ -106,11 +152,49 @@ def settings_problems(settings: ZenohSettings, where: str = "zenoh") -> list[str
     problems += endpoint_problems(settings.connect, f"{dot}connect", listen=False)
     if settings.config_file is not None and not settings.config_file.is_file():
         problems.append(f"{dot}config_file: {str(settings.config_file)!r} is not a readable file")
+    problems += _security_problems(settings, dot)
     if not problems:
         try:
             session_config(settings)
         except TransportError as exc:
             problems.append(f"{where}: {exc}" if where else str(exc))
+    return problems
+
+
+def _scheme(endpoint: str) -> str:
+    return endpoint.split("/", 1)[0]
+
+
+def _security_problems(settings: ZenohSettings, dot: str) -> list[str]:
+    """TLS files, endpoint schemes that match them, the connect timeout's range."""
+    problems: list[str] = []
+    timeout = settings.connect_timeout_s
+    if timeout is not None and not 0 < timeout <= MAX_CONNECT_TIMEOUT_S:
+        problems.append(
+            f"{dot}connect_timeout_s: {timeout!r} must be > 0 and <= {MAX_CONNECT_TIMEOUT_S:g} s"
+        )
+    named = [
+        (f"{dot}{kind}[{i}]", endpoint)
+        for kind, endpoints in (("listen", settings.listen), ("connect", settings.connect))
+        for i, endpoint in enumerate(endpoints)
+        if kind in settings.explicit or settings.config_file is None
+        # one problem per endpoint: a malformed or wildcard one is already reported
+        if not endpoint_problems([endpoint], "", listen=kind == "listen")
+    ]
+    if settings.tls is not None:
+        problems += settings.tls.problems(f"{dot}tls")
+        # with certificates configured, a plain tcp/ link would still carry estimates in clear
+        problems += [
+            f"{where}: {endpoint!r} is not encrypted; with {dot}tls use tls/<host>:<port>"
+            for where, endpoint in named
+            if _scheme(endpoint) not in TLS_SCHEMES
+        ]
+    elif settings.config_file is None:
+        problems += [
+            f"{where}: {endpoint!r} needs {dot}tls (root_ca, cert, key): mutual TLS only"
+            for where, endpoint in named
+            if _scheme(endpoint) in TLS_SCHEMES
+        ]
     return problems
 
 
@@ -176,11 +260,56 @@ def session_config(settings: ZenohSettings) -> zenoh.Config:
             config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
         if "connect" in keys:
             config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+        if settings.tls is not None:
+            _insert_tls(config, settings.tls)
+        if settings.connect_timeout_s is not None:
+            # fail the open (a clear error) rather than retry unseen in the background
+            config.insert_json5("connect/timeout_ms", str(round(settings.connect_timeout_s * 1e3)))
+            config.insert_json5("connect/exit_on_failure", "true")
     return config
+
+
+def _insert_tls(config: zenoh.Config, tls: TlsFiles) -> None:
+    """Mutual TLS both ways; the ``connect`` side must set ``enable_mtls`` too or it sends no
+    certificate, and it checks the listener's certificate names the host it dialled."""
+    base = "transport/link/tls"
+    for key, value in (
+        ("root_ca_certificate", tls.root_ca),
+        ("listen_certificate", tls.cert),
+        ("listen_private_key", tls.key),
+        ("connect_certificate", tls.cert),
+        ("connect_private_key", tls.key),
+    ):
+        config.insert_json5(f"{base}/{key}", json.dumps(str(value)))
+    config.insert_json5(f"{base}/enable_mtls", "true")
+    config.insert_json5(f"{base}/verify_name_on_connect", "true")
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     """Open a Zenoh session (:class:`TransportError` if it cannot)."""
     config = session_config(settings)
-    with zenoh_errors("cannot open zenoh session"):
-        return zenoh.open(config)
+    try:
+        with zenoh_errors("cannot open zenoh session"):
+            return zenoh.open(config)
+    except TransportError as exc:
+        cause = exc.__cause__
+        if settings.connect_timeout_s is None or _UNREACHABLE not in str(cause):
+            raise
+        raise TransportError(_refused(settings)) from cause
+
+
+def _refused(settings: ZenohSettings) -> str:
+    """The one line for ``connect/exit_on_failure``: nobody answered, or the TLS handshake
+    failed (zenoh does not tell them apart; the hint names what to check)."""
+    endpoints = ", ".join(settings.connect) or "the connect endpoints of the config file"
+    secure = settings.tls is not None or any(_scheme(e) in TLS_SCHEMES for e in settings.connect)
+    hint = (
+        "the router is down or refused this certificate (signed by another CA, or expired), "
+        "or the router's certificate does not name the host"
+        if secure
+        else "is the router or `navkf run` up and listening there?"
+    )
+    return (
+        f"cannot connect to {endpoints} within {settings.connect_timeout_s:g} s: "
+        f"no session established ({hint})"
+    )

@@ -31,6 +31,7 @@ WRITERS = {
     ("report",): "DIR",
     ("log", "recover"): "FILE",
     ("log", "convert"): "FILE",
+    ("identify",): "FILE",
 }
 
 

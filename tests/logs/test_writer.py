@@ -147,7 +147,8 @@ def test_sim_log_opens_and_plots_per_the_contract(tmp_path: Path) -> None:
             document = json.loads(schema.data)  # from the file, not from the package
             jsonschema.Draft202012Validator.check_schema(document)
             validators[channel.id] = jsonschema.Draft202012Validator(document)
-        assert {c.topic for c in summary.channels.values()} == set(wire.TOPICS)
+        smoothed = {"/navkf/smoothed"}  # replay --smooth output only
+        assert {c.topic for c in summary.channels.values()} == set(wire.TOPICS) - smoothed
         n = 0
         for _, channel, message in reader.iter_messages():
             validators[channel.id].validate(orjson.loads(message.data))

@@ -190,3 +190,56 @@ def test_unknown_file_types_and_mcap_files(tmp_path: Path) -> None:
     renamed.write_bytes(mcap.read_bytes())
     with prepared(renamed) as (path, conversion):
         assert path == renamed and conversion is None
+
+
+# -- the real CLI on real third-party logs (../shared/data) ---------------------------------------
+def estimates_of(path: Path) -> list[bytes]:
+    with LogReader(path) as reader:
+        return [data for _, _, data in reader.iter_raw(["/navkf/estimate"])]
+
+
+def test_navkf_replay_of_a_tlog_twice_gives_identical_estimates(
+    shared_data: Path, tmp_path: Path
+) -> None:
+    from tests.conftest import run_navkf
+
+    tlog = shared_data / "uavlogviewer_vtol.tlog"
+    # the telemetry-rate settings the importer suggests for a ~4 Hz log (docs/service.md)
+    config = tmp_path / "tlog.toml"
+    config.write_text(
+        "[filter]\nfilter_rate_hz = 4\naccel_timeout_s = 2.0\nmax_time_jump_s = 5.0\n"
+    )
+    outs = []
+    for run in range(2):
+        out = tmp_path / f"vtol{run}.mcap"
+        done = run_navkf("replay", tlog, "-o", out, "--config", config, timeout_s=120)
+        assert done.returncode == 0, done.stderr
+        assert f"converted {tlog}" in done.stdout and f"replayed {tlog}" in done.stdout
+        assert "Traceback" not in done.stderr
+        outs.append(estimates_of(out))
+    assert len(outs[0]) > 500 and outs[0] == outs[1]
+    verify = run_navkf("replay", tlog, "--verify")
+    assert verify.returncode == 2 and "not an MCAP log" in verify.stderr
+
+
+def test_navkf_log_convert_and_info_of_a_ulog(shared_data: Path, tmp_path: Path) -> None:
+    from tests.conftest import run_navkf
+
+    ulg = shared_data / "pyulog_sample_px4_events.ulg"
+    out = tmp_path / "hop.mcap"
+    done = run_navkf("log", "convert", ulg, "-o", out)
+    assert done.returncode == 0, done.stderr
+    with LogReader(out) as reader:
+        accel = sum(1 for _ in reader.iter_raw(["/navkf/accel"]))
+        meta = reader.metadata[IMPORT_METADATA]
+        raw_topics = {t for t in reader.topics if t.startswith("/ulog/")}
+    assert f"{accel} accel" in done.stdout  # what it says is what it wrote
+    assert 7000 < accel < 8500  # sensor_combined at 250 Hz over 31 s, less what is refused
+    assert meta["importer"] == "UlogImporter" and '"axis":"up"' in meta["options"]
+    assert {"/ulog/sensor_combined", "/ulog/vehicle_local_position"} <= raw_topics
+    again = run_navkf("log", "convert", ulg, "-o", out)
+    assert again.returncode == 2 and "--force" in again.stderr  # never overwritten silently
+    info = run_navkf("log", "info", ulg)
+    assert info.returncode == 0, info.stderr
+    assert "read by UlogImporter" in info.stdout and "/navkf/accel" in info.stdout
+    assert str(out) not in info.stdout

@@ -10,11 +10,9 @@ replayed through the pipeline. Every wait is bounded; processes are killed in
 from __future__ import annotations
 
 import itertools
-import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 import tomllib
@@ -32,26 +30,13 @@ from navkf.replay.verify import first_mismatch
 from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.service.clock import SensorClock
 from navkf.service.config import load_config
+from tests.conftest import daemon_env as _env
 from tests.conftest import free_port
+from tests.conftest import kill_process as stop
+from tests.conftest import navkf_argv as navkf
 
 VEHICLE = "t1"
 COLLECT_S = 3.0
-
-
-def navkf(*args: str) -> list[str]:
-    return [sys.executable, "-m", "navkf", *args]
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.pop("NOTIFY_SOCKET", None)
-    return env
-
-
-def stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait(timeout=10)
 
 
 @dataclass

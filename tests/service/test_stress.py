@@ -10,7 +10,6 @@ is killed in ``finally``.
 from __future__ import annotations
 
 import logging
-import os
 import resource
 import signal
 import subprocess
@@ -38,15 +37,10 @@ from navkf.service.zenoh_io import ServiceTransport
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 from navkf.zenoh_config import ZenohSettings, open_session
+from tests.conftest import daemon_env as _env
 from tests.conftest import free_port
 
 VEHICLE = "stress"
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.pop("NOTIFY_SOCKET", None)
-    return env
 
 
 def _config(tmp_path: Path, port: int) -> ServiceConfig:

@@ -34,6 +34,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "replay": ("navkf.cli.replay", "replay", "Re-run a logged MCAP through the estimator."),
     "report": ("navkf.cli.report", "report", "Plot an MCAP log: estimates, σ bands, errors."),
     "log": ("navkf.cli.log", "log", "Inspect and recover MCAP logs."),
+    "identify": ("navkf.cli.identify", "identify", "Accelerometer noise from a static log."),
+    "health": ("navkf.cli.health", "health", "Ask a running service whether it is healthy."),
 }
 
 

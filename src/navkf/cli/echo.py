@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
 from collections import deque
 from datetime import UTC, datetime
-from pathlib import Path
 
 import click
 
-from navkf.cli.options import input_file
+from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import NavkfError
 from navkf.samples import Estimate, Status
 
-__all__ = ["DEFAULT_TIMEOUT_S", "RateMeter", "echo", "format_line"]
+__all__ = ["DEFAULT_TIMEOUT_S", "RateMeter", "echo", "format_line", "json_line"]
 
 _WALL_EPOCH_NS = 10**18  # stamps past 2001: sensor time is wall-clock time
 
@@ -61,6 +61,21 @@ def _stamp(stamp_ns: int) -> str:
     return f"t {stamp_ns * 1e-9:.3f} s"
 
 
+def json_line(payload: bytes, vehicle: str) -> str:
+    """The published JSON object with ``"vehicle"`` appended as its last key.
+
+    Every byte of the payload but its closing brace is kept as published, so
+    what a reader of one vehicle parsed before still parses the same; with
+    ``--key 'navkf/*/estimate'`` the lines of several vehicles stay apart.
+    """
+    text = payload.decode("utf-8").rstrip()
+    if not text.endswith("}") or '"vehicle":' in text:
+        return text  # not an object navkf wrote, or it names its vehicle itself
+    body = text[:-1].rstrip()
+    sep = "" if body.endswith("{") else ","
+    return f"{body}{sep}{json.dumps('vehicle')}:{json.dumps(vehicle)}}}"
+
+
 def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None = None) -> str:
     """The compact one-line rendering of an estimate or status."""
     if isinstance(sample, Estimate):
@@ -97,18 +112,8 @@ def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None =
     "--json",
     "as_json",
     is_flag=True,
-    help="JSON lines (the payload as published); default when stdout is not a terminal.",
-)
-@click.option(
-    "--connect",
-    multiple=True,
-    help="Endpoint of the service or a router (repeatable) [default: tcp/127.0.0.1:7447].",
-)
-@click.option(
-    "--zenoh-config",
-    type=input_file,
-    metavar="FILE",
-    help="Zenoh JSON5 session config, used as-is.",
+    help='JSON lines: the payload as published plus a last key "vehicle"; default when '
+    "stdout is not a terminal.",
 )
 @click.option(
     "--timeout",
@@ -119,21 +124,22 @@ def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None =
     show_default=True,
     help="Exit 1 after this many seconds without a message (0: wait forever).",
 )
+@client_options
 def echo(
     vehicle: str | None,
     key_expr: str | None,
     want_status: bool,
     count: int | None,
     as_json: bool,
-    connect: tuple[str, ...],
-    zenoh_config: Path | None,
     timeout_s: float,
+    zenoh_options: ClientOptions,
 ) -> None:
     """Print estimates published by `navkf run` as they arrive.
 
     On a terminal: one compact line, rewritten in place. With --json or when
     stdout is not a terminal: one JSON object per line, exactly as published
-    (navkf.wire). Ctrl-C exits cleanly. While nothing arrives it says on
+    (navkf.wire) plus the vehicle it came from, a last key "vehicle" (the key's
+    middle chunk). Ctrl-C exits cleanly. While nothing arrives it says on
     stderr what it waits for and where, and gives up after --timeout.
     """
     from navkf.client import Client, key_for
@@ -151,8 +157,11 @@ def echo(
     out = sys.stdout
     shown = 0
     try:
-        with Client(connect or None, config_file=zenoh_config) as nk, nk.subscribe(key=key) as sub:
-            where = ", ".join(nk.endpoints) or f"the endpoints of {zenoh_config}"
+        with (
+            Client(**zenoh_options.client_kwargs()) as nk,
+            nk.subscribe(key=key) as sub,
+        ):
+            where = zenoh_options.where(nk.endpoints)
             started = last = time.monotonic()
             noted = False
             meter = RateMeter()
@@ -182,7 +191,7 @@ def echo(
                         line += f"  missed {sub.missed}"
                     out.write("\r\x1b[K" + line)
                 else:
-                    out.write(message.payload.decode("utf-8") + "\n")
+                    out.write(json_line(message.payload, message.vehicle) + "\n")
                 out.flush()
                 shown += 1
     except KeyboardInterrupt:

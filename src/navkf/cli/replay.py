@@ -118,6 +118,12 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
 )
 @click.option("--no-truth", is_flag=True, help="Do not copy /navkf/truth into the output.")
 @click.option(
+    "--smooth",
+    is_flag=True,
+    help="Also write /navkf/smoothed: the fixed-interval RTS smoother over the closed-loop "
+    "filter's steps (same schema as /navkf/estimate).",
+)
+@click.option(
     "--progress/--no-progress",
     default=None,
     help="Progress bar on stderr (default: only when stderr is a terminal).",
@@ -132,6 +138,7 @@ def replay(
     config_path: Path | None,
     verify: bool,
     no_truth: bool,
+    smooth: bool,
     progress: bool | None,
 ) -> None:
     """Re-run the inputs of a log through the estimator.
@@ -153,9 +160,12 @@ def replay(
     --verify must be the approach SOURCE recorded (else a usage error).
     """
     from navkf.replay import default_out_path, replay_log, resolve_filter, verify_log
+    from navkf.replay.smooth import smooth_log
 
     if speed is not None and max_speed:
         raise click.UsageError("--speed and --max exclude each other")
+    if smooth and verify:
+        raise click.UsageError("--smooth writes a log, --verify writes nothing: pick one")
     if verify:
         if not is_mcap(source):
             raise click.UsageError(
@@ -188,6 +198,10 @@ def replay(
         with LogSource(log_path) as log:
             log.require_inputs()
             setup = resolve_filter(config_path, log.metadata, approach)
+        if smooth and setup.approach != "closed_loop":
+            raise click.UsageError(
+                f"--smooth smooths the closed-loop filter; the approach is {setup.approach}"
+            )
         summary = replay_log(
             log_path,
             target,
@@ -198,6 +212,12 @@ def replay(
             label=source,
         )
     click.echo(summary.describe())
+    if smooth:
+        try:
+            click.echo(smooth_log(target, setup).describe())
+        except BaseException:  # Ctrl-C, a failure: no output without what was asked for
+            target.unlink(missing_ok=True)
+            raise
     if summary.speed is not None:
         click.echo(
             f"  pacing: first to last input {summary.paced_s:.3f} s of wall time for "

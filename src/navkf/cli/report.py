@@ -50,7 +50,7 @@ def report(
         if conversion is not None:
             click.echo(conversion.describe().replace(f" -> {path}", "", 1))
             require_mapped(conversion)
-        result = write_report(path, target, settle_s=settle_s)
+        result = write_report(path, target, settle_s=settle_s, name=source.name)
     log = result.log
     how = "replayed in memory" if log.replayed else "as recorded"
     click.echo(
@@ -63,6 +63,10 @@ def report(
         click.echo("")
     else:
         click.echo("no /navkf/truth in the log: no error figures or RMS table")
+    if result.reference:
+        click.echo("")
+        click.echo(result.reference_table())
+        click.echo("")
     for path in [*result.figures, *result.tables]:
         click.echo(f"wrote {path}")
     if log.problem_counts:

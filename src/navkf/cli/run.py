@@ -85,6 +85,16 @@ class _LiveLine:
 @click.option("--listen", multiple=True, help="Zenoh listen endpoint (repeatable).")
 @click.option("--connect", multiple=True, help="Zenoh connect endpoint (repeatable).")
 @click.option(
+    "--foxglove",
+    is_flag=True,
+    help="Serve the live view to Foxglove (WebSocket, [foxglove] listen; default 127.0.0.1:8765).",
+)
+@click.option(
+    "--foxglove-listen",
+    metavar="HOST:PORT",
+    help="Where the Foxglove WebSocket server listens (implies --foxglove).",
+)
+@click.option(
     "--duration",
     "duration_s",
     type=float,
@@ -120,6 +130,8 @@ def run(
     mode: str | None,
     listen: tuple[str, ...],
     connect: tuple[str, ...],
+    foxglove: bool,
+    foxglove_listen: str | None,
     duration_s: float | None,
     sim_profile: str | None,
     sim_seed: int | None,
@@ -133,7 +145,7 @@ def run(
     simulator, in real time), publishes every estimate on Zenoh key
     navkf/<vehicle>/estimate and a status on navkf/<vehicle>/status at 1 Hz,
     and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
-    SIGTERM. Watch it with `navkf echo`.
+    SIGTERM. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
     """
     from navkf.service.config import Overrides, load_config
     from navkf.tomlfile import dump_toml
@@ -158,6 +170,8 @@ def run(
         connect=connect or None,
         sim=sim,
         duration_s=duration_s,
+        foxglove=foxglove,
+        foxglove_listen=foxglove_listen,
     )
     config = load_config(config_path, overrides)
     if check:

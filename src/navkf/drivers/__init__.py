@@ -18,6 +18,8 @@ __all__ = ["DRIVERS", "Driver", "driver_class", "make_driver"]
 DRIVERS: dict[str, tuple[str, str]] = {
     "sim": ("navkf.drivers.sim", "SimDriver"),
     "mcap": ("navkf.drivers.mcap_source", "McapDriver"),
+    "mavlink": ("navkf.drivers.mavlink.driver", "MavlinkDriver"),
+    "can": ("navkf.drivers.can.driver", "CanDriver"),
 }
 
 

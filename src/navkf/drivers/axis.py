@@ -159,14 +159,18 @@ def ned_along_axis(
     return un * north_m + ue * east_m + ud * down_m
 
 
+def _radii_m(lat_rad: float) -> tuple[float, float]:
+    """WGS-84 meridian and prime-vertical radii of curvature at a latitude."""
+    s2 = math.sin(lat_rad) ** 2
+    return _A_M * (1 - _E2) / (1 - _E2 * s2) ** 1.5, _A_M / math.sqrt(1 - _E2 * s2)
+
+
 def geodetic_to_ned_m(
     lat_deg: float, lon_deg: float, origin_lat_deg: float, origin_lon_deg: float
 ) -> tuple[float, float]:
     """North, east offsets (m) of a point from the origin, in the origin's tangent plane."""
     phi0 = math.radians(origin_lat_deg)
-    s2 = math.sin(phi0) ** 2
-    meridian_m = _A_M * (1 - _E2) / (1 - _E2 * s2) ** 1.5
-    prime_vertical_m = _A_M / math.sqrt(1 - _E2 * s2)
+    meridian_m, prime_vertical_m = _radii_m(phi0)
     dlon = (lon_deg - origin_lon_deg + 180.0) % 360.0 - 180.0  # across the antimeridian
     north = math.radians(lat_deg - origin_lat_deg) * meridian_m
     east = math.radians(dlon) * prime_vertical_m * math.cos(phi0)
@@ -176,11 +180,9 @@ def geodetic_to_ned_m(
 def geodetic_from_ned_deg(
     north_m: float, east_m: float, origin_lat_deg: float, origin_lon_deg: float
 ) -> tuple[float, float]:
-    """Latitude, longitude (deg) of a tangent-plane offset: the inverse of :func:`geodetic_to_ned_m`."""
+    """Latitude, longitude (deg) of a tangent-plane offset; inverse of :func:`geodetic_to_ned_m`."""
     phi0 = math.radians(origin_lat_deg)
-    s2 = math.sin(phi0) ** 2
-    meridian_m = _A_M * (1 - _E2) / (1 - _E2 * s2) ** 1.5
-    prime_vertical_m = _A_M / math.sqrt(1 - _E2 * s2)
+    meridian_m, prime_vertical_m = _radii_m(phi0)
     lat = origin_lat_deg + math.degrees(north_m / meridian_m)
     lon = origin_lon_deg + math.degrees(east_m / (prime_vertical_m * math.cos(phi0)))
     return lat, (lon + 180.0) % 360.0 - 180.0

@@ -138,6 +138,10 @@ class Driver(ABC):
         finally:
             self.finished.set()
 
+    def take_events(self) -> list[str]:
+        """Notes for the status ``events`` raised since the last call (each given once)."""
+        return []
+
     def stats(self) -> dict[str, Any]:
         """Counters and the last error, for the status message."""
         out: dict[str, Any] = dict(self.counters)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from collections import Counter
-from collections.abc import Collection, Generator, Iterator
+from collections.abc import Collection, Generator, Iterator, Mapping
 from pathlib import Path
 
 from navkf import wire
@@ -21,12 +21,23 @@ from navkf.logs.reader import LogReader
 from navkf.samples import Sample
 from navkf.topics import ACCEL_TOPIC, INPUT_TOPICS, POSITION_TOPIC
 
-__all__ = ["LogSource", "Record"]
+__all__ = ["LogSource", "Record", "Refusal"]
 
 _MAX_DECODE_REPORTS = 20
 
 Record = tuple[int, str, bytes, Sample | None]
 """``(log_time_ns, topic, data, sample)``; ``sample`` is None for topics not decoded."""
+
+
+class Refusal:
+    """Messages of one topic refused for one ``DecodeError.reason``: how many, and the first."""
+
+    __slots__ = ("count", "first_log_time_ns", "first_why")
+
+    def __init__(self, log_time_ns: int, why: str) -> None:
+        self.count = 0
+        self.first_log_time_ns = log_time_ns
+        self.first_why = why
 
 
 class LogSource(Closing):
@@ -45,6 +56,8 @@ class LogSource(Closing):
         self.decode_errors: list[str] = []
         self.decode_reasons: Counter[str] = Counter()
         """Messages that did not decode, by ``DecodeError.reason`` (a counter name)."""
+        self.refused: dict[str, dict[str, Refusal]] = {}
+        """topic → ``DecodeError.reason`` → :class:`Refusal` (count and first offender)."""
         self._decode_count = 0
 
     # -- what is in the file ----------------------------------------------------------------
@@ -108,8 +121,55 @@ class LogSource(Closing):
         """Count one message that did not decode (for loops that decode themselves)."""
         self._decode_count += 1
         self.decode_reasons[exc.reason] += 1
+        by_reason = self.refused.setdefault(topic, {})
+        refusal = by_reason.get(exc.reason)
+        if refusal is None:
+            why = str(exc).removeprefix(f"{topic}: ")
+            refusal = by_reason[exc.reason] = Refusal(log_time_ns, why)
+        refusal.count += 1
         if len(self.decode_errors) < _MAX_DECODE_REPORTS:
             self.decode_errors.append(f"{topic} at log time {log_time_ns} ns: {exc}")
+
+    def refusal_report(
+        self, accepted: Mapping[str, int], topics: Collection[str] = INPUT_TOPICS
+    ) -> str:
+        """Why ``topics`` gave no (or few) samples, per channel, for an error message.
+
+        ``accepted`` counts the messages of each topic that did decode. One
+        clause per topic: ``6000 of 6000 /navkf/accel messages refused: missing
+        field 'accel_mps2' (first at log time 1000.000 s)`` (several reasons:
+        each with its count and first offender), ``no /navkf/position channel``,
+        ``no /navkf/position messages`` (a channel, nothing readable on it), or
+        ``N /navkf/accel messages read`` when nothing was refused.
+        """
+        clauses = []
+        for topic in sorted(topics):
+            ok = accepted.get(topic, 0)
+            by_reason = self.refused.get(topic, {})
+            refused = sum(r.count for r in by_reason.values())
+            if refused:
+                parts = [
+                    ("" if len(by_reason) == 1 else f"{r.count} ")
+                    + f"{r.first_why} (first at log time {r.first_log_time_ns * 1e-9:.3f} s)"
+                    for r in sorted(by_reason.values(), key=lambda r: -r.count)
+                ]
+                clauses.append(
+                    f"{refused} of {refused + ok} {topic} messages refused: " + "; ".join(parts)
+                )
+            elif ok:
+                clauses.append(f"{ok} {topic} messages read")
+            elif topic in self.topics:
+                clauses.append(f"no {topic} messages")
+            else:
+                clauses.append(f"no {topic} channel")
+        problems = [
+            f"{k} {v}"
+            for k, v in sorted(self.reader.counters.items())
+            if v and k not in ("messages", "chunks")
+        ]
+        if problems:
+            clauses.append("file problems: " + ", ".join(problems))
+        return "; ".join(clauses)
 
     # -- what went wrong --------------------------------------------------------------------
     @property

@@ -20,6 +20,12 @@ message is ``flush_interval_s`` of wall time old. A process killed with
 SIGKILL therefore leaves a valid, unfinished file holding all but the last
 ``flush_interval_s`` of data; :func:`navkf.logs.recover` indexes it.
 
+Power loss: flushed to the OS is not on the disk. With ``fsync=True`` every
+closed chunk (and the header, channels, metadata and summary) is also
+``os.fsync``-ed, and the folder once after the file is created, so a power
+cut loses what a SIGKILL loses (at most ``flush_interval_s``); without it the
+kernel writes back when it likes (Linux: within ≈ 30 s, ``vm.dirty_expire_centisecs``).
+
 Write errors (disk full, file size limit): the file is written unbuffered and
 the writer knows its true end. A record that fails part-way is cut off again
 (``ftruncate`` back to the end of the last complete record), so the offsets and
@@ -146,6 +152,7 @@ class LogWriter(Closing):
     file. ``profile``: the MCAP header profile. ``exclusive``: never replace
     an existing file (open with ``"xb"``; :class:`LogError` caused by
     :class:`FileExistsError` if it exists), so two writers cannot share one.
+    ``fsync``: ``os.fsync`` each chunk and record group as it is flushed (power-loss safety).
     """
 
     def __init__(
@@ -160,6 +167,7 @@ class LogWriter(Closing):
         metadata: Mapping[str, Mapping[str, str]] | None = None,
         profile: str = "",
         exclusive: bool = False,
+        fsync: bool = False,
     ) -> None:
         problems = []
         if compression not in COMPRESSIONS:
@@ -189,6 +197,7 @@ class LogWriter(Closing):
         self.rotate_s = rotate_s
         self.profile = profile
         self.exclusive = exclusive
+        self.fsync = fsync
         self.paths: list[Path] = []
         """Every file opened so far, in order (the last one is being written)."""
         self.topic_counts: dict[str, int] = {}
@@ -420,6 +429,8 @@ class LogWriter(Closing):
                     MetadataIndex(self._pos - len(record), len(record), name)
                 )
             self._sync()
+            if self.fsync:  # the new name must survive a power cut too
+                self._fsync_dir(path.parent)
         except LogError:
             # a file without its header is no MCAP: give it up (later writes fail, counted)
             file, self._file = self._file, None
@@ -554,6 +565,8 @@ class LogWriter(Closing):
             self._close_chunk()
             self._emit(_serialize(DataEnd(self._crc)))
             self._write_summary()
+            if self.fsync:
+                os.fsync(file.fileno())
             file.close()
         except OSError as exc:
             raise LogError(f"{self.path}: cannot finish log: {exc.strerror or exc}") from exc
@@ -652,5 +665,17 @@ class LogWriter(Closing):
         assert self._file is not None
         try:
             self._file.flush()
+            if self.fsync:
+                os.fsync(self._file.fileno())
         except OSError as exc:
             raise LogError(f"{self.path}: cannot write log: {exc.strerror or exc}") from exc
+
+    def _fsync_dir(self, directory: Path) -> None:
+        try:
+            fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise LogError(f"{directory}: cannot sync log folder: {exc.strerror or exc}") from exc

@@ -166,12 +166,13 @@ def convert_log(
             summary.counters = dict(importer.counters)
             summary.rejected_by_reason = dict(importer.rejected_by_reason)
             summary.events = list(importer.events)
+            # the importer's own record wins (its effective options, defaults included)
             meta = {
-                **importer.metadata(),
                 "options": json.dumps(importer.options, sort_keys=True, default=str),
-                "config_origin": origin,
                 "mapping": "\n".join(summary.mapping),
                 "events": "\n".join(summary.events),
+                **importer.metadata(),
+                "config_origin": origin,
                 "navkf_version": __version__,
             }
             writer.add_metadata(IMPORT_METADATA, meta)

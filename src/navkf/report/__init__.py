@@ -23,10 +23,17 @@ from navkf.report.figures import (
     plot_approaches,
     plot_errors,
     plot_innovations,
+    plot_reference,
     plot_states,
     plot_status,
 )
 from navkf.report.load import LoadedLog, load_log
+from navkf.report.reference import (
+    ReferenceRow,
+    format_reference_table,
+    read_references,
+    reference_rows,
+)
 from navkf.report.series import EstimateSeries, LogSeries
 
 ZOOM_S = 60.0
@@ -53,9 +60,14 @@ class ReportResult:
     tables: list[Path] = field(default_factory=list)
     rms: list[RmsRow] = field(default_factory=list)
     settle_s: float = 0.0
+    reference: list[ReferenceRow] = field(default_factory=list)
+    """A flight log's estimators against its GNSS Doppler (:mod:`navkf.report.reference`)."""
 
     def table(self) -> str:
         return format_rms_table(self.rms, self.settle_s) if self.rms else ""
+
+    def reference_table(self) -> str:
+        return format_reference_table(self.reference, self.settle_s) if self.reference else ""
 
 
 def default_report_dir(path: str | os.PathLike[str]) -> Path:
@@ -69,15 +81,18 @@ def write_report(
     out_dir: str | os.PathLike[str] | None = None,
     *,
     settle_s: float = 20.0,
+    name: str | None = None,
 ) -> ReportResult:
     """Render the report of ``path`` into ``out_dir`` (default :func:`default_report_dir`).
 
-    ``settle_s`` is where the RMS window starts (clamped to half the log).
+    ``settle_s`` is where the RMS window starts (clamped to half the log);
+    ``name`` titles the figures (default the file's name; the foreign log a
+    temporary MCAP was converted from).
     """
     log = load_log(path)
     out = Path(out_dir) if out_dir is not None else default_report_dir(path)
     out.mkdir(parents=True, exist_ok=True)
-    name = log.path.name
+    name = name or log.path.name
     series = log.series
     figures = [plot_states(series, name, out / "states.png", replayed=log.replayed)]
     if series.duration_s > 2 * ZOOM_S:  # a whole long log is a blur: add the last minute
@@ -95,10 +110,23 @@ def write_report(
         plot_innovations(series, name, out / "innovations.png"),
         plot_status(series, name, out / "status.png"),
     ]
-    if series.truth is None:
-        _remove_stale(out, figures)
-        return ReportResult(log, out, figures)
     settle = min(settle_s, 0.5 * series.duration_s)
+    references = read_references(path)
+    reference: list[ReferenceRow] = []
+    reference_tables: list[Path] = []
+    if references:
+        figures.append(plot_reference(series, references, name, out / "reference.png", settle))
+        from_ns = series.t0_ns + round(settle * 1e9)
+        reference = reference_rows(series.estimates, references, from_ns)
+        if reference:
+            table_path = out / "reference.md"
+            table_path.write_text(format_reference_table(reference, settle) + "\n")
+            reference_tables.append(table_path)
+    if series.truth is None:
+        _remove_stale(out, [*figures, *reference_tables])
+        return ReportResult(
+            log, out, figures, reference_tables, settle_s=settle, reference=reference
+        )
     figures.append(plot_errors(series, name, out / "errors.png"))
     by_approach = run_approaches(log.inputs, log.setup.pipeline)
     window_s = max(2.0, series.duration_s / 300.0)  # ~300 independent windows across the log
@@ -114,10 +142,13 @@ def write_report(
             note=_rerun_note(log, by_approach),
         )
     )
-    rows = rms_rows(by_approach, series, series.truth, settle)
-    tables = write_rms_tables(rows, settle, out)
+    scored = dict(by_approach)
+    if series.smoothed is not None:
+        scored[series.smoothed.approach] = series.smoothed
+    rows = rms_rows(scored, series, series.truth, settle)
+    tables = [*write_rms_tables(rows, settle, out), *reference_tables]
     _remove_stale(out, [*figures, *tables])
-    return ReportResult(log, out, figures, tables, rows, settle)
+    return ReportResult(log, out, figures, tables, rows, settle, reference)
 
 
 REPORT_FILES = (
@@ -127,6 +158,8 @@ REPORT_FILES = (
     "status.png",
     "errors.png",
     "approaches.png",
+    "reference.png",
+    "reference.md",
     "rms.md",
     "rms.csv",
 )

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from navkf.plotting import APPROACH_COLORS, APPROACH_TITLES, TRUTH_STYLE, legend_outside, pyplot
 from navkf.plotting import save as _save
 from navkf.report.accuracy import Start, errors_against
+from navkf.report.reference import DOPPLER, Reference, at_stamps
 from navkf.report.series import EstimateSeries, LogSeries
 from navkf.samples import Status
 
@@ -204,6 +205,8 @@ def plot_states(
             )
         _band(ax, t, value[sel], sigma[sel], "±1σ (filter)")
         ax.plot(t, value[sel], color=_EST, lw=0.9, zorder=3, label="estimate")
+        if log.smoothed is not None:
+            _smoothed(ax, log, key, span_s)
         title = label.capitalize()
         if key == "bias" and not est.has_std:
             title += " (not estimated by this approach, 0 by construction)"
@@ -476,6 +479,40 @@ def _health_bands(ax: Any, log: LogSeries) -> None:
     ax.set_title("Estimate health (status field of each estimate)")
 
 
+_SMOOTHED = "tab:purple"
+_SMOOTHED_KEYS = {
+    "position_m": ("position_m", "position_std_m"),
+    "position": ("position_m", "position_std_m"),
+    "velocity_mps": ("velocity_mps", "velocity_std_mps"),
+    "velocity": ("velocity_mps", "velocity_std_mps"),
+    "bias": ("accel_bias_mps2", "accel_bias_std_mps2"),
+    "accelerometer bias": ("accel_bias_mps2", "accel_bias_std_mps2"),
+}
+
+
+def _smoothed(
+    ax: Any, log: LogSeries, key: str, span_s: tuple[float, float] | None, *, truth: bool = False
+) -> None:
+    """The ``/navkf/smoothed`` series (or its error against truth) with its ±1σ as lines."""
+    sm = log.smoothed
+    assert sm is not None
+    t_all = log.t_s(sm.stamp_ns)
+    keep = _window(t_all, span_s)
+    sel = np.flatnonzero(keep)[_thin(int(keep.sum()))]
+    value_key, std_key = _SMOOTHED_KEYS[key]
+    value = getattr(sm, value_key)
+    if truth:
+        assert log.truth is not None
+        value = getattr(errors_against(sm, log.truth), value_key)
+    sigma = getattr(sm, std_key)[sel]
+    center = np.zeros(sel.size) if truth else value[sel]
+    t = t_all[sel]
+    label = "smoothed − truth" if truth else "smoothed (RTS)"
+    ax.plot(t, value[sel], color=_SMOOTHED, lw=0.9, zorder=4, label=label)
+    ax.plot(t, center + sigma, color=_SMOOTHED, lw=0.6, ls="--", zorder=4, label="±1σ (smoothed)")
+    ax.plot(t, center - sigma, color=_SMOOTHED, lw=0.6, ls="--", zorder=4)
+
+
 def plot_errors(log: LogSeries, name: str, path: Path) -> Path:
     """Estimate − truth for position, velocity and bias, with the filter's ±1σ."""
     plt = pyplot()
@@ -496,6 +533,8 @@ def plot_errors(log: LogSeries, name: str, path: Path) -> Path:
         share = _inside(e, sigma)
         extra = "" if math.isnan(share) else f"\n({share:.0%} inside ±1σ, 68% expected)"
         ax.plot(t, e[sel], color=_EST, lw=0.8, zorder=3, label=f"estimate − truth{extra}")
+        if log.smoothed is not None:
+            _smoothed(ax, log, label, None, truth=True)
         ax.axhline(0.0, color="black", lw=0.6)
         ax.set(title=f"{label.capitalize()} error", ylabel=f"{label} error ({unit})")
         legend_outside(ax)
@@ -585,4 +624,59 @@ def plot_approaches(
         legend_outside(ax)
         ax.grid(alpha=0.3, which="both")
     axes[-1].set_xlabel("time since start of log (s)")
+    return _save(fig, path)
+
+
+_REFERENCE_COLORS = {DOPPLER: "tab:green"}
+
+
+def plot_reference(
+    log: LogSeries, references: Sequence[Reference], name: str, path: Path, from_s: float
+) -> Path:
+    """Vertical velocity of navkf beside the autopilot's and the GNSS Doppler's, and differences."""
+    plt = pyplot()
+    est = log.estimates
+    t_est = log.t_s(est.stamp_ns)
+    sel = np.arange(t_est.size)[_thin(t_est.size)]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(12, 7), sharex=True, layout="constrained")
+    _suptitle(fig, name, "vertical velocity against the vehicle's own references", est)
+    _band(top, t_est[sel], est.velocity_mps[sel], est.velocity_std_mps[sel], "±1σ (navkf)")
+    top.plot(t_est[sel], est.velocity_mps[sel], color=_EST, lw=0.9, zorder=3, label="navkf")
+    doppler = next((r for r in references if r.label == DOPPLER), None)
+    for ref in references:
+        t_ref = log.t_s(ref.stamp_ns)
+        color = _REFERENCE_COLORS.get(ref.label, "tab:orange")
+        style = {"marker": ".", "ms": 3, "lw": 0} if ref is doppler else {"lw": 0.9}
+        top.plot(t_ref, ref.velocity_mps, color=color, label=ref.label, **style)
+    top.set(title="Vertical velocity", ylabel="velocity (m/s)")
+    if doppler is not None:
+        t_dop = log.t_s(doppler.stamp_ns)
+        diff = at_stamps(est.stamp_ns, est.velocity_mps, doppler.stamp_ns) - doppler.velocity_mps
+        bottom.plot(t_dop, diff, ".", color=_EST, ms=3, label="navkf − Doppler")
+        for ref in references:
+            if ref is doppler:
+                continue
+            other = at_stamps(ref.stamp_ns, ref.velocity_mps, doppler.stamp_ns)
+            bottom.plot(
+                t_dop,
+                other - doppler.velocity_mps,
+                ".",
+                color="tab:orange",
+                ms=3,
+                label=f"{ref.label} − Doppler",
+            )
+        bottom.axvline(from_s, color="0.5", ls=":", lw=1, label=f"RMS from {from_s:.1f} s")
+    else:
+        bottom.text(
+            0.5, 0.5, "no GNSS Doppler velocity in the log", ha="center", transform=bottom.transAxes
+        )
+    bottom.axhline(0.0, color="0.6", lw=0.6)
+    bottom.set(
+        title="Difference from the GNSS Doppler vertical velocity",
+        ylabel="m/s",
+        xlabel="time since start of log (s)",
+    )
+    for ax in (top, bottom):
+        legend_outside(ax)
+        ax.grid(alpha=0.3)
     return _save(fig, path)

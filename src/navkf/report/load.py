@@ -20,8 +20,9 @@ from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError, replay_samples
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.report.outcomes import aid_outcomes
-from navkf.report.series import LogSeries
+from navkf.report.series import SMOOTHED_NAME, EstimateSeries, LogSeries
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample
+from navkf.topics import SMOOTHED_TOPIC
 
 __all__ = ["LoadedLog", "load_log"]
 
@@ -48,19 +49,28 @@ def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> 
     source = Path(path)
     with LogSource(source) as log:
         log.require_inputs()
-        records: list[tuple[int, Sample]] = list(log.samples(wire.TOPICS))
+        records: list[tuple[int, Sample]] = []
+        smoothed: list[Estimate] = []
+        for log_time, topic, _, sample in log.records(wire.TOPICS):
+            if topic == SMOOTHED_TOPIC:  # same type as the filter's estimates: kept apart
+                smoothed.append(sample)  # type: ignore[arg-type]
+            else:
+                records.append((log_time, sample))  # type: ignore[arg-type]
         has_estimates = any(type(s) is Estimate for _, s in records)
         setup = setup or resolve_filter(metadata=log.metadata)
         inputs: list[tuple[int, InputSample]] = [
             (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix)
         ]
         if not inputs:  # e.g. truncated inside the first chunk: empty plots would say nothing
-            raise ReplayError(f"{source}: the log has input channels but no readable inputs")
+            raise ReplayError(f"{source}: no readable inputs: {log.refusal_report({})}")
         stream = records if has_estimates else list(replay_samples(records, setup.pipeline))
         series = LogSeries.from_records(stream)
         outcomes = aid_outcomes(inputs, setup.pipeline)
         if len(outcomes) == series.aid_stamp_ns.size:
             series = dataclasses.replace(series, aid_outcome=tuple(outcomes))
+        if smoothed and has_estimates:
+            smooth = EstimateSeries.from_estimates(smoothed, SMOOTHED_NAME)
+            series = dataclasses.replace(series, smoothed=smooth)
         return LoadedLog(
             source,
             series,

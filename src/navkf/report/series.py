@@ -20,7 +20,10 @@ from numpy.typing import NDArray
 from navkf.report.outcomes import FUSED
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 
-__all__ = ["EstimateSeries", "InnovationSeries", "LogSeries", "TruthSeries"]
+__all__ = ["SMOOTHED_NAME", "EstimateSeries", "InnovationSeries", "LogSeries", "TruthSeries"]
+
+SMOOTHED_NAME = "smoothed"
+"""Name of the ``/navkf/smoothed`` series in figures and the RMS table."""
 
 Array = NDArray[np.float64]
 
@@ -129,6 +132,8 @@ class LogSeries:
     statuses: list[Status]
     aid_outcome: tuple[str, ...] = ()
     """Final outcome of each aid (:func:`navkf.report.outcomes.aid_outcomes`); () if unknown."""
+    smoothed: EstimateSeries | None = None
+    """``/navkf/smoothed`` (``navkf replay --smooth``), when the log holds it."""
 
     def innovation_fused(self) -> NDArray[np.bool_]:
         """Per innovation: the filter fused that aid (unknown outcomes: every finite NIS)."""

@@ -15,6 +15,7 @@ with ``navkf echo`` and the client), TOML read and written by
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import os
 import re
@@ -31,9 +32,10 @@ from navkf.options import build
 from navkf.pipeline import PipelineConfig
 from navkf.tomlfile import read_toml
 from navkf.validation import RANGES
-from navkf.zenoh_config import ZenohSettings, settings_problems
+from navkf.zenoh_config import TlsFiles, ZenohSettings, settings_problems
 
 __all__ = [
+    "FoxgloveSettings",
     "LogSettings",
     "Overrides",
     "ServiceConfig",
@@ -42,7 +44,7 @@ __all__ = [
     "load_config",
 ]
 
-SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus")
+SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 _ZENOH_EXPLICIT = ("mode", "listen", "connect")
 
@@ -67,6 +69,7 @@ class LogSettings:
     rotate_s: float = math.inf
     queue_size: int = 8192
     truth: bool = True
+    fsync: Literal["never", "chunk"] = "never"
 
     @property
     def rotate_bytes(self) -> int | None:
@@ -77,6 +80,20 @@ class LogSettings:
     def rotate_after_s(self) -> float | None:
         """The writer's time limit (None: never rotate by time)."""
         return None if math.isinf(self.rotate_s) else self.rotate_s
+
+
+@dataclass(frozen=True, slots=True)
+class FoxgloveSettings:
+    """The ``[foxglove]`` table: the live-view WebSocket server (off by default)."""
+
+    enabled: bool = False
+    host: str = "127.0.0.1"
+    port: int = 8765
+
+    @property
+    def listen(self) -> str:
+        """``host:port`` as written in the config (IPv6 in brackets)."""
+        return f"[{self.host}]:{self.port}" if ":" in self.host else f"{self.host}:{self.port}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +109,7 @@ class ServiceConfig:
     duration_s: float | None = None
     source_path: Path | None = None
     table: dict[str, Any] = field(default_factory=dict)
+    foxglove: FoxgloveSettings = FoxgloveSettings()
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +125,8 @@ class Overrides:
     connect: tuple[str, ...] | None = None
     sim: dict[str, Any] = field(default_factory=dict)
     duration_s: float | None = None
+    foxglove: bool = False
+    foxglove_listen: str | None = None
 
 
 # -- the sections as dataclasses, so `build` checks keys and types ------------------------------
@@ -116,11 +136,20 @@ class _VehicleTable:
 
 
 @dataclass(frozen=True, slots=True)
+class _TlsTable:
+    root_ca: str
+    cert: str
+    key: str
+
+
+@dataclass(frozen=True, slots=True)
 class _ZenohTable:
     config_file: str = ""
     mode: Literal["peer", "client", "router"] = "peer"
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
+    tls: _TlsTable | None = None
+    connect_timeout_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,11 +160,50 @@ class _LogTable:
     rotate_s: float = math.inf
     queue_size: int = 8192
     truth: bool = True
+    fsync: Literal["never", "chunk"] = "never"
 
 
 @dataclass(frozen=True, slots=True)
 class _BusTable:
     size: int = 4096
+
+
+@dataclass(frozen=True, slots=True)
+class _FoxgloveTable:
+    enabled: bool = False
+    listen: str = "127.0.0.1:8765"
+
+
+def _foxglove_listen(value: str, where: str, problems: list[str]) -> tuple[str, int] | None:
+    """``HOST:PORT`` → (host, port): an IP literal (IPv6 in brackets) or ``localhost``.
+
+    Port 0 lets the system pick one (the start line says which). Wildcard
+    addresses are refused as for Zenoh: the server has no authentication, so
+    exposing it is a deliberate choice of one interface's address.
+    """
+    host, sep, port_text = value.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    elif ":" in host:
+        host = ""  # an IPv6 address without brackets: ambiguous with the port
+    why = None
+    if not sep or not host or not port_text.isdigit() or int(port_text) > 65535:
+        why = "expected HOST:PORT, e.g. 127.0.0.1:8765 or [::1]:8765 (port 0..65535)"
+    elif host != "localhost":
+        try:
+            address = ipaddress.ip_address(host)
+        except ValueError:
+            why = f"host {host!r} is not an IP address or localhost"
+        else:
+            if address.is_unspecified:
+                why = (
+                    f"{host} listens on every interface: name one interface's address "
+                    "(the live view has no authentication)"
+                )
+    if why is not None:
+        problems.append(f"{where}: {value!r}: {why}")
+        return None
+    return host, int(port_text)
 
 
 # -- layers --------------------------------------------------------------------------------------
@@ -176,6 +244,10 @@ def _apply_overrides(table: dict[str, Any], ov: Overrides, problems: list[str]) 
         zenoh["listen"] = list(ov.listen)
     if ov.connect is not None:
         zenoh["connect"] = list(ov.connect)
+    if ov.foxglove or ov.foxglove_listen is not None:
+        table.setdefault("foxglove", {})["enabled"] = True
+    if ov.foxglove_listen is not None:
+        table.setdefault("foxglove", {})["listen"] = ov.foxglove_listen
     if ov.sim:
         sims = [
             t
@@ -276,8 +348,19 @@ def load_config(
             k for k, v in (("mode", ov.mode), ("listen", ov.listen), ("connect", ov.connect)) if v
         }
         config_file = Path(zt.config_file).expanduser() if zt.config_file else None
+        tls = None
+        if zt.tls is not None:
+            tls = TlsFiles(
+                *(Path(p).expanduser() for p in (zt.tls.root_ca, zt.tls.cert, zt.tls.key))
+            )
         zenoh = ZenohSettings(
-            config_file, zt.mode, tuple(zt.listen), tuple(zt.connect), frozenset(explicit)
+            config_file,
+            zt.mode,
+            tuple(zt.listen),
+            tuple(zt.connect),
+            frozenset(explicit),
+            tls,
+            zt.connect_timeout_s,
         )
         problems.extend(settings_problems(zenoh, "zenoh"))
 
@@ -285,9 +368,16 @@ def load_config(
     log: LogSettings | None = None
     if lt is not None:
         log_dir = Path(lt.dir).expanduser() if lt.dir else default_log_dir()
-        log = LogSettings(lt.enabled, log_dir, lt.rotate_mb, lt.rotate_s, lt.queue_size, lt.truth)
+        log = LogSettings(
+            lt.enabled, log_dir, lt.rotate_mb, lt.rotate_s, lt.queue_size, lt.truth, lt.fsync
+        )
 
     bus = build(_BusTable, table.get("bus", {}), "bus", problems)
+
+    ft = build(_FoxgloveTable, table.get("foxglove", {}), "foxglove", problems)
+    foxglove: FoxgloveSettings | None = None
+    if ft is not None and (address := _foxglove_listen(ft.listen, "foxglove.listen", problems)):
+        foxglove = FoxgloveSettings(ft.enabled, *address)
 
     duration_s = ov.duration_s
     if duration_s is not None:
@@ -300,7 +390,7 @@ def load_config(
     if problems:
         raise ConfigError([prefix + p for p in problems])
     assert vehicle is not None and filter_built is not None and zenoh is not None
-    assert log is not None and bus is not None
+    assert log is not None and bus is not None and foxglove is not None
     pipeline, sheet = filter_built
     effective: dict[str, Any] = {
         "vehicle": {"name": vehicle.name},
@@ -311,6 +401,16 @@ def load_config(
             "mode": zenoh.mode,
             "listen": list(zenoh.listen),
             "connect": list(zenoh.connect),
+            **(
+                {"tls": {k: str(getattr(zenoh.tls, k)) for k in ("root_ca", "cert", "key")}}
+                if zenoh.tls
+                else {}
+            ),
+            **(
+                {"connect_timeout_s": zenoh.connect_timeout_s}
+                if zenoh.connect_timeout_s is not None
+                else {}
+            ),
         },
         "log": {
             "enabled": log.enabled,
@@ -319,8 +419,10 @@ def load_config(
             "rotate_s": log.rotate_s,
             "queue_size": log.queue_size,
             "truth": log.truth,
+            "fsync": log.fsync,
         },
         "bus": {"size": bus.size},
+        "foxglove": {"enabled": foxglove.enabled, "listen": foxglove.listen},
     }
     return ServiceConfig(
         vehicle=vehicle.name,
@@ -332,4 +434,5 @@ def load_config(
         duration_s=duration_s,
         source_path=Path(path) if path is not None else None,
         table=effective,
+        foxglove=foxglove,
     )

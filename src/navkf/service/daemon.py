@@ -6,8 +6,10 @@ Threads and queues::
       (one per source,      (bounded,          │ Pipeline.feed → Estimate
        never block)          drops counted)    ├─▶ Zenoh put  navkf/V/estimate (every step)
                                                ├─▶ Zenoh put  navkf/V/status   (1 Hz)
-                                               └─▶ LogSink queue ──▶ MCAP writer thread
-                                                   (bounded, drops counted)
+                                               ├─▶ LogSink queue ──▶ MCAP writer thread
+                                               │   (bounded, drops counted)
+                                               └─▶ LiveView queue ──▶ Foxglove WebSocket
+                                                   ([foxglove], bounded, drops counted)
 
 Every input is queued for the log *before* it is fed, with log time = the
 wall-clock time the loop received it (made strictly increasing), so a replay
@@ -51,10 +53,11 @@ from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Tr
 from navkf.service import systemd
 from navkf.service.clock import SensorClock, SourceMeter
 from navkf.service.config import ServiceConfig
-from navkf.service.log_sink import LogSink
+from navkf.service.foxglove import LiveView
+from navkf.service.log_sink import Item, LogSink
 from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
 from navkf.tomlfile import dump_toml
-from navkf.topics import ESTIMATE_TOPIC, STATUS_TOPIC
+from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 from navkf.zenoh_config import open_session
 
 __all__ = ["STATUS_PERIOD_S", "Service", "log_path"]
@@ -106,6 +109,8 @@ class Service:
         self.pipeline = Pipeline(config.pipeline)
         self.transport: ServiceTransport | None = None
         self.sink: LogSink | None = None
+        self.live: LiveView | None = None
+        """The Foxglove live view (``[foxglove] enabled``): what the log logs, as it happens."""
         self.latest: Estimate | None = None
         self.counters: dict[str, int] = {
             "inputs": 0,
@@ -140,6 +145,8 @@ class Service:
                 raise
             # a signal during the (slow) Zenoh open: create no log, start no source
             if not self._stop.is_set():
+                if self.config.foxglove.enabled:  # before the log: a port in use leaves no file
+                    self.live = self._open_live_view()
                 if self.config.log.enabled:
                     self.sink = self._open_log()
                 for driver in self.drivers:
@@ -156,11 +163,12 @@ class Service:
         else:
             listen = ", ".join(zenoh.listen) or "(listening on nothing)"
         log.info(
-            "navkf run: vehicle %r, sources %s, zenoh %s, log %s",
+            "navkf run: vehicle %r, sources %s, zenoh %s, log %s%s",
             self.config.vehicle,
             ", ".join(f"{d.source} ({self._driver_kinds[d.source]})" for d in self.drivers),
             listen,
             where,
+            f", foxglove {self.live.url}" if self.live else "",
         )
 
     def _refuse_duplicate(self, session: Any) -> None:
@@ -172,6 +180,16 @@ class Service:
                 f"vehicle {vehicle!r} is already running: another daemon holds the liveliness "
                 f"token {found}; stop it or give this one another [vehicle] name"
             )
+
+    def _open_live_view(self) -> LiveView:
+        """The log's topics (truth if ``log.truth``), served whether or not a log is written."""
+        topics = [*sorted(INPUT_TOPICS), ESTIMATE_TOPIC, STATUS_TOPIC]
+        if self.config.log.truth:
+            topics.append(TRUTH_TOPIC)
+        settings = self.config.foxglove
+        return LiveView(
+            settings.host, settings.port, name=f"navkf {self.config.vehicle}", topics=topics
+        )
 
     def _open_log(self) -> LogSink:
         settings = self.config.log
@@ -194,6 +212,7 @@ class Service:
                     rotate_s=settings.rotate_after_s,
                     metadata=metadata,
                     exclusive=True,  # never share a file with another daemon
+                    fsync=settings.fsync == "chunk",
                 )
             except LogError as exc:
                 if isinstance(exc.__cause__, FileExistsError):
@@ -316,6 +335,9 @@ class Service:
                     f"{reason} (the file is valid up to its last chunk: `navkf log recover` "
                     "makes it a finished one)"
                 )
+        if self.live is not None:  # after the last status: the viewer sees it too
+            live, self.live = self.live, None
+            live.close()
         if self.transport is not None:
             transport, self.transport = self.transport, None
             try:
@@ -356,8 +378,8 @@ class Service:
         if not isinstance(sample, AccelSample | PositionFix):
             if isinstance(sample, Truth):
                 self.counters["truth"] += 1
-                if self.sink is not None and self.config.log.truth:
-                    self.sink.offer((sample, self._log_time()))
+                if self.config.log.truth and (self.sink is not None or self.live is not None):
+                    self._record((sample, self._log_time()))
             else:
                 self.counters["unexpected_samples"] += 1
             return False
@@ -369,9 +391,15 @@ class Service:
         meter.add(isinstance(sample, AccelSample), mono)
         self.clock.observe(sample.stamp_ns, mono)
         self.counters["inputs"] += 1
-        if self.sink is not None:
-            self.sink.offer((sample, recv_ns))
+        self._record((sample, recv_ns))
         return True
+
+    def _record(self, item: Item) -> None:
+        """Queue one message for the log and the live view (never blocks: both drop, counted)."""
+        if self.sink is not None:
+            self.sink.offer(item)
+        if self.live is not None:
+            self.live.offer(item)
 
     def _handle(self, sample: Sample) -> None:
         # logged before it is fed: a replay of the log meets every input, rejected ones too
@@ -390,8 +418,8 @@ class Service:
         if self.transport is not None:
             self.transport.publish_estimate(payload)
         self.latest = estimate
-        if self.sink is not None:
-            self.sink.offer((ESTIMATE_TOPIC, payload, self._log_time(), estimate.stamp_ns))
+        if self.sink is not None or self.live is not None:
+            self._record((ESTIMATE_TOPIC, payload, self._log_time(), estimate.stamp_ns))
 
     # -- status -------------------------------------------------------------------------------
     def status(self, mono_ns: int | None = None) -> Status:
@@ -412,9 +440,12 @@ class Service:
         counters["bus_put"] = self.bus.put_count
         counters["bus_dropped"] = self.bus.dropped
         if self.transport is not None:
+            self._events.extend(self.transport.check_routers())  # outages show in the status
             counters.update(self.transport.counters)
         if self.sink is not None:
             counters.update(self.sink.counters())
+        if self.live is not None:
+            counters.update(self.live.counters())
         sources: dict[str, dict[str, Any]] = dict(base.sources)
         for name, meter in self.meters.items():
             sources[name] = meter.snapshot(mono)
@@ -423,6 +454,7 @@ class Service:
             entry["driver"] = self._driver_kinds.get(driver.source, driver.name)
             entry["finished"] = driver.finished.is_set()
             entry.update(driver.stats())
+            self._events.extend(driver.take_events())
             if entry["finished"] and driver.source not in self._finished_reported:
                 self._finished_reported.add(driver.source)
                 self._events.append(f"source {driver.source} ended")
@@ -443,8 +475,8 @@ class Service:
         payload = wire.encode(status)
         if self.transport is not None:
             self.transport.publish_status(payload)
-        if self.sink is not None:
-            self.sink.offer((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
+        if self.sink is not None or self.live is not None:
+            self._record((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
         if self.on_status is not None:
             self.on_status(status, self.latest)
 

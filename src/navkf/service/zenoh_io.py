@@ -9,16 +9,20 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from typing import Any
 
 import zenoh
 
-from navkf.topics import alive_key, estimate_key, status_key
+from navkf.topics import KEY_ROOT, alive_key, estimate_key, status_key
 from navkf.zenoh_config import zenoh_errors
 
 __all__ = ["ServiceTransport", "alive_elsewhere"]
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+PROBE_PERIOD_S = 1.0
+PROBE_TIMEOUT_S = 1.5
+"""The router probe: one get per second; unanswered within 1.5 s = no router (status)."""
 
 
 def alive_elsewhere(session: zenoh.Session, vehicle: str, timeout_s: float) -> str | None:
@@ -48,7 +52,15 @@ class ServiceTransport:
             "zenoh_status_put": 0,
             "zenoh_put_errors": 0,
             "zenoh_queries": 0,
+            "zenoh_routers": 0,
+            "zenoh_router_losses": 0,
+            "zenoh_router_outage_ms": 0,
         }
+        self._had_router = False
+        self._lost_at_s: float | None = None
+        self._linked_routers = 0
+        self._probe_key = f"{KEY_ROOT}/{vehicle}/link"  # no queryable: only a router answers
+        self._probe_stop = threading.Event()
         self._estimate_key = estimate_key(vehicle)
         self._status_key = status_key(vehicle)
         self._latest: dict[str, bytes | None] = {self._estimate_key: None, self._status_key: None}
@@ -67,6 +79,12 @@ class ServiceTransport:
                 for key in self._latest
             ]
             self._token = session.liveliness().declare_token(alive_key(vehicle))
+        with contextlib.suppress(zenoh.ZError):
+            self._linked_routers = len(session.info.routers_zid())
+        self._probe = threading.Thread(
+            target=self._probe_routers, name="navkf-router-probe", daemon=True
+        )
+        self._probe.start()
 
     def _on_query(self, query: zenoh.Query) -> None:
         with query:  # leaving the block sends the final response (zenoh-python#459)
@@ -98,12 +116,54 @@ class ServiceTransport:
         except zenoh.ZError:
             self.counters["zenoh_put_errors"] += 1
 
+    def _probe_routers(self) -> None:
+        """Thread: every second, is a router linked *and* answering? A get of a key nobody
+        serves is completed by the router at once; unanswered within the timeout, the link is
+        down even if zenoh has not yet given up on it (a cut link whose TCP send buffer is
+        full can keep the dead session listed well past its lease)."""
+        while not self._probe_stop.wait(PROBE_PERIOD_S):
+            try:
+                routers = len(self.session.info.routers_zid())
+                answered = True
+                if routers:
+                    start = time.monotonic()
+                    replies = list(self.session.get(self._probe_key, timeout=PROBE_TIMEOUT_S))
+                    late = time.monotonic() - start >= 0.9 * PROBE_TIMEOUT_S
+                    answered = not late and all(r.ok is not None for r in replies)
+            except zenoh.ZError:  # the session is closing
+                return
+            self._linked_routers = routers if answered else 0
+
+    def check_routers(self) -> list[str]:
+        """Routers linked and answering (the probe's latest finding); an event when the last
+        one goes or one comes back. Called by the status tick (1 Hz). A session that never
+        had a router (a lone peer, a peer mesh) reports nothing."""
+        routers = self._linked_routers
+        now_s = time.monotonic()
+        counters = self.counters
+        counters["zenoh_routers"] = routers
+        if self._lost_at_s is not None:
+            counters["zenoh_router_outage_ms"] += round((now_s - self._lost_at_s) * 1e3)
+            self._lost_at_s = None if routers else now_s
+            if routers:
+                return [f"zenoh: linked to {routers} router(s) again"]
+            return []
+        if routers:
+            self._had_router = True
+        elif self._had_router:
+            counters["zenoh_router_losses"] += 1
+            self._lost_at_s = now_s
+            return ["zenoh: no router linked: estimates are logged, not delivered"]
+        return []
+
     def close(self) -> None:
         """Withdraw the token first (subscribers see the vehicle go), then everything else."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
+        self._probe_stop.set()
+        self._probe.join(PROBE_TIMEOUT_S + 0.5)  # at most one get in flight
         entities: list[Any] = [self._token, *self._queryables, self._estimate_pub, self._status_pub]
         for entity in entities:
             with contextlib.suppress(zenoh.ZError):

@@ -1,0 +1,341 @@
+"""ArduPilot DataFlash (``.bin``) as a log source (driver ``"dataflash"``), read with pymavlink.
+
+Mapping (defaults: the vertical channel, no configuration needed):
+
+* accelerometer: ``IMU`` ``AccX/Y/Z`` of instance ``imu_instance`` (the ``I``
+  column; logs before ArduPilot 4.0 name the instances ``IMU``, ``IMU2``,
+  ``IMU3``): body FRD specific force, rotated by the latest attitude and
+  gravity-compensated through :mod:`navkf.drivers.axis` (as every driver);
+* attitude: ``ATT`` (``attitude_message = "auto"``, else ``AHR2`` when the log
+  has no ``ATT``), Euler angles in degrees, yaw-pitch-roll;
+* aid ``gps``: ``GPS`` of instance ``gps_instance`` with ``Status`` ≥ 3 (3-D
+  fix; others rejected as ``no_3d_fix``): ``Alt`` for up/down, ``Lat/Lng`` onto
+  the line otherwise; σ = ``VAcc`` / ``HAcc`` of the ``GPA`` record that
+  follows it (same instance and ``TimeUS``), else the last one seen, else
+  ``position_std_m``; aid ``baro``: ``BARO`` ``Alt`` (instance
+  ``baro_instance``), σ = ``baro_std_m`` (default 2 m, ArduPilot's
+  ``EK3_ALT_M_NSE``);
+* time: ``TimeUS`` (µs since boot) is the sensor time; the log time is
+  ``TimeUS`` too, never going backwards (file order is ArduPilot's write order).
+
+Damage: pymavlink resynchronises on the next record header after bad bytes
+and stops at a record cut by the end of the file; both are counted
+(``corrupt_bytes``, ``truncated_bytes``) and said in :attr:`events`, and every
+valid record is used.
+
+Raw topics (``raw = "read"``, default): every record of the types read, plus
+the autopilot's own estimate (``XKF1``/``NKF1``, ``POS``) for comparison
+(never fused) and the text messages (``MSG``, ``ERR``, ``EV``, ``MODE``), as
+JSON on ``/dataflash/<NAME>``; ``"all"``: every record type; ``"none"``.
+Parameters (``PARM``) go to the ``navkf.import`` metadata.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Literal
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (the MAVLink driver's rule)
+
+import orjson
+from pymavlink import DFReader
+
+from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic
+from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
+from navkf.errors import ConfigError, LogFormatError
+from navkf.options import build
+from navkf.samples import PositionFix
+
+__all__ = ["DataflashImporter", "DataflashOptions"]
+
+_HEADER = b"\xa3\x95"
+_FMT_TYPE = 0x80
+_FMT_LEN = 89
+_REFERENCE = ("XKF1", "NKF1", "POS")
+"""The autopilot's own estimate, copied raw for comparison; never fused."""
+_TEXT = ("MSG", "ERR", "EV", "MODE")
+_OLD_INSTANCE_NAMES = {"IMU": ("IMU", "IMU2", "IMU3"), "BARO": ("BARO", "BAR2", "BAR3")}
+
+
+@contextlib.contextmanager
+def _quiet(sink: io.StringIO) -> Iterator[None]:
+    """pymavlink's chatter (a line per bad byte) kept from the user: Python's and the C indexer's.
+
+    The compiled ``dfindexer`` writes to file descriptor 2 itself, so that is
+    pointed at a scratch file for the duration (a CLI-side reader: no other
+    thread is expected to write to stderr meanwhile).
+    """
+    with tempfile.TemporaryFile() as scratch:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            os.dup2(scratch.fileno(), 2)
+            with contextlib.redirect_stderr(sink), contextlib.redirect_stdout(sink):
+                yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+@dataclass(frozen=True, slots=True)
+class DataflashOptions(FlightLogOptions):
+    """Options of the ``dataflash`` importer (the ``[sources.<name>]`` table of ``--config``)."""
+
+    imu_instance: int = 0
+    attitude_message: Literal["auto", "ATT", "AHR2"] = "auto"
+    gps_instance: int = 0
+    baro_instance: int = 0
+    baro_std_m: float = 2.0  # ArduPilot EK3_ALT_M_NSE default
+
+    def __post_init__(self) -> None:
+        FlightLogOptions.__post_init__(self)
+        for name in ("imu_instance", "gps_instance", "baro_instance"):
+            if not 0 <= getattr(self, name) <= 2:
+                raise ValueError(f"{name} must be 0, 1 or 2, got {getattr(self, name)!r}")
+
+
+def _instance(m: Any, name: str) -> int:
+    """The record's instance: its ``I`` column, else the old numbered name (``IMU2`` → 1)."""
+    value = getattr(m, "I", None) if "I" in m.fmt.colhash else None
+    if value is not None:
+        return int(value)
+    family = "IMU" if name.startswith("IMU") else "BARO" if name.startswith("BAR") else ""
+    names = _OLD_INSTANCE_NAMES.get(family, ())
+    return names.index(name) if name in names else 0
+
+
+class DataflashImporter(LogImporter):
+    """An ArduPilot ``.bin`` file as samples (see the module doc for the mapping)."""
+
+    driver: ClassVar[str] = "dataflash"
+
+    def __init__(self, path: Any, *, source: str = "", **options: Any) -> None:
+        super().__init__(path, source=source, **options)
+        problems: list[str] = []
+        opts = build(DataflashOptions, options, f"sources.{self.source}", problems)
+        if problems or opts is None:
+            raise ConfigError(problems)
+        self.df_options = opts
+        try:
+            with open(self.path, "rb") as f:
+                head = f.read(3 + _FMT_LEN)
+        except OSError as exc:
+            raise LogFormatError(
+                f"{self.path}: cannot open: {exc.strerror or exc}", path=str(self.path)
+            ) from exc
+        if head[:3] != _HEADER + bytes([_FMT_TYPE]) or len(head) < _FMT_LEN:
+            raise LogFormatError(
+                f"{self.path}: not an ArduPilot DataFlash log (it must start with a FMT record, "
+                f"bytes A3 95 80; got {head[:3].hex(' ') or 'an empty file'})",
+                path=str(self.path),
+                offset=0,
+            )
+        self._chatter = io.StringIO()  # pymavlink prints every bad header to stderr
+        try:
+            with _quiet(self._chatter):
+                self._reader = DFReader.DFReader_binary(str(self.path), zero_time_base=True)
+        except Exception as exc:  # wrapped: a damaged file is a user problem
+            raise LogFormatError(
+                f"{self.path}: not a readable DataFlash log ({type(exc).__name__}: {exc})",
+                path=str(self.path),
+            ) from exc
+        present = self._present()
+        if not any(n in present for n in _OLD_INSTANCE_NAMES["IMU"]):
+            raise LogFormatError(
+                f"{self.path}: no accelerometer (IMU records) in this DataFlash log "
+                f"(records: {', '.join(sorted(present)) or 'none'})",
+                path=str(self.path),
+            )
+        if opts.attitude == "level":
+            self.attitude_name = ""
+        elif opts.attitude_message == "auto":
+            self.attitude_name = next((n for n in ("ATT", "AHR2") if n in present), "")
+        else:
+            self.attitude_name = opts.attitude_message
+        self.mapper = LineMapper(opts, self, self.attitude_name in present)
+        aid_names = ("GPS",) if opts.aid == "gps" else _OLD_INSTANCE_NAMES["BARO"]
+        if not any(n in present for n in aid_names):
+            self.events.append(f"no {'GPS' if opts.aid == 'gps' else 'BARO'} records in the log")
+        self.present = present
+        self.mapping = {
+            "accel": f"IMU[{opts.imu_instance}]",
+            "attitude": self.attitude_name or "level",
+            "aid": f"GPS[{opts.gps_instance}] (+GPA)"
+            if opts.aid == "gps"
+            else f"BARO[{opts.baro_instance}]",
+        }
+        read = {*_OLD_INSTANCE_NAMES["IMU"], self.attitude_name}
+        read |= {"GPS", "GPA"} if opts.aid == "gps" else set(_OLD_INSTANCE_NAMES["BARO"])
+        self._raw_names = (
+            set()
+            if opts.raw == "none"
+            else set(present) - {"FMT", "FMTU", "UNIT", "MULT", "PARM"}
+            if opts.raw == "all"
+            else (read | set(_REFERENCE) | set(_TEXT)) & set(present)
+        )
+        self.parameters: dict[str, float] = {}
+
+    def _present(self) -> set[str]:
+        """Record names with at least one record (the reader's index)."""
+        counts = getattr(self._reader, "counts", None)
+        out = set()
+        for name, type_id in self._reader.name_to_id.items():
+            if isinstance(counts, list | tuple) and type_id < len(counts):
+                if counts[type_id]:
+                    out.add(name)
+            else:
+                out.add(name)
+        return out
+
+    @property
+    def raw_topics(self) -> tuple[RawTopic, ...]:
+        out = []
+        for name in sorted(self._raw_names):
+            fmt = self._reader.formats[self._reader.name_to_id[name]]
+            out.append(json_raw_topic(f"/dataflash/{name}", f"dataflash.{name}", list(fmt.columns)))
+        return tuple(out)
+
+    # -- the samples ------------------------------------------------------------------------
+    def records(self) -> Iterator[ImportRecord]:
+        reader = self._reader
+        o = self.df_options
+        mapper = self.mapper
+        counters = self.counters
+        raw_names = self._raw_names
+        attitude_name = self.attitude_name
+        log_ns = 0
+        pending: Any = None  # a GPS record waiting for the GPA that follows it
+        accuracy: tuple[float, float] = (float("nan"), float("nan"))  # last (VAcc, HAcc)
+        start = 0
+        with _quiet(self._chatter):
+            reader.rewind()
+            while True:
+                start = reader.offset
+                m = reader.recv_msg()
+                if m is None:
+                    break
+                name = m.get_type()
+                skipped = reader.offset - start - m.fmt.len
+                if skipped > 0:
+                    self._corrupt(skipped, start)
+                counters["received"] += 1
+                counters[f"messages.{name}"] += 1
+                if pending is not None and not (
+                    name == "GPA" and _instance(m, name) == o.gps_instance
+                ):  # no GPA of its own: the fix goes with the last accuracy known
+                    fix = self._fix(pending, *accuracy)
+                    if fix is not None:
+                        yield log_ns, fix
+                    pending = None
+                time_us = getattr(m, "TimeUS", None) if "TimeUS" in m.fmt.colhash else None
+                if time_us is not None:
+                    log_ns = max(log_ns, int(time_us) * 1000)
+                if name == "PARM":
+                    self.parameters[str(m.Name)] = float(m.Value)
+                    continue
+                if name in raw_names:
+                    body = m.to_dict()
+                    del body["mavpackettype"]
+                    yield log_ns, RawRecord(f"/dataflash/{name}", orjson.dumps(body))
+                if time_us is None:
+                    continue
+                stamp_ns = int(time_us) * 1000
+                if name == attitude_name:
+                    mapper.euler_deg(m.Roll, m.Pitch, m.Yaw)
+                elif name in _OLD_INSTANCE_NAMES["IMU"]:
+                    if _instance(m, name) == o.imu_instance:
+                        sample = mapper.accel(stamp_ns, m.AccX, m.AccY, m.AccZ)
+                        if sample is not None:
+                            yield log_ns, sample
+                elif o.aid == "gps" and name == "GPS":
+                    if _instance(m, name) == o.gps_instance:
+                        pending = m
+                elif o.aid == "gps" and name == "GPA":
+                    if _instance(m, name) == o.gps_instance:
+                        accuracy = (float(m.VAcc), float(m.HAcc))
+                        if pending is not None:
+                            fix = self._fix(pending, *accuracy)
+                            if fix is not None:
+                                yield log_ns, fix
+                            pending = None
+                elif (
+                    o.aid == "baro"
+                    and name in _OLD_INSTANCE_NAMES["BARO"]
+                    and _instance(m, name) == o.baro_instance
+                ):
+                    aid = mapper.baro(stamp_ns, float(m.Alt))
+                    if aid is not None:
+                        yield log_ns, aid
+            if pending is not None:
+                fix = self._fix(pending, *accuracy)
+                if fix is not None:
+                    yield log_ns, fix
+            # from the end of the last whole record: a cut record, or bad bytes up to the end
+            left = reader.data_len - start
+            if left > 0:
+                counters["truncated_bytes"] += left
+                self.events.append(
+                    f"{self.path}: the log ends inside a record ({left} bytes at offset "
+                    f"{start} cut off): truncated; everything before it is used"
+                )
+
+    def _fix(self, m: Any, v_acc_m: float, h_acc_m: float) -> PositionFix | None:
+        if int(m.Status) < 3:
+            self.reject("no_3d_fix")
+            return None
+        return self.mapper.gnss(
+            int(m.TimeUS) * 1000, float(m.Lat), float(m.Lng), float(m.Alt), v_acc_m, h_acc_m
+        )
+
+    def _corrupt(self, skipped: int, offset: int) -> None:
+        self.counters["corrupt_bytes"] += skipped
+        self.counters["corrupt_spans"] += 1
+        if self.counters["corrupt_spans"] <= 5:
+            self.events.append(
+                f"{self.path}: {skipped} unreadable bytes at offset {offset} skipped "
+                "(corrupt: no record header there); reading resumed at the next record"
+            )
+
+    # -- reports ----------------------------------------------------------------------------
+    def describe(self) -> list[str]:
+        lines = [
+            "ArduPilot DataFlash: "
+            + ", ".join(
+                f"{n} {self.counters[f'messages.{n}']}"
+                for n in sorted(self.present)
+                if self.counters[f"messages.{n}"]
+            ),
+            "mapped: "
+            + ", ".join(f"{k} <- {v}" for k, v in self.mapping.items())
+            + f"; axis {self.df_options.axis}",
+        ]
+        return lines
+
+    def metadata(self) -> dict[str, str]:
+        out = super().metadata()
+        out.update(
+            {
+                "format": "ardupilot_dataflash",
+                "options": orjson.dumps(
+                    {f.name: getattr(self.df_options, f.name) for f in fields(DataflashOptions)}
+                ).decode(),
+                "mapping": orjson.dumps(self.mapping).decode(),
+                "parameters": orjson.dumps(self.parameters).decode(),
+                "corrupt_bytes": str(self.counters["corrupt_bytes"]),
+                "truncated_bytes": str(self.counters["truncated_bytes"]),
+            }
+        )
+        return out
+
+    def close(self) -> None:
+        reader = getattr(self, "_reader", None)
+        if reader is not None:
+            with contextlib.suppress(Exception):
+                reader.data_map.close()
+                reader.filehandle.close()
