@@ -42,12 +42,19 @@ typecheck: $(STAMP)
 unit: $(NATIVE)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-# The same suite on the pure-Python fallback: a copy of src/ without the compiled modules,
-# first on the path (NAVKF_EXPECT_PURE makes the suite check that it really runs pure).
+# The pure-Python fallback: a copy of src/ without the compiled modules, first on the path
+# (NAVKF_EXPECT_PURE makes the suite check that it really runs pure). It runs every test of
+# what the compiled modules compute and of what computes with them, plus the daemon end to
+# end; the driver, deployment and fault tests exercise I/O code that is the same in both
+# modes and run once, compiled (`make unit-pure PURE_TESTS=tests` runs everything).
+PURE_TESTS ?= tests/estimator tests/replay tests/report tests/logs tests/sim tests/identify \
+	tests/test_pipeline.py tests/test_pipeline_values.py tests/test_wire.py tests/test_bus.py \
+	tests/test_demo.py tests/test_demo_figures.py tests/test_pacing.py tests/test_imports.py \
+	tests/service/test_daemon.py
 unit-pure: $(NATIVE)
 	rm -rf $(PURE) && mkdir -p $(PURE) && cp -r src/navkf $(PURE)/
 	find $(PURE) \( -name '*.so' -o -name '__pycache__' \) -prune -exec rm -rf {} +
-	NAVKF_EXPECT_PURE=1 PYTHONPATH=$(CURDIR)/$(PURE) $(BIN)/python -m pytest $(PYTEST_ARGS)
+	NAVKF_EXPECT_PURE=1 PYTHONPATH=$(CURDIR)/$(PURE) $(BIN)/python -m pytest $(PYTEST_ARGS) $(PURE_TESTS)
 
 test: lint typecheck unit unit-pure
 

@@ -165,6 +165,19 @@ def test_bad_mapping_and_two_tables_are_config_errors_and_leave_no_output(tmp_pa
     assert not out.exists()
 
 
+def test_a_record_with_an_impossible_time_is_counted_and_the_rest_kept(tmp_path: Path) -> None:
+    src = tmp_path / "flipped.txtlog"
+    inputs = write_textlog(src, seconds=1.0)
+    lines = src.read_text().splitlines()
+    lines.insert(10, f"A {2**64 + 5} 0.5")  # a flipped high byte: beyond any MCAP time
+    src.write_text("\n".join(lines) + "\n")
+    summary = convert_log(src, tmp_path / "out.mcap")
+    # that line's raw record and its sample, each refused; nothing else lost
+    assert summary.rejected_by_reason == {"bad_line": 1, "time_out_of_range": 2}
+    assert sum(summary.inputs.values()) == len(inputs)
+    assert summary.raw == {RAW: len(inputs) + 1}
+
+
 def test_a_log_that_maps_nothing_is_refused_with_the_reason(tmp_path: Path) -> None:
     src = tmp_path / "empty.txtlog"
     src.write_text("x 0 a\nx 10 b\n")

@@ -71,7 +71,7 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Pat
             click.echo(json.dumps(out, indent=2))
             return
         if conversion is not None:
-            click.echo(conversion.describe().replace(f" -> {path}", "", 1))
+            click.echo(conversion.describe(temporary=True))
             click.echo("as navkf would log it:")
         click.echo(result.describe(verbose=verbose))
 

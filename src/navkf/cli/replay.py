@@ -192,7 +192,7 @@ def replay(
     check_out_file(target, force)  # the summary below names it: printed once
     with prepared(source, config_path) as (log_path, conversion):
         if conversion is not None:
-            click.echo(conversion.describe())
+            click.echo(conversion.describe(temporary=True))
             require_mapped(conversion)
         # open once up front: a missing file or a non-MCAP fails here with one line
         with LogSource(log_path) as log:

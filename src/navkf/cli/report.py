@@ -48,7 +48,7 @@ def report(
     check_out_dir(target, force)
     with prepared(source, config_path) as (path, conversion):
         if conversion is not None:
-            click.echo(conversion.describe().replace(f" -> {path}", "", 1))
+            click.echo(conversion.describe(temporary=True))
             require_mapped(conversion)
         result = write_report(path, target, settle_s=settle_s, name=source.name)
     log = result.log

@@ -341,7 +341,8 @@ class UlogImporter(LogImporter):
                 ).decode(),
                 "mapping": orjson.dumps(self.mapping).decode(),
                 "info": orjson.dumps(info).decode(),
-                "parameters": orjson.dumps(self._ulog.initial_parameters).decode(),
+                # a damaged file may leave undecodable bytes in a value: shown, not fatal
+                "parameters": orjson.dumps(self._ulog.initial_parameters, default=repr).decode(),
                 "file_corruption": str(bool(self._ulog.file_corruption)).lower(),
             }
         )

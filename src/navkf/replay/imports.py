@@ -36,6 +36,7 @@ from navkf.replay.engine import ReplayError
 from navkf.samples import AccelSample
 from navkf.tomlfile import read_toml
 from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC
+from navkf.wire import STAMP_MAX_NS
 
 __all__ = [
     "IMPORT_METADATA",
@@ -70,11 +71,13 @@ class ConvertSummary:
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
 
-    def describe(self) -> str:
+    def describe(self, *, temporary: bool = False) -> str:
+        """What was converted; ``temporary``: the output is a throw-away file, not named."""
         inputs = ", ".join(f"{n} {t.rsplit('/', 1)[-1]}" for t, n in sorted(self.inputs.items()))
         raw = sum(self.raw.values())
+        target = "" if temporary else f" -> {self.out}"
         lines = [
-            f"converted {self.source} -> {self.out}: {self.log_span_s:.3f} s of log, "
+            f"converted {self.source}{target}: {self.log_span_s:.3f} s of log, "
             f"{inputs or 'no inputs'}; {raw} raw messages on {len(self.raw)} topics",
             f"  read by {self.importer}, mapping from {self.config_origin}",
         ]
@@ -152,6 +155,12 @@ def convert_log(
                     message_encoding=topic.message_encoding,
                 )
             for log_time_ns, item in importer.records():
+                # a damaged time (a flipped byte in a foreign file) loses this record only
+                if not 0 <= log_time_ns <= STAMP_MAX_NS or (
+                    not isinstance(item, RawRecord) and not 0 <= item.stamp_ns <= STAMP_MAX_NS
+                ):
+                    importer.reject("time_out_of_range")
+                    continue
                 if type(item) is RawRecord:
                     writer.write_raw(item.topic, item.data, log_time_ns)
                     raw[item.topic] += 1

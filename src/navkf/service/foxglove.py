@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import logging
 import threading
+import time
 from collections.abc import Iterable
 
 import foxglove
@@ -33,6 +34,8 @@ from navkf.errors import TransportError
 from navkf.service.log_sink import Item
 
 __all__ = ["SUBPROTOCOL", "LiveView"]
+
+_LINGER_S = 0.3
 
 log = logging.getLogger("navkf.service")
 
@@ -180,6 +183,10 @@ class LiveView:
         """Send what is buffered (waiting at most ``timeout_s``), stop the server; never raises."""
         self._stop.set()
         self._thread.join(timeout_s)
+        if self._listener.subscriptions:
+            # the SDK sends from its own task and has no flush: without a moment here a
+            # viewer missed the shutdown's last status on a loaded host
+            time.sleep(_LINGER_S)
         try:
             self._server.stop()
             for channel in self._channels.values():

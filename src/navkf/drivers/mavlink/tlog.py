@@ -6,7 +6,9 @@ the ground station received it, each packet preceded by its arrival time:
 ``(log_time_ns, packet)`` records, resynchronising after damage (a record whose
 time is not within :data:`MAX_GAP_S` of the previous one, or whose packet does
 not start with a MAVLink start byte, begins a ``garbage`` run that ends at the
-next plausible record); :class:`TlogImporter` decodes the packets with the live
+next plausible record; a record whose time alone jumps off the timeline that the next
+record rejoins — one damaged timestamp — keeps its packet with the previous time,
+counted as ``repaired_times``); :class:`TlogImporter` decodes the packets with the live
 driver's :class:`~navkf.drivers.mavlink.framing.Framer` and maps them with its
 :class:`~navkf.drivers.mavlink.mapper.MavlinkMapper`, the tlog's times standing in
 for arrival times. Sensor time comes from the messages, so replaying a tlog twice
@@ -70,6 +72,9 @@ RAW_SCHEMA: dict[str, Any] = {
 }
 MAX_GAP_S = 3 * 24 * 3600.0
 """Consecutive tlog times further apart than this mean a damaged record (as pymavlink)."""
+OUTLIER_S = 60.0
+"""A record whose time leaves the timeline by more than this while the next record's stays
+on it has a damaged time (a flipped byte): it gets the previous time, its packet is kept."""
 _MIN_UNIX_US = 946_684_800 * 10**6  # 2000-01-01
 _MAX_UNIX_US = 4_102_444_800 * 10**6  # 2100-01-01
 
@@ -127,6 +132,18 @@ class TlogReader:
             self._data = self.path.expanduser().read_bytes()
         except OSError as exc:
             raise LogError(f"{self.path}: cannot read it ({exc.strerror or exc})") from None
+        self.repaired_times = 0
+        """Records whose damaged time was replaced by the previous one (see :data:`OUTLIER_S`)."""
+
+    def _damaged_time(self, i: int, t_us: int, last_us: int | None, end: int) -> bool:
+        """Record ``i`` (time ``t_us``, next record at ``end``) jumps off a timeline it rejoins."""
+        if last_us is None or abs(t_us - last_us) <= OUTLIER_S * 1e6:
+            return False
+        buf = self._data
+        if not self._plausible(end, last_us):
+            return False
+        next_us = int.from_bytes(buf[end : end + 8], "big")
+        return abs(next_us - last_us) <= OUTLIER_S * 1e6
 
     def _plausible(self, i: int, last_us: int | None) -> bool:
         buf = self._data
@@ -152,13 +169,17 @@ class TlogReader:
                 i = j
                 continue
             t_us = int.from_bytes(buf[i : i + 8], "big")
-            last_us = t_us
-            out_ns = max(out_ns, t_us * 1000)
             start = i + 8
             length = _packet_length(buf, start)
             if length == 0 or start + length > n:
                 yield out_ns, buf[start:], "truncated"
                 return
+            if self._damaged_time(i, t_us, last_us, start + length):
+                assert last_us is not None
+                t_us = last_us
+                self.repaired_times += 1
+            last_us = t_us
+            out_ns = max(out_ns, t_us * 1000)
             yield out_ns, buf[start : start + length], ""
             i = start + length
 
@@ -238,6 +259,13 @@ class TlogImporter(LogImporter):
                         entry[2] += 1
                     yield log_ns, sample
         self._log_span_ns = (first_ns or 0, log_ns)
+        repaired = self._reader.repaired_times
+        if repaired:
+            self.counters["repaired_times"] = repaired
+            self.events.append(
+                f"{repaired} record(s) with a damaged arrival time got the previous record's "
+                "(their packets passed the CRC and were kept)"
+            )
         self._sync()
 
     def _sync(self) -> None:
