@@ -95,7 +95,9 @@ def test_client_lists_live_vehicles_from_liveliness(fleet: Fleet) -> None:
     with Client(endpoint, mode="client") as nk:
         assert nk.vehicles() == sorted(VEHICLES)
         watch = nk.watch()
-        assert watch.wait("bravo", True, timeout_s=5) and watch.alive == set(VEHICLES)
+        # the tokens already alive arrive one by one: wait for each, not just the last
+        assert all(watch.wait(v, True, timeout_s=5) for v in VEHICLES)
+        assert watch.alive == set(VEHICLES)
         for vehicle in VEHICLES:
             latest = nk.latest(vehicle, timeout_s=5)
             assert isinstance(latest, Estimate) and latest.seq > 0

@@ -30,10 +30,18 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "demo": ("navkf.cli.demo", "demo", "Run the seed scenario through all four approaches; plots."),
     "run": ("navkf.cli.run", "run", "Run the estimator service (daemon)."),
     "echo": ("navkf.cli.echo", "echo", "Print estimates published over Zenoh."),
-    "sim": ("navkf.cli.sim", "sim", "Simulate the seed scenario to an MCAP log."),
-    "replay": ("navkf.cli.replay", "replay", "Re-run a logged MCAP through the estimator."),
-    "report": ("navkf.cli.report", "report", "Plot an MCAP log: estimates, σ bands, errors."),
-    "log": ("navkf.cli.log", "log", "Inspect and recover MCAP logs."),
+    "sim": ("navkf.cli.sim", "sim", "Simulate the seed scenario to a log or a vehicle link."),
+    "replay": (
+        "navkf.cli.replay",
+        "replay",
+        "Re-run a log (MCAP, tlog, ULog, .bin, CAN) through the filter.",
+    ),
+    "report": (
+        "navkf.cli.report",
+        "report",
+        "Plot a log: estimates, σ bands, errors, the autopilot's own.",
+    ),
+    "log": ("navkf.cli.log", "log", "Inspect, recover and convert logs."),
     "identify": ("navkf.cli.identify", "identify", "Accelerometer noise from a static log."),
     "health": ("navkf.cli.health", "health", "Ask a running service whether it is healthy."),
 }
