@@ -6,6 +6,7 @@ module is the one place their names are spelled. Zenoh keys of vehicle ``V``::
     navkf/V/estimate   put at every filter step; get → the latest estimate
     navkf/V/status     put at 1 Hz;               get → the latest status
     navkf/V/alive      liveliness token while the daemon runs
+    navkf/V/link       the daemon's own 1 Hz probe of its routers (nobody serves it)
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ __all__ = [
     "alive_key",
     "estimate_key",
     "key_for",
+    "link_key",
     "status_key",
 ]
 
@@ -57,6 +59,11 @@ def status_key(vehicle: str) -> str:
 
 def alive_key(vehicle: str) -> str:
     return f"{KEY_ROOT}/{vehicle}/alive"
+
+
+def link_key(vehicle: str) -> str:
+    """What the daemon gets once a second to see a router answer (no queryable: only routers)."""
+    return f"{KEY_ROOT}/{vehicle}/link"
 
 
 def key_for(vehicle: str | None, kind: Kind = "estimate") -> str:

@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from navkf.topics import KEY_ROOT, alive_key, estimate_key, status_key
+from navkf.topics import alive_key, estimate_key, link_key, status_key
 from navkf.zenoh_config import zenoh_errors
 
 __all__ = ["ServiceTransport", "alive_elsewhere"]
@@ -59,7 +59,7 @@ class ServiceTransport:
         self._had_router = False
         self._lost_at_s: float | None = None
         self._linked_routers = 0
-        self._probe_key = f"{KEY_ROOT}/{vehicle}/link"  # no queryable: only a router answers
+        self._probe_key = link_key(vehicle)  # no queryable: only a router answers
         self._probe_stop = threading.Event()
         self._estimate_key = estimate_key(vehicle)
         self._status_key = status_key(vehicle)
