@@ -6,7 +6,13 @@ from pathlib import Path
 
 import click
 
-from navkf.cli.options import check_out_dir, check_out_file, force_option, input_file
+from navkf.cli.options import (
+    check_out_dir,
+    check_out_file,
+    force_option,
+    input_file,
+    out_file_option,
+)
 from navkf.errors import NavkfError
 
 __all__ = ["identify"]
@@ -20,14 +26,7 @@ def _seconds(ctx: click.Context, param: click.Parameter, value: float | None) ->
 
 @click.command("identify")
 @click.argument("source", type=input_file)
-@click.option(
-    "-o",
-    "--out",
-    "out",
-    metavar="FILE",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Write the [filter] table (TOML) here; default: print it.",
-)
+@out_file_option("Write the [filter] table (TOML) here; default: print it.")
 @click.option(
     "--plot",
     "plot_dir",

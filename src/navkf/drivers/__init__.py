@@ -7,10 +7,10 @@ the simulator never imports pymavlink or python-can.
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from navkf.drivers.base import Driver
+from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError
 
 __all__ = ["DRIVERS", "Driver", "driver_class", "make_driver"]
@@ -25,12 +25,10 @@ DRIVERS: dict[str, tuple[str, str]] = {
 
 def driver_class(name: str) -> type[Driver]:
     """The driver class registered as ``name`` (imports its module lazily)."""
-    try:
-        module_name, class_name = DRIVERS[name]
-    except KeyError:
+    if name not in DRIVERS:
         known = ", ".join(sorted(DRIVERS))
-        raise ConfigError(f"unknown driver {name!r} (known: {known})") from None
-    cls: type[Driver] = getattr(importlib.import_module(module_name), class_name)
+        raise ConfigError(f"unknown driver {name!r} (known: {known})")
+    cls: type[Driver] = lazy_class(DRIVERS, name, Driver)
     return cls
 
 

@@ -13,12 +13,12 @@ on first use like the drivers.
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from collections import Counter
 from typing import Any, ClassVar
 
 from navkf.closing import Closing
+from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError
 from navkf.samples import AccelSample, PositionFix, Truth
 
@@ -57,12 +57,10 @@ class Emulator(Closing, ABC):
 
 
 def emulator_class(scheme: str) -> type[Emulator]:
-    try:
-        module_name, class_name = EMULATORS[scheme]
-    except KeyError:
+    if scheme not in EMULATORS:
         known = ", ".join(f"{s}:..." for s in sorted(EMULATORS))
-        raise ConfigError(f"--to {scheme}:...: unknown link (known: {known})") from None
-    cls: type[Emulator] = getattr(importlib.import_module(module_name), class_name)
+        raise ConfigError(f"--to {scheme}:...: unknown link (known: {known})")
+    cls: type[Emulator] = lazy_class(EMULATORS, scheme, Emulator)
     return cls
 
 

@@ -16,7 +16,6 @@ Importers are found by file suffix in :data:`IMPORTERS`, like drivers by name:
 
 from __future__ import annotations
 
-import importlib
 import os
 from abc import ABC, abstractmethod
 from collections import Counter
@@ -26,6 +25,7 @@ from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
 from navkf.closing import Closing
+from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, LogFormatError
 from navkf.samples import AccelSample, PositionFix
 
@@ -139,15 +139,13 @@ def is_mcap(path: str | os.PathLike[str]) -> bool:
 def importer_class(path: str | os.PathLike[str]) -> type[LogImporter]:
     """The importer of ``path`` by suffix. :class:`LogFormatError` for an unknown type."""
     suffix = Path(path).suffix.lower()
-    try:
-        module_name, class_name = IMPORTERS[suffix]
-    except KeyError:
+    if suffix not in IMPORTERS:
         known = ", ".join(["mcap", *sorted(s.lstrip(".") for s in IMPORTERS)])
         raise LogFormatError(
             f"{path}: not an MCAP file and no importer for {suffix or 'files without a suffix'!r} "
             f"(readable: {known})"
-        ) from None
-    cls: type[LogImporter] = getattr(importlib.import_module(module_name), class_name)
+        )
+    cls: type[LogImporter] = lazy_class(IMPORTERS, suffix, LogImporter)
     return cls
 
 

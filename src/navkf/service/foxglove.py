@@ -20,7 +20,6 @@ per-client backlog, never the daemon's time.
 
 from __future__ import annotations
 
-import collections
 import logging
 import threading
 import time
@@ -31,7 +30,7 @@ from foxglove.websocket import ChannelView, Client, ServerListener
 
 from navkf import wire
 from navkf.errors import TransportError
-from navkf.service.log_sink import Item
+from navkf.service.log_sink import DropBuffer
 
 __all__ = ["SUBPROTOCOL", "LiveView"]
 
@@ -78,11 +77,11 @@ class LiveView:
         maxsize: int = 4096,
         drain_interval_s: float = 0.02,
     ) -> None:
-        if maxsize < 1:
-            raise ValueError("maxsize must be >= 1")
-        self.maxsize = maxsize
-        self.queued = 0
-        self.dropped = 0
+        self.buffer = DropBuffer(
+            maxsize, "foxglove live view behind: dropping (counted as foxglove_dropped)"
+        )
+        self.offer = self.buffer.offer
+        """Buffer one message for the live view; ``False`` (counted) if the buffer is full."""
         self.sent = 0
         self.errors = 0
         self._kinds_reported: set[str] = set()
@@ -120,7 +119,6 @@ class LiveView:
         self.port = self._server.port
         """The port it listens on (the system's choice when asked for 0)."""
         self.host = host
-        self._buffer: collections.deque[Item] = collections.deque()
         self._interval_s = drain_interval_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="navkf-foxglove", daemon=True)
@@ -132,18 +130,6 @@ class LiveView:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"ws://{host}:{self.port}"
 
-    def offer(self, item: Item) -> bool:
-        """Buffer one message for the live view; ``False`` (counted) if the buffer is full."""
-        # one producer (the estimation loop): len() then append() cannot overshoot
-        if len(self._buffer) >= self.maxsize:
-            if self.dropped == 0:
-                log.warning("foxglove live view behind: dropping (counted as foxglove_dropped)")
-            self.dropped += 1
-            return False
-        self._buffer.append(item)
-        self.queued += 1
-        return True
-
     # -- the publisher thread ---------------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.wait(self._interval_s):
@@ -151,7 +137,7 @@ class LiveView:
         self._drain()  # what the shutdown's last status left
 
     def _drain(self) -> None:
-        buffer, channels = self._buffer, self._channels
+        buffer, channels = self.buffer.items, self._channels
         while buffer:
             item = buffer.popleft()
             try:
@@ -198,8 +184,8 @@ class LiveView:
         with self._listener.lock:
             subscriptions = self._listener.subscriptions
         return {
-            "foxglove_queued": self.queued,
-            "foxglove_dropped": self.dropped,
+            "foxglove_queued": self.buffer.queued,
+            "foxglove_dropped": self.buffer.dropped,
             "foxglove_sent": self.sent,
             "foxglove_errors": self.errors,
             "foxglove_subscriptions": subscriptions,

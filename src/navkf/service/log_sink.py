@@ -33,12 +33,45 @@ from navkf.errors import LogError
 from navkf.logs import LogWriter
 from navkf.samples import Sample
 
-__all__ = ["LogSink"]
+__all__ = ["DropBuffer", "Item", "LogSink"]
 
 log = logging.getLogger("navkf.service")
 
 # (sample, log_time_ns) or (topic, encoded payload, log_time_ns, publish_time_ns)
 Item = tuple[Sample, int] | tuple[str, bytes, int, int]
+
+
+class DropBuffer:
+    """One producer's bounded buffer: ``offer`` never blocks; when full it drops, counted.
+
+    A deque (atomic under the GIL, no lock, no wake-up) that a consumer thread
+    drains from ``items``; beyond ``maxsize`` a new item is dropped, counted in
+    ``dropped``, and ``warning`` is logged once. The log sink and the Foxglove
+    live view both sit behind one.
+    """
+
+    __slots__ = ("dropped", "items", "maxsize", "queued", "warning")
+
+    def __init__(self, maxsize: int, warning: str) -> None:
+        if maxsize < 1:
+            raise ValueError("maxsize must be >= 1")
+        self.maxsize = maxsize
+        self.warning = warning
+        self.queued = 0
+        self.dropped = 0
+        self.items: collections.deque[Item] = collections.deque()
+
+    def offer(self, item: Item) -> bool:
+        """Buffer one item; ``False`` (counted) if the buffer is full."""
+        # one producer (the estimation loop): len() then append() cannot overshoot
+        if len(self.items) >= self.maxsize:
+            if self.dropped == 0:
+                log.warning(self.warning)
+            self.dropped += 1
+            return False
+        self.items.append(item)
+        self.queued += 1
+        return True
 
 
 class LogSink:
@@ -47,12 +80,12 @@ class LogSink:
     def __init__(
         self, writer: LogWriter, maxsize: int = 8192, *, drain_interval_s: float = 0.05
     ) -> None:
-        if maxsize < 1:
-            raise ValueError("maxsize must be >= 1")
+        self.buffer = DropBuffer(
+            maxsize, "log buffer full: dropping log messages (counted as log_dropped)"
+        )
+        self.offer = self.buffer.offer
+        """Buffer one message for the log; ``False`` (counted) if the buffer is full."""
         self.writer = writer
-        self.maxsize = maxsize
-        self.queued = 0
-        self.dropped = 0
         self.errors = 0
         self.last_error = ""
         self.finished = False
@@ -61,7 +94,6 @@ class LogSink:
         """``close`` gave up waiting for the writer thread."""
         self._kinds_reported: set[str] = set()
         self._paths: list[Path] = list(writer.paths)
-        self._buffer: collections.deque[Item] = collections.deque()
         self._interval_s = drain_interval_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="navkf-log", daemon=True)
@@ -70,18 +102,6 @@ class LogSink:
     @property
     def paths(self) -> list[Path]:
         return list(self._paths)
-
-    def offer(self, item: Item) -> bool:
-        """Buffer one message for the log; ``False`` (counted) if the buffer is full."""
-        # one producer (the estimation loop): len() then append() cannot overshoot
-        if len(self._buffer) >= self.maxsize:
-            if self.dropped == 0:
-                log.warning("log buffer full: dropping log messages (counted as log_dropped)")
-            self.dropped += 1
-            return False
-        self._buffer.append(item)
-        self.queued += 1
-        return True
 
     # -- the writer thread ----------------------------------------------------------------------
     def _run(self) -> None:
@@ -101,7 +121,7 @@ class LogSink:
             self._paths = list(self.writer.paths)
 
     def _drain(self) -> None:
-        buffer, writer = self._buffer, self.writer
+        buffer, writer = self.buffer.items, self.writer
         while buffer:
             item = buffer.popleft()
             if len(item) == 2:
@@ -145,8 +165,8 @@ class LogSink:
     def counters(self) -> dict[str, int]:
         written = self.writer.counters
         return {
-            "log_queued": self.queued,
-            "log_dropped": self.dropped,
+            "log_queued": self.buffer.queued,
+            "log_dropped": self.buffer.dropped,
             "log_errors": self.errors,
             "log_lost": written.get("lost", 0),
             "log_messages": written.get("messages", 0),

@@ -31,13 +31,13 @@ on first use like the drivers.
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from collections import Counter
 
 import can
 
 from navkf.drivers.can.options import CanOptions
+from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, DecodeError
 from navkf.samples import AccelSample, PositionFix, Truth
 
@@ -108,12 +108,10 @@ class FrameCodec(ABC):
 
 
 def codec_class(protocol: str) -> type[FrameCodec]:
-    try:
-        module_name, class_name = CODECS[protocol]
-    except KeyError:
+    if protocol not in CODECS:
         known = ", ".join(sorted(CODECS))
-        raise ConfigError(f"unknown CAN protocol {protocol!r} (known: {known})") from None
-    cls: type[FrameCodec] = getattr(importlib.import_module(module_name), class_name)
+        raise ConfigError(f"unknown CAN protocol {protocol!r} (known: {known})")
+    cls: type[FrameCodec] = lazy_class(CODECS, protocol, FrameCodec)
     return cls
 
 
