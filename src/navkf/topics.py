@@ -11,7 +11,7 @@ module is the one place their names are spelled. Zenoh keys of vehicle ``V``::
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Final, Literal
 
 __all__ = [
     "ACCEL_TOPIC",
@@ -32,12 +32,13 @@ __all__ = [
 ]
 
 # -- MCAP topics -----------------------------------------------------------------------------
-ACCEL_TOPIC = "/navkf/accel"
-POSITION_TOPIC = "/navkf/position"
-ESTIMATE_TOPIC = "/navkf/estimate"
-STATUS_TOPIC = "/navkf/status"
-TRUTH_TOPIC = "/navkf/truth"
-SMOOTHED_TOPIC = "/navkf/smoothed"
+# Final: the compiled modules (setup.py) inline them instead of a globals lookup per message
+ACCEL_TOPIC: Final = "/navkf/accel"
+POSITION_TOPIC: Final = "/navkf/position"
+ESTIMATE_TOPIC: Final = "/navkf/estimate"
+STATUS_TOPIC: Final = "/navkf/status"
+TRUTH_TOPIC: Final = "/navkf/truth"
+SMOOTHED_TOPIC: Final = "/navkf/smoothed"
 """RTS-smoothed estimates (``navkf replay --smooth``): the estimate schema, never live."""
 INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC))
 """What the estimator consumes."""

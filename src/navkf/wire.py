@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
-from typing import Any
+from typing import Any, Final
 
 import orjson
 
@@ -45,7 +45,7 @@ __all__ = [
     "topic_of",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Final = 1
 MESSAGE_ENCODING = "json"
 """MCAP channel ``message_encoding`` (Zenoh: ``application/json``)."""
 SCHEMA_ENCODING = "jsonschema"
@@ -100,7 +100,7 @@ def schema(topic: str) -> dict[str, Any]:
     return loaded
 
 
-STAMP_MAX_SEC = 2**32 - 1
+STAMP_MAX_SEC: Final = 2**32 - 1
 """Largest ``stamp.sec`` accepted: Foxglove/ROS 1 time (``uint32`` seconds).
 
 Unix time up to 2106 or 136 years of uptime; ``stamp_ns`` then always fits in
@@ -120,15 +120,24 @@ DECODE_REASONS: tuple[str, ...] = (
 )
 """The ``reason`` of every :class:`DecodeError` raised here (a counter name)."""
 
-_NS = 1_000_000_000
-_loads = orjson.loads
-_dumps = orjson.dumps
+# Final: compiled (mypyc), constants and these names are C globals, not a dict lookup each
+_NS: Final = 1_000_000_000
+_new_sample: Final = tuple.__new__  # AccelSample is a NamedTuple: skip its Python __new__
+_loads: Final = orjson.loads
+_dumps: Final = orjson.dumps
 _JSONDecodeError = orjson.JSONDecodeError
 
 
 def stamp_from_ns(stamp_ns: int) -> dict[str, int]:
-    sec, nsec = divmod(int(stamp_ns), _NS)
-    return {"sec": sec, "nsec": nsec}
+    return _stamp(stamp_ns)
+
+
+def _stamp(stamp_ns: Any) -> dict[str, int]:
+    # int() first: a numpy integer goes out as a plain JSON number; compiled, the floor
+    # division and the product are native integer arithmetic (divmod is a generic call)
+    ns: int = int(stamp_ns)
+    sec = ns // _NS
+    return {"sec": sec, "nsec": ns - sec * _NS}
 
 
 def stamp_to_ns(stamp: Any) -> int:
@@ -141,13 +150,17 @@ def stamp_to_ns(stamp: Any) -> int:
     if type(stamp) is dict:
         sec = stamp.get("sec")
         nsec = stamp.get("nsec")
-        if type(sec) is int and type(nsec) is int and 0 <= nsec < _NS:
-            if 0 <= sec <= STAMP_MAX_SEC:
-                return sec * _NS + nsec
-            raise DecodeError(
-                f"stamp {stamp!r} out of range: sec must be in 0..{STAMP_MAX_SEC}",
-                reason="stamp_out_of_range",
-            )
+        if type(sec) is int and type(nsec) is int:
+            # typed copies: compiled, the checks and the arithmetic are native integer ops
+            isec: int = sec
+            insec: int = nsec
+            if 0 <= insec < _NS:
+                if 0 <= isec <= STAMP_MAX_SEC:
+                    return isec * _NS + insec
+                raise DecodeError(
+                    f"stamp {stamp!r} out of range: sec must be in 0..{STAMP_MAX_SEC}",
+                    reason="stamp_out_of_range",
+                )
         if sec is None or nsec is None:
             raise DecodeError(f"bad stamp {stamp!r}: need {{'sec', 'nsec'}}", reason="bad_stamp")
         # orjson reads integers past 64 bits as floats: those are out of range, not malformed
@@ -181,20 +194,18 @@ def _f(value: Any) -> float | None:
 
 
 def _accel_dict(s: Any) -> dict[str, Any]:
-    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
-        "stamp": {"sec": sec, "nsec": nsec},
+        "stamp": _stamp(s.stamp_ns),
         "accel_mps2": _f(s.accel_mps2),
         "source": s.source,
     }
 
 
 def _position_dict(s: Any) -> dict[str, Any]:
-    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
-        "stamp": {"sec": sec, "nsec": nsec},
+        "stamp": _stamp(s.stamp_ns),
         "position_m": _f(s.position_m),
         "std_m": _f(s.std_m),
         "source": s.source,
@@ -202,10 +213,9 @@ def _position_dict(s: Any) -> dict[str, Any]:
 
 
 def _estimate_dict(s: Any) -> dict[str, Any]:
-    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
-        "stamp": {"sec": sec, "nsec": nsec},
+        "stamp": _stamp(s.stamp_ns),
         "seq": s.seq,
         "position_m": _f(s.position_m),
         "velocity_mps": _f(s.velocity_mps),
@@ -219,10 +229,9 @@ def _estimate_dict(s: Any) -> dict[str, Any]:
 
 
 def _truth_dict(s: Any) -> dict[str, Any]:
-    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
-        "stamp": {"sec": sec, "nsec": nsec},
+        "stamp": _stamp(s.stamp_ns),
         "position_m": float(s.position_m),
         "velocity_mps": float(s.velocity_mps),
         "accel_mps2": float(s.accel_mps2),
@@ -231,10 +240,9 @@ def _truth_dict(s: Any) -> dict[str, Any]:
 
 
 def _status_dict(s: Any) -> dict[str, Any]:
-    sec, nsec = divmod(int(s.stamp_ns), _NS)
     return {
         "schema_version": SCHEMA_VERSION,
-        "stamp": {"sec": sec, "nsec": nsec},
+        "stamp": _stamp(s.stamp_ns),
         "status": s.status,
         "counters": dict(s.counters),
         "aid_age_s": _num(s.aid_age_s),
@@ -245,7 +253,7 @@ def _status_dict(s: Any) -> dict[str, Any]:
     }
 
 
-_TO_DICT: dict[type, Callable[[Any], dict[str, Any]]] = {
+_TO_DICT: Final[dict[type, Callable[[Any], dict[str, Any]]]] = {
     AccelSample: _accel_dict,
     PositionFix: _position_dict,
     Estimate: _estimate_dict,
@@ -265,6 +273,8 @@ def to_dict(sample: Sample) -> dict[str, Any]:
 
 def encode(sample: Sample) -> bytes:
     """Compact UTF-8 JSON of a sample."""
+    if type(sample) is Estimate:  # one per filter step: a direct call, no table lookup
+        return _dumps(_estimate_dict(sample))
     try:
         build = _TO_DICT[type(sample)]
     except KeyError:
@@ -350,7 +360,7 @@ def _accel(msg: dict[str, Any]) -> AccelSample:
     source = msg.get("source", "")
     if type(source) is not str:
         source = _str(msg, "source")
-    return AccelSample(stamp_ns, accel, source)
+    return _new_sample(AccelSample, (stamp_ns, accel, source))
 
 
 def _source(msg: dict[str, Any]) -> str:
@@ -427,7 +437,7 @@ def _status(msg: dict[str, Any]) -> Status:
     )
 
 
-_FROM_DICT: dict[str, Callable[[dict[str, Any]], Sample]] = {
+_FROM_DICT: Final[dict[str, Callable[[dict[str, Any]], Sample]]] = {
     "/navkf/accel": _accel,
     "/navkf/position": _position,
     "/navkf/truth": _truth,
@@ -436,6 +446,7 @@ _FROM_DICT: dict[str, Callable[[dict[str, Any]], Sample]] = {
     "/navkf/status": _status,
 }
 assert set(_FROM_DICT) == set(TOPICS)
+_ACCEL: Final = topics.ACCEL_TOPIC
 
 
 def from_dict(topic: str, msg: Any) -> Sample:
@@ -450,12 +461,11 @@ def from_dict(topic: str, msg: Any) -> Sample:
     """
     if type(msg) is not dict:
         raise DecodeError(f"{topic}: message is not a JSON object", reason="not_object")
+    if topic != _ACCEL and topic not in _FROM_DICT:
+        raise DecodeError(f"unknown topic {topic!r}", reason="unknown_topic")
     try:
-        build = _FROM_DICT[topic]
-    except KeyError:
-        raise DecodeError(f"unknown topic {topic!r}", reason="unknown_topic") from None
-    try:
-        return build(msg)
+        # the accelerometer (100 per second of log) by a direct call: compiled, no table lookup
+        return _accel(msg) if topic == _ACCEL else _FROM_DICT[topic](msg)
     except DecodeError as exc:
         raise DecodeError(f"{topic}: {exc}", reason=exc.reason) from None
 
@@ -466,13 +476,4 @@ def decode(topic: str, data: bytes | bytearray | memoryview) -> Sample:
         msg = _loads(data)
     except _JSONDecodeError as exc:
         raise DecodeError(f"{topic}: not valid JSON ({exc})", reason="not_json") from exc
-    if type(msg) is not dict:
-        raise DecodeError(f"{topic}: message is not a JSON object", reason="not_object")
-    try:
-        build = _FROM_DICT[topic]
-    except KeyError:
-        raise DecodeError(f"unknown topic {topic!r}", reason="unknown_topic") from None
-    try:
-        return build(msg)
-    except DecodeError as exc:
-        raise DecodeError(f"{topic}: {exc}", reason=exc.reason) from None
+    return from_dict(topic, msg)

@@ -194,6 +194,37 @@ def test_corrupt_chunk_is_skipped_and_the_rest_is_read(
         list(LogReader(bad, strict=True).iter_raw())
 
 
+def test_chunks_after_ones_that_do_not_decompress_are_read_exactly(
+    tmp_path: Path, log: tuple[Path, list[tuple[str, int, bytes]]]
+) -> None:
+    # one decompression context serves every chunk: a failed frame must not poison the next
+    path, expected = log
+    with LogReader(path) as reader:
+        list(reader.iter_raw())
+        chunks = list(reader.chunks)
+        per_chunk = [c.messages for c in chunks]
+    assert all(c.compression == "zstd" for c in chunks)
+    damaged = {1, 3, 5}
+    data = bytearray(path.read_bytes())
+    for k in damaged:  # the zstd frame's magic number: no decompressor accepts it
+        data[chunks[k].data_offset : chunks[k].data_offset + 4] = b"\x00\x00\x00\x00"
+    bad = tmp_path / "bad_frames.mcap"
+    bad.write_bytes(bytes(data))
+    starts = [sum(per_chunk[:k]) for k in range(len(chunks) + 1)]
+    kept = [
+        m
+        for k in range(len(chunks))
+        if k not in damaged
+        for m in expected[starts[k] : starts[k + 1]]
+    ]
+    with LogReader(bad) as reader:
+        assert list(reader.iter_raw()) == kept
+        assert reader.counters["corrupt_chunk"] == len(damaged)
+        assert reader.lost_spans == [
+            (chunks[k].message_start_ns, chunks[k].message_end_ns) for k in sorted(damaged)
+        ]
+
+
 def test_shared_chunk_not_closed_is_rejected_cleanly(shared_data: Path) -> None:
     path = shared_data / "mcap-bad" / "chunk_not_closed.mcap"
     with LogReader(path) as reader:

@@ -173,6 +173,9 @@ class LogReader(Closing):
         self._passed = False  # loose messages' problems already reported
         self._sampled: set[str] = set()  # topics whose sample problems are already reported
         self._warned: set[tuple[str, object]] = set()
+        # one decompression context for every chunk: a fresh one costs 14 us, nearly as much
+        # as decompressing a one-second chunk of a 100 Hz log (one thread reads a reader)
+        self._zstd = zstandard.ZstdDecompressor()
         try:
             self._file: BinaryIO = open(self.path, "rb")  # noqa: SIM115 - closed in close()
             self.size_bytes = os.fstat(self._file.fileno()).st_size
@@ -624,9 +627,7 @@ class LogReader(Closing):
         span = f"log time {chunk.message_start_ns}..{chunk.message_end_ns} ns"
         try:
             if chunk.compression == "zstd":
-                data: bytes = zstandard.ZstdDecompressor().decompress(
-                    raw, max_output_size=chunk.uncompressed_size
-                )
+                data: bytes = self._zstd.decompress(raw, max_output_size=chunk.uncompressed_size)
             elif chunk.compression == "lz4":
                 data = lz4.frame.decompress(raw)
             elif chunk.compression == "":

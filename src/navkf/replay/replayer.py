@@ -108,13 +108,11 @@ def run_log(
     topics = set(INPUT_TOPICS)
     if copy_truth:
         topics.add(TRUTH_TOPIC)
+    # wire.* and replayer.feed called by name: compiled, those are direct C calls (a local
+    # alias would make each a generic Python call); write_raw is interpreted either way
     write_raw = writer.write_raw
-    encode = wire.encode
-    decode = wire.decode
-    feed = replayer.feed
     wait = pacer.wait if pacer.paced else None
-    counts = {ACCEL_TOPIC: 0, POSITION_TOPIC: 0}
-    truth = 0
+    accels = positions = truth = 0
     first_ns: int | None = None
     final: Status | None = None
     log_time = last_ns = 0
@@ -125,7 +123,7 @@ def run_log(
             truth += 1
             continue
         try:
-            sample = decode(topic, data)
+            sample = wire.decode(topic, data)
         except DecodeError as exc:
             log.decode_failed(topic, log_time, exc)
             continue
@@ -134,24 +132,27 @@ def run_log(
         if first_ns is None:
             first_ns = log_time
         last_ns = log_time
-        counts[topic] += 1
+        if topic == ACCEL_TOPIC:
+            accels += 1
+        else:
+            positions += 1
         write_raw(topic, data, log_time, sample.stamp_ns)
-        estimate, status = feed(sample)  # type: ignore[arg-type]
+        estimate, status = replayer.feed(sample)  # type: ignore[arg-type]
         if estimate is not None:
-            write_raw(ESTIMATE_TOPIC, encode(estimate), log_time, estimate.stamp_ns)
+            write_raw(ESTIMATE_TOPIC, wire.encode(estimate), log_time, estimate.stamp_ns)
         if status is not None:
-            write_raw(STATUS_TOPIC, encode(status), log_time, status.stamp_ns)
+            write_raw(STATUS_TOPIC, wire.encode(status), log_time, status.stamp_ns)
             final = status
             if tick is not None:
                 tick(log_time)
     closing = replayer.finish()
     if closing is not None:
-        write_raw(STATUS_TOPIC, encode(closing), log_time, closing.stamp_ns)
+        write_raw(STATUS_TOPIC, wire.encode(closing), log_time, closing.stamp_ns)
         final = closing
     if tick is not None:
         tick(log_time)
     return LoopResult(
-        {t: n for t, n in counts.items() if n},
+        {t: n for t, n in ((ACCEL_TOPIC, accels), (POSITION_TOPIC, positions)) if n},
         truth,
         0.0 if first_ns is None else (last_ns - first_ns) * 1e-9,
         final,
