@@ -366,8 +366,9 @@ def test_bad_files_and_options_are_one_clear_error(tmp_path: Path) -> None:
         DataflashImporter(tmp_path / "missing.bin")
     junk = tmp_path / "junk.bin"
     junk.write_bytes(b"\x00" * 500)
-    with pytest.raises(LogFormatError, match="not an ArduPilot DataFlash log"):
+    with pytest.raises(LogFormatError, match="not an ArduPilot DataFlash log") as info:
         DataflashImporter(junk)
+    assert str(info.value).startswith(f"{junk} at byte 0: not an")  # the path said once
     empty = tmp_path / "empty.bin"
     empty.write_bytes(b"")
     with pytest.raises(LogFormatError, match="empty file"):

@@ -232,10 +232,28 @@ def test_bad_files_are_one_clear_error(tmp_path: Path, shared_data: Path) -> Non
         UlogImporter(tmp_path / "missing.ulg")
     junk = tmp_path / "junk.ulg"
     junk.write_bytes(b"not a ulog at all" * 10)
-    with pytest.raises(LogFormatError, match="not a readable PX4 ULog"):
+    with pytest.raises(LogFormatError, match="not a readable PX4 ULog") as info:
         UlogImporter(junk)
+    assert str(info.value).count(str(junk)) == 1  # the path said once
     with pytest.raises(LogFormatError, match="no accelerometer"):
         UlogImporter(shared_data / EVENTS, accel="sensor_accel", accel_instance=3)
+
+
+def test_a_ulog_cut_in_its_definitions_is_one_clear_error_and_pyulog_stays_quiet(
+    tmp_path: Path, shared_data: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    # cut 30 kB in: the formats of sensor_combined and sensor_accel are there, no message is
+    cut = tmp_path / "cut_in_definitions.ulg"
+    cut.write_bytes((shared_data / EVENTS).read_bytes()[:30_000])
+    with pytest.raises(LogFormatError) as info:
+        UlogImporter(cut)
+    text = str(info.value)
+    assert text.startswith(f"{cut}: no accelerometer") and text.count(str(cut)) == 1
+    assert "sensor_combined and sensor_accel defined but never logged: truncated" in text
+    assert "pyulog: File corruption detected" in text  # pyulog's own words, passed on once
+    assert text.endswith("topics read with data: none")
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""  # nothing printed behind the error's back
 
 
 def test_a_truncated_ulog_keeps_what_is_valid(tmp_path: Path, shared_data: Path) -> None:

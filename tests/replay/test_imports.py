@@ -256,3 +256,5 @@ def test_navkf_log_convert_and_info_of_a_ulog(shared_data: Path, tmp_path: Path)
     assert info.returncode == 0, info.stderr
     assert "read by UlogImporter" in info.stdout and "/navkf/accel" in info.stdout
     assert str(out) not in info.stdout
+    # the temporary converted file is gone when the command returns: the user's file is named
+    assert f"file:        {ulg} (converted)" in info.stdout and "navkf-import" not in info.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -73,6 +74,8 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Pat
         if conversion is not None:
             click.echo(conversion.describe(temporary=True))
             click.echo("as navkf would log it:")
+            # the converted file is a temporary one, gone when this returns: name the user's
+            result = dataclasses.replace(result, path=f"{file} (converted)")
         click.echo(result.describe(verbose=verbose))
 
 

@@ -35,8 +35,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import sys
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Literal
@@ -47,7 +45,7 @@ import orjson
 from pymavlink import DFReader
 
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic
-from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
+from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic, quiet_library
 from navkf.errors import ConfigError, LogFormatError
 from navkf.options import build
 from navkf.samples import PositionFix
@@ -61,26 +59,6 @@ _REFERENCE = ("XKF1", "NKF1", "POS")
 """The autopilot's own estimate, copied raw for comparison; never fused."""
 _TEXT = ("MSG", "ERR", "EV", "MODE")
 _OLD_INSTANCE_NAMES = {"IMU": ("IMU", "IMU2", "IMU3"), "BARO": ("BARO", "BAR2", "BAR3")}
-
-
-@contextlib.contextmanager
-def _quiet(sink: io.StringIO) -> Iterator[None]:
-    """pymavlink's chatter (a line per bad byte) kept from the user: Python's and the C indexer's.
-
-    The compiled ``dfindexer`` writes to file descriptor 2 itself, so that is
-    pointed at a scratch file for the duration (a CLI-side reader: no other
-    thread is expected to write to stderr meanwhile).
-    """
-    with tempfile.TemporaryFile() as scratch:
-        sys.stderr.flush()
-        saved = os.dup(2)
-        try:
-            os.dup2(scratch.fileno(), 2)
-            with contextlib.redirect_stderr(sink), contextlib.redirect_stdout(sink):
-                yield
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,28 +105,28 @@ class DataflashImporter(LogImporter):
                 head = f.read(3 + _FMT_LEN)
         except OSError as exc:
             raise LogFormatError(
-                f"{self.path}: cannot open: {exc.strerror or exc}", path=str(self.path)
+                f"cannot open: {exc.strerror or exc}", path=str(self.path)
             ) from exc
         if head[:3] != _HEADER + bytes([_FMT_TYPE]) or len(head) < _FMT_LEN:
             raise LogFormatError(
-                f"{self.path}: not an ArduPilot DataFlash log (it must start with a FMT record, "
+                f"not an ArduPilot DataFlash log (it must start with a FMT record, "
                 f"bytes A3 95 80; got {head[:3].hex(' ') or 'an empty file'})",
                 path=str(self.path),
                 offset=0,
             )
         self._chatter = io.StringIO()  # pymavlink prints every bad header to stderr
         try:
-            with _quiet(self._chatter):
+            with quiet_library(self._chatter):
                 self._reader = DFReader.DFReader_binary(str(self.path), zero_time_base=True)
         except Exception as exc:  # wrapped: a damaged file is a user problem
             raise LogFormatError(
-                f"{self.path}: not a readable DataFlash log ({type(exc).__name__}: {exc})",
+                f"not a readable DataFlash log ({type(exc).__name__}: {exc})",
                 path=str(self.path),
             ) from exc
         present = self._present()
         if not any(n in present for n in _OLD_INSTANCE_NAMES["IMU"]):
             raise LogFormatError(
-                f"{self.path}: no accelerometer (IMU records) in this DataFlash log "
+                "no accelerometer (IMU records) in this DataFlash log "
                 f"(records: {', '.join(sorted(present)) or 'none'})",
                 path=str(self.path),
             )
@@ -213,7 +191,7 @@ class DataflashImporter(LogImporter):
         pending: Any = None  # a GPS record waiting for the GPA that follows it
         accuracy: tuple[float, float] = (float("nan"), float("nan"))  # last (VAcc, HAcc)
         start = 0
-        with _quiet(self._chatter):
+        with quiet_library(self._chatter):
             reader.rewind()
             while True:
                 start = reader.offset

@@ -16,7 +16,11 @@ Importers are found by file suffix in :data:`IMPORTERS`, like drivers by name:
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import sys
+import tempfile
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Iterator
@@ -39,6 +43,7 @@ __all__ = [
     "importer_class",
     "is_mcap",
     "open_importer",
+    "quiet_library",
 ]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -147,6 +152,28 @@ def importer_class(path: str | os.PathLike[str]) -> type[LogImporter]:
         )
     cls: type[LogImporter] = lazy_class(IMPORTERS, suffix, LogImporter)
     return cls
+
+
+@contextlib.contextmanager
+def quiet_library(sink: io.StringIO) -> Iterator[None]:
+    """A parsing library's prints kept from the user, into ``sink``: Python's and C's.
+
+    pyulog and pymavlink print what they find wrong on stdout or stderr, and
+    pymavlink's compiled ``dfindexer`` writes to file descriptor 2 itself, so
+    that is pointed at a scratch file for the duration (a CLI-side reader: no
+    other thread is expected to write to stderr meanwhile). The importer says
+    what matters in its own words (``events``, errors).
+    """
+    with tempfile.TemporaryFile() as scratch:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            os.dup2(scratch.fileno(), 2)
+            with contextlib.redirect_stderr(sink), contextlib.redirect_stdout(sink):
+                yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def open_importer(path: str | os.PathLike[str], table: dict[str, Any] | None = None) -> LogImporter:

@@ -28,6 +28,7 @@ log; ``"none"``: no raw messages. Parameters and the log's info go to the
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, fields
@@ -39,7 +40,7 @@ from numpy.typing import NDArray
 from pyulog import ULog  # type: ignore[import-untyped]
 
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic
-from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
+from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic, quiet_library
 from navkf.errors import ConfigError, LogFormatError
 from navkf.options import build
 
@@ -57,6 +58,17 @@ _READ_TOPICS = (
 )
 _RELATIVE_INVALID = 0x7FFFFFFF  # PX4 RELATIVE_TIMESTAMP_INVALID
 _LOGGING_TOPIC = "/ulog/logging"
+_MAX_SAID = 3
+"""pyulog's distinct complaints passed on (a damaged file repeats itself)."""
+_MAX_LISTED = 12
+
+
+def _listing(names: list[str]) -> str:
+    """Topic names for an error line: the first dozen, then how many more."""
+    if not names:
+        return "none"
+    more = f", … {len(names) - _MAX_LISTED} more" if len(names) > _MAX_LISTED else ""
+    return ", ".join(names[:_MAX_LISTED]) + more
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,21 +127,26 @@ class UlogImporter(LogImporter):
         if problems or opts is None:
             raise ConfigError(problems)
         self.ulog_options = opts
+        chatter = io.StringIO()  # pyulog prints what it finds damaged on stdout
         try:
             # pyulog raises anything from struct.error to IndexError on a damaged header
             wanted = None if opts.raw == "all" else list(_READ_TOPICS + _REFERENCE_TOPICS)
-            self._ulog = ULog(str(self.path), wanted, True)  # parses only the topics it keeps
+            with quiet_library(chatter):
+                self._ulog = ULog(str(self.path), wanted, True)  # parses only what it keeps
         except FileNotFoundError as exc:
-            raise LogFormatError(
-                f"{self.path}: cannot open: {exc.strerror}", path=str(self.path)
-            ) from exc
+            raise LogFormatError(f"cannot open: {exc.strerror}", path=str(self.path)) from exc
         except OSError as exc:
-            raise LogFormatError(f"{self.path}: cannot read: {exc}", path=str(self.path)) from exc
+            raise LogFormatError(f"cannot read: {exc}", path=str(self.path)) from exc
         except Exception as exc:  # wrapped: a damaged file is a user problem
             raise LogFormatError(
-                f"{self.path}: not a readable PX4 ULog file ({type(exc).__name__}: {exc})",
+                f"not a readable PX4 ULog file ({type(exc).__name__}: {exc})",
                 path=str(self.path),
             ) from exc
+        # each distinct line once, in pyulog's words: "File corruption detected ..."
+        self.library_says = list(
+            dict.fromkeys(filter(None, map(str.strip, chatter.getvalue().splitlines())))
+        )
+        self.events += [f"pyulog: {line}" for line in self.library_says[:_MAX_SAID]]
         self._streams = self._select()
 
     # -- what the log holds -----------------------------------------------------------------
@@ -141,7 +158,7 @@ class UlogImporter(LogImporter):
 
     def _select(self) -> list[_Stream]:
         o = self.ulog_options
-        have = sorted({str(d.name) for d in self._ulog.data_list} | set(self._ulog.message_formats))
+        with_data = sorted({str(d.name) for d in self._ulog.data_list if len(d.data["timestamp"])})
         accel = None
         if o.accel in ("auto", "sensor_combined"):
             accel = self._dataset("sensor_combined")
@@ -155,9 +172,23 @@ class UlogImporter(LogImporter):
                 if o.accel == "sensor_accel"
                 else o.accel
             )
+            # a topic can be defined in the header and still hold no message: a cut file
+            defined = [
+                t for t in ("sensor_combined", "sensor_accel") if t in self._ulog.message_formats
+            ]
+            why = (
+                f"; {' and '.join(defined)} defined but never logged: truncated or damaged"
+                if defined and not any(t in with_data for t in defined)
+                else ""
+            )
+            said = (
+                f" (pyulog: {'; '.join(self.library_says[:_MAX_SAID])})"
+                if self.library_says
+                else ""
+            )
             raise LogFormatError(
-                f"{self.path}: no accelerometer ({wanted}) in this ULog "
-                f"(topics: {', '.join(have) or 'none'})",
+                f"no accelerometer ({wanted}) in this ULog{why}{said}; topics read with data: "
+                f"{_listing(with_data)}",
                 path=str(self.path),
             )
         attitude = None if o.attitude == "level" else self._dataset("vehicle_attitude")
