@@ -220,13 +220,15 @@ def test_tlog_one_corrupt_arrival_time_costs_one_record(shared_data: Path, tmp_p
 
 def test_ulog_cut_is_one_clear_error(shared_data: Path, tmp_path: Path) -> None:
     src = shared_data / "pyulog_sample_log_small.ulg"
+    why = {100: "defines no topic at all: cut short", 20_000: "defined but never logged: trunc"}
     for n in (100, 20_000):  # inside the header / inside the format definitions
         cut = tmp_path / f"cut{n}.ulg"
         cut.write_bytes(src.read_bytes()[:n])
         for command in (("log", "info", cut), ("replay", cut, "-o", tmp_path / f"{n}.mcap")):
             out = navkf(*command)
             (error,) = out.lines("navkf: error:")
-            assert out.rc == 1 and "no accelerometer" in error, out.stderr
+            assert out.rc == 1 and "no accelerometer" in error and why[n] in error, out.stderr
+            assert out.stdout == ""  # pyulog's own prints kept from the user
         assert not (tmp_path / f"{n}.mcap").exists()
 
 

@@ -176,11 +176,12 @@ class UlogImporter(LogImporter):
             defined = [
                 t for t in ("sensor_combined", "sensor_accel") if t in self._ulog.message_formats
             ]
-            why = (
-                f"; {' and '.join(defined)} defined but never logged: truncated or damaged"
-                if defined and not any(t in with_data for t in defined)
-                else ""
-            )
+            if not self._ulog.message_formats:
+                why = "; it defines no topic at all: cut short in its header"
+            elif defined and not any(t in with_data for t in defined):
+                why = f"; {' and '.join(defined)} defined but never logged: truncated or damaged"
+            else:
+                why = ""
             said = (
                 f" (pyulog: {'; '.join(self.library_says[:_MAX_SAID])})"
                 if self.library_says
