@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from bench_latency import percentiles_ms  # the same figures as the loopback benchmark
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -113,18 +113,6 @@ def run_ground(args: argparse.Namespace) -> None:
     with lock:
         out.flush()
     session.close()
-
-
-def percentiles_ms(values_ns: list[int]) -> dict[str, float]:
-    if not values_ns:
-        return {"n": 0}
-    arr = np.asarray(values_ns, dtype=np.float64) * 1e-6
-    return {
-        "n": int(arr.size),
-        "p50_ms": float(np.percentile(arr, 50)),
-        "p99_ms": float(np.percentile(arr, 99)),
-        "max_ms": float(arr.max()),
-    }
 
 
 def receive_times(log_dir: Path) -> dict[int, int]:

@@ -25,7 +25,7 @@ import pytest
 
 from navkf.client import Client, Message
 from navkf.samples import AccelSample, Estimate, PositionFix
-from tests.conftest import free_port
+from tests.conftest import free_port, free_udp_port
 from tests.drivers.mavlink.packets import G, Sender
 from tests.faults._daemon import (
     Daemon,
@@ -46,10 +46,7 @@ BOOT_US = 60_000_000
 
 
 def test_a_10x_burst_for_10_s_loses_no_estimate(tmp_path: Path) -> None:
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.bind(("127.0.0.1", 0))
-    udp_port = udp.getsockname()[1]
-    udp.close()
+    udp_port = free_udp_port()
     port = free_port()
     log_dir = tmp_path / "logs"
     config = write_config(

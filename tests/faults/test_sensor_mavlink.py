@@ -29,7 +29,7 @@ import pytest
 
 from navkf.client import Client
 from navkf.samples import AccelSample, Estimate, PositionFix, Truth
-from tests.conftest import free_port
+from tests.conftest import free_port, free_udp_port
 from tests.drivers.can.live import scenario
 from tests.drivers.mavlink.packets import G, Sender
 from tests.faults._daemon import Daemon, log_records, statuses_of, write_config
@@ -118,10 +118,7 @@ def _schedule(s: Sender) -> tuple[list[tuple[int, bytes]], dict[int, float], dic
 def test_injected_sensor_faults_are_counted_and_the_filter_recovers(tmp_path: Path) -> None:
     s = Sender(system=1)
     packets, sent_accel, counts = _schedule(s)
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.bind(("127.0.0.1", 0))
-    udp_port = udp.getsockname()[1]
-    udp.close()  # the daemon binds it next
+    udp_port = free_udp_port()
     port = free_port()
     log_dir = tmp_path / "logs"
     config = write_config(

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import signal
-import socket
 import subprocess
 import threading
 import time
@@ -45,7 +44,7 @@ from navkf.service.config import load_config
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 from tests.conftest import daemon_env as _env
-from tests.conftest import free_port
+from tests.conftest import free_port, free_udp_port
 from tests.conftest import kill_process as stop
 from tests.conftest import navkf_argv as navkf
 from tests.estimator.test_monte_carlo import posterior, riccati_prior
@@ -59,14 +58,6 @@ N_AID = round(DURATION_S * AID_HZ) + 1
 CONVERGED_S = 10.0  # P is within 3 % of the DARE's steady state from here (measured: 8-10 s)
 
 pytestmark = pytest.mark.slow
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 @dataclass

@@ -27,17 +27,11 @@ from navkf.drivers.mavlink.signing import signing_timestamp
 from navkf.drivers.mavlink.timeline import RESYNC_AFTER
 from navkf.errors import ConfigError, DriverError
 from navkf.samples import AccelSample, PositionFix, Sample
+from tests.conftest import free_udp_port
 from tests.drivers.mavlink.packets import G, Sender, decode
 
 KEY = bytes(range(7, 39))
 LAT, LON = 47.3977418, 8.5455939
-
-
-def udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 @contextmanager
@@ -91,7 +85,7 @@ def test_registered_as_mavlink() -> None:
 
 
 def test_values_over_udp_loopback() -> None:
-    port = udp_port()
+    port = free_udp_port()
     s = Sender(system=1)
     a = 0.75
     imu = [s.highres_imu(5_000_000 + k * 10_000, (0.0, 0.0, -G - a)) for k in range(50)]
@@ -129,7 +123,7 @@ def test_values_over_udp_loopback() -> None:
 
 
 def test_a_burst_is_drained_without_loss() -> None:
-    port = udp_port()
+    port = free_udp_port()
     s = Sender()
     packets = [s.highres_imu(1_000 + k * 1_000, (0.0, 0.0, -G)) for k in range(2000)]
     tx = UdpSender(port)
@@ -144,7 +138,7 @@ def test_a_burst_is_drained_without_loss() -> None:
 
 
 def test_bad_input_at_the_socket_is_counted_and_good_packets_still_map() -> None:
-    port = udp_port()
+    port = free_udp_port()
     s = Sender()
     bad_crc = bytearray(s.highres_imu(500, (0.0, 0.0, -G)))
     bad_crc[-2] ^= 0x55
@@ -187,7 +181,7 @@ def test_signing_accepts_signed_and_rejects_the_rest(
 ) -> None:
     key_file = tmp_path / "fc.key"
     key_file.write_bytes(KEY)
-    port = udp_port()
+    port = free_udp_port()
     now = signing_timestamp(time.time_ns())
     signed = Sender(key=KEY, timestamp=now)
     good = [signed.highres_imu(1_000 + k * 10_000, (0.0, 0.0, -G - 0.5)) for k in range(5)]
@@ -224,7 +218,7 @@ def test_signing_accepts_signed_and_rejects_the_rest(
 
 
 def test_an_autopilot_reboot_reinitialises_its_timeline() -> None:
-    port = udp_port()
+    port = free_udp_port()
     s = Sender()
     before = [s.highres_imu(600_000_000 + k * 10_000, (0.0, 0.0, -G)) for k in range(20)]
     after = [s.highres_imu(1_000_000 + k * 10_000, (0.0, 0.0, -G)) for k in range(30)]
@@ -251,7 +245,7 @@ def test_an_autopilot_reboot_reinitialises_its_timeline() -> None:
 
 def test_udp_link_loss_and_return_are_counted(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(driver_module, "LINK_TIMEOUT_S", 0.3)
-    port = udp_port()
+    port = free_udp_port()
     s = Sender()
     tx = UdpSender(port)
     try:

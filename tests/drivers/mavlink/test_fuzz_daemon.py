@@ -27,7 +27,7 @@ import pytest
 from navkf.client import Client
 from navkf.logs import LogReader
 from navkf.samples import Estimate, Status
-from tests.conftest import free_port
+from tests.conftest import free_port, free_udp_port
 from tests.drivers.mavlink.packets import G, Sender
 
 VEHICLE = "fuzz"
@@ -85,10 +85,7 @@ def test_a_daemon_survives_100k_mutated_packets_and_still_estimates(tmp_path: Pa
     s = Sender(system=1)
     bad, counts = mutated_packets(rng, s, MUTATED)
     assert sum(counts.values()) >= 100_000
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.bind(("127.0.0.1", 0))
-    udp_port = udp.getsockname()[1]
-    udp.close()  # the daemon binds it next
+    udp_port = free_udp_port()
     zenoh_port = free_port()
     log_dir = tmp_path / "logs"
     config = tmp_path / "navkf.toml"

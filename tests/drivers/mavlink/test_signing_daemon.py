@@ -21,7 +21,7 @@ import pytest
 
 from navkf.client import Client
 from navkf.drivers.mavlink.signing import signing_timestamp
-from tests.conftest import free_port
+from tests.conftest import free_port, free_udp_port
 from tests.drivers.mavlink.packets import G, Sender
 
 pytestmark = pytest.mark.slow  # ~8 s
@@ -33,9 +33,7 @@ KEY = bytes.fromhex("5a" * 4 + "c3" * 4 + "17" * 8 + "e8" * 16)
 def test_signed_stream_accepted_the_rest_counted_in_the_status(tmp_path: Path) -> None:
     key_file = tmp_path / "fc.key"
     key_file.write_text(KEY.hex() + "\n")
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        udp_port = probe.getsockname()[1]
+    udp_port = free_udp_port()
     zenoh_port = free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     log_dir = tmp_path / "logs"
