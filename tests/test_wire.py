@@ -15,7 +15,7 @@ import pytest
 
 from navkf import wire
 from navkf.errors import DecodeError
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
+from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth, VelocityFix
 
 
 def _validator(topic: str) -> jsonschema.Draft202012Validator:
@@ -38,8 +38,9 @@ def _samples(rng: np.random.Generator, n: int = 60) -> list[Sample]:
         stamp = int(rng.integers(0, wire.STAMP_MAX_NS))  # +1 below: still in range
         health = wire.HEALTH_STATES[i % len(wire.HEALTH_STATES)]
         out += [
-            AccelSample(stamp, f[0], "sim"),
-            PositionFix(stamp + 1, f[1], abs(f[2]), f"gps{i}"),
+            AccelSample(stamp, f[0], "sim", 0.0 if i % 4 else abs(f[5]) % 1.0),
+            PositionFix(stamp + 1, f[1], abs(f[2]), f"gps{i}", ("gps", "baro")[i % 2]),
+            VelocityFix(stamp + 2, f[3], abs(f[4]), f"vel{i}"),
             Truth(stamp, *(_random_float(rng) for _ in range(4))),
             Estimate(stamp, i, *f[:6], health, approach="closed_loop"),
             Status(
@@ -81,7 +82,8 @@ def test_schemas_are_draft_2020_12_and_closed(topic: str) -> None:
     jsonschema.Draft202012Validator.check_schema(schema)
     assert schema["title"] == wire.TOPICS[topic].schema_name
     assert schema["additionalProperties"] is False
-    assert set(schema["required"]) == set(schema["properties"])
+    optional = set(wire.OPTIONAL_KEYS.get(topic, ()))
+    assert set(schema["required"]) == set(schema["properties"]) - optional
     # the bytes that go into MCAP schema records are this same document
     assert json.loads(wire.schema_bytes(topic)) == schema
 
@@ -94,7 +96,11 @@ def test_every_to_dict_output_validates_and_has_exactly_the_schema_keys(
         topic = wire.topic_of(sample)
         message = orjson.loads(wire.encode(sample))
         _validator(topic).validate(message)
-        assert set(message) == set(wire.schema(topic)["properties"])
+        # every key of the schema, the optional ones exactly when they are not at their default
+        optional = {k for k in wire.OPTIONAL_KEYS.get(topic, ()) if k not in message}
+        assert set(message) == set(wire.schema(topic)["properties"]) - optional
+        assert ("span_s" in message) == (type(sample) is AccelSample and sample.span_s != 0.0)
+        assert ("kind" in message) == (type(sample) is PositionFix and sample.kind != "gps")
     # /navkf/smoothed reuses the Estimate type: an Estimate's own topic is /navkf/estimate
     assert {wire.topic_of(s) for s in samples} == set(wire.TOPICS) - {"/navkf/smoothed"}
 
@@ -146,6 +152,7 @@ def _good(topic: str) -> dict[str, Any]:
     sample: Sample = {
         "/navkf/accel": AccelSample(1_000_000_123, 0.5, "sim"),
         "/navkf/position": PositionFix(1_000_000_123, 3.0, 2.5, "sim"),
+        "/navkf/velocity": VelocityFix(1_000_000_123, -0.5, 0.2, "sim"),
         "/navkf/truth": Truth(1_000_000_123, 1.0, 2.0, 3.0, 4.0),
         "/navkf/estimate": Estimate(1_000_000_123, 3, 1, 2, 3, 4, 5, 6, "ok"),
         "/navkf/smoothed": Estimate(1_000_000_123, 3, 1, 2, 3, 4, 5, 6, "ok"),
@@ -218,6 +225,16 @@ MALFORMED: list[tuple[str, Any, str, str]] = [
         "/navkf/position",
         _with("/navkf/position", std_m=_DROP),
         "missing field 'std_m'",
+        "bad_field",
+    ),
+    ("/navkf/position", _with("/navkf/position", kind="lidar"), "'kind' must be one", "bad_field"),
+    ("/navkf/position", _with("/navkf/position", kind=1), "'kind' must be a string", "bad_field"),
+    ("/navkf/accel", _with("/navkf/accel", span_s=-0.1), "'span_s' must be >= 0", "bad_field"),
+    ("/navkf/accel", _with("/navkf/accel", span_s=None), "'span_s' must be >= 0", "bad_field"),
+    (
+        "/navkf/velocity",
+        _with("/navkf/velocity", velocity_mps=_DROP),
+        "missing field 'velocity_mps'",
         "bad_field",
     ),
     (

@@ -5,8 +5,17 @@ Public API: :mod:`navkf.estimator` (pure math), :mod:`navkf.samples` (bus record
 """
 
 from navkf.errors import NavkfError
-from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
+from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth, VelocityFix
 
 __version__ = "0.1.0"
 
-__all__ = ["AccelSample", "Estimate", "NavkfError", "PositionFix", "Status", "Truth", "__version__"]
+__all__ = [
+    "AccelSample",
+    "Estimate",
+    "NavkfError",
+    "PositionFix",
+    "Status",
+    "Truth",
+    "VelocityFix",
+    "__version__",
+]

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 __all__ = [
+    "AID_KINDS",
+    "POSITION_KINDS",
     "AccelSample",
     "Estimate",
     "InputSample",
@@ -31,6 +33,7 @@ __all__ = [
     "Sample",
     "Status",
     "Truth",
+    "VelocityFix",
 ]
 
 
@@ -40,19 +43,46 @@ class AccelSample(NamedTuple):
     ``accel_mps2`` is the specific force along the axis, as the sensor reports
     it (bias and noise included). With delta-velocity sensors it is the mean
     acceleration over the interval that ends at ``stamp_ns``.
+
+    ``span_s`` is how long a time the reading averages, ending at ``stamp_ns``
+    [s]: 0 (the default) means the whole interval since the previous sample (a
+    delta-velocity IMU). A logger that keeps one short average out of every
+    few (PX4 ``sensor_combined.accelerometer_integral_dt`` at a decimated log
+    rate) says so here, and the estimator adds the process noise of the part
+    of each interval no sample saw.
     """
 
     stamp_ns: int
     accel_mps2: float
     source: str = ""
+    span_s: float = 0.0
 
 
 class PositionFix(NamedTuple):
-    """One absolute position aid along the line, with its 1-σ uncertainty."""
+    """One absolute position aid along the line, with its 1-σ uncertainty.
+
+    ``kind`` is what measured it (:data:`POSITION_KINDS`): ``gps`` (a GNSS
+    position or altitude: white noise about the truth) or ``baro`` (a
+    barometric altitude: precise over seconds, with an offset that wanders
+    over minutes, which the estimator carries as a state of its own).
+    """
 
     stamp_ns: int
     position_m: float
     std_m: float
+    source: str = ""
+    kind: str = "gps"
+
+
+class VelocityFix(NamedTuple):
+    """One velocity aid along the line (a GNSS Doppler velocity), with its 1-σ uncertainty.
+
+    Its aid kind is ``gps_velocity``.
+    """
+
+    stamp_ns: int
+    velocity_mps: float
+    std_mps: float
     source: str = ""
 
 
@@ -106,8 +136,14 @@ class Status:
     events: list[str] = field(default_factory=list)
 
 
-InputSample = AccelSample | PositionFix
+POSITION_KINDS: tuple[str, ...] = ("gps", "baro")
+"""The values of :attr:`PositionFix.kind`."""
+AID_KINDS: tuple[str, ...] = ("gps", "baro", "gps_velocity")
+"""Every aid kind: the position kinds, then :class:`VelocityFix` (``gps_velocity``).
+The names the ``aid`` option and ``[filter.aids.<kind>]`` tables take."""
+
+InputSample = AccelSample | PositionFix | VelocityFix
 """What the estimator consumes."""
 
-Sample = AccelSample | PositionFix | Truth | Estimate | Status
+Sample = AccelSample | PositionFix | VelocityFix | Truth | Estimate | Status
 """Anything that travels on the bus or into a log."""

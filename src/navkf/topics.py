@@ -23,6 +23,7 @@ __all__ = [
     "STATUS_TOPIC",
     "TOPIC_OF_KIND",
     "TRUTH_TOPIC",
+    "VELOCITY_TOPIC",
     "Kind",
     "alive_key",
     "estimate_key",
@@ -35,12 +36,13 @@ __all__ = [
 # Final: the compiled modules (setup.py) inline them instead of a globals lookup per message
 ACCEL_TOPIC: Final = "/navkf/accel"
 POSITION_TOPIC: Final = "/navkf/position"
+VELOCITY_TOPIC: Final = "/navkf/velocity"
 ESTIMATE_TOPIC: Final = "/navkf/estimate"
 STATUS_TOPIC: Final = "/navkf/status"
 TRUTH_TOPIC: Final = "/navkf/truth"
 SMOOTHED_TOPIC: Final = "/navkf/smoothed"
 """RTS-smoothed estimates (``navkf replay --smooth``): the estimate schema, never live."""
-INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC))
+INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC, VELOCITY_TOPIC))
 """What the estimator consumes."""
 
 # -- Zenoh keys ------------------------------------------------------------------------------

@@ -22,12 +22,22 @@ import orjson
 
 from navkf import topics
 from navkf.errors import DecodeError
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
+from navkf.samples import (
+    POSITION_KINDS,
+    AccelSample,
+    Estimate,
+    PositionFix,
+    Sample,
+    Status,
+    Truth,
+    VelocityFix,
+)
 
 __all__ = [
     "DECODE_REASONS",
     "HEALTH_STATES",
     "MESSAGE_ENCODING",
+    "OPTIONAL_KEYS",
     "SCHEMA_ENCODING",
     "SCHEMA_VERSION",
     "STAMP_MAX_NS",
@@ -69,6 +79,7 @@ TOPICS: dict[str, TopicSpec] = {
     for spec in (
         TopicSpec(topics.ACCEL_TOPIC, "accel", "navkf.AccelSample", AccelSample),
         TopicSpec(topics.POSITION_TOPIC, "position", "navkf.PositionFix", PositionFix),
+        TopicSpec(topics.VELOCITY_TOPIC, "velocity", "navkf.VelocityFix", VelocityFix),
         TopicSpec(topics.ESTIMATE_TOPIC, "estimate", "navkf.Estimate", Estimate),
         TopicSpec(topics.STATUS_TOPIC, "status", "navkf.Status", Status),
         TopicSpec(topics.TRUTH_TOPIC, "truth", "navkf.Truth", Truth),
@@ -108,6 +119,12 @@ a signed 64-bit integer (and an MCAP time). Negative seconds are rejected too.
 """
 STAMP_MAX_NS = (STAMP_MAX_SEC + 1) * 1_000_000_000 - 1
 """Largest ``stamp_ns`` a decoded sample can carry."""
+
+OPTIONAL_KEYS: dict[str, tuple[str, ...]] = {
+    topics.ACCEL_TOPIC: ("span_s",),
+    topics.POSITION_TOPIC: ("kind",),
+}
+"""Keys a message of the topic may leave out (written only when not at their default)."""
 
 DECODE_REASONS: tuple[str, ...] = (
     "not_json",
@@ -193,21 +210,41 @@ def _f(value: Any) -> float | None:
 # the numpy.int64 a driver may hand over.
 
 
+# Optional keys (OPTIONAL_KEYS) are written only when they differ from their default: a
+# log of a full-rate accelerometer and a GNSS aid is byte for byte what it always was.
+
+
 def _accel_dict(s: Any) -> dict[str, Any]:
-    return {
+    out = {
         "schema_version": SCHEMA_VERSION,
         "stamp": _stamp(s.stamp_ns),
         "accel_mps2": _f(s.accel_mps2),
         "source": s.source,
     }
+    if s.span_s:
+        out["span_s"] = _f(s.span_s)
+    return out
 
 
 def _position_dict(s: Any) -> dict[str, Any]:
-    return {
+    out = {
         "schema_version": SCHEMA_VERSION,
         "stamp": _stamp(s.stamp_ns),
         "position_m": _f(s.position_m),
         "std_m": _f(s.std_m),
+        "source": s.source,
+    }
+    if s.kind != "gps":
+        out["kind"] = s.kind
+    return out
+
+
+def _velocity_dict(s: Any) -> dict[str, Any]:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "stamp": _stamp(s.stamp_ns),
+        "velocity_mps": _f(s.velocity_mps),
+        "std_mps": _f(s.std_mps),
         "source": s.source,
     }
 
@@ -256,6 +293,7 @@ def _status_dict(s: Any) -> dict[str, Any]:
 _TO_DICT: Final[dict[type, Callable[[Any], dict[str, Any]]]] = {
     AccelSample: _accel_dict,
     PositionFix: _position_dict,
+    VelocityFix: _velocity_dict,
     Estimate: _estimate_dict,
     Truth: _truth_dict,
     Status: _status_dict,
@@ -360,7 +398,12 @@ def _accel(msg: dict[str, Any]) -> AccelSample:
     source = msg.get("source", "")
     if type(source) is not str:
         source = _str(msg, "source")
-    return _new_sample(AccelSample, (stamp_ns, accel, source))
+    if "span_s" not in msg:
+        return _new_sample(AccelSample, (stamp_ns, accel, source, 0.0))
+    span = _nullable(msg, "span_s")
+    if not 0.0 <= span < 1.0e9:  # also false for NaN
+        raise DecodeError(f"field 'span_s' must be >= 0, got {span!r}", reason="bad_field")
+    return _new_sample(AccelSample, (stamp_ns, accel, source, span))
 
 
 def _source(msg: dict[str, Any]) -> str:
@@ -370,7 +413,17 @@ def _source(msg: dict[str, Any]) -> str:
 
 def _position(msg: dict[str, Any]) -> PositionFix:
     return PositionFix(
-        _stamp_ns(msg), _nullable(msg, "position_m"), _nullable(msg, "std_m"), _source(msg)
+        _stamp_ns(msg),
+        _nullable(msg, "position_m"),
+        _nullable(msg, "std_m"),
+        _source(msg),
+        _str(msg, "kind", POSITION_KINDS) if "kind" in msg else "gps",
+    )
+
+
+def _velocity(msg: dict[str, Any]) -> VelocityFix:
+    return VelocityFix(
+        _stamp_ns(msg), _nullable(msg, "velocity_mps"), _nullable(msg, "std_mps"), _source(msg)
     )
 
 
@@ -440,6 +493,7 @@ def _status(msg: dict[str, Any]) -> Status:
 _FROM_DICT: Final[dict[str, Callable[[dict[str, Any]], Sample]]] = {
     "/navkf/accel": _accel,
     "/navkf/position": _position,
+    "/navkf/velocity": _velocity,
     "/navkf/truth": _truth,
     "/navkf/estimate": _estimate,
     "/navkf/smoothed": _estimate,
