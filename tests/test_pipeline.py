@@ -102,7 +102,7 @@ def test_status_ages_counters_and_drained_events(block: SimBlock) -> None:
     assert st.nis_mean is not None and 0.2 < st.nis_mean < 3.0
     assert st.events[:2] == [
         "t=0.000s status invalid -> initializing",
-        f"t=0.000s position initialized to {block.aid_position_m[0]:.3f} m from an aid",
+        f"t=0.000s position initialized to {block.aid_position_m[0]:.3f} m from a gps aid",
     ]
     assert pipeline.status(last).events == []  # drained
     assert pipeline.status(last).status == "ok"

@@ -72,6 +72,9 @@ def with_faults(blk: SimBlock, outliers: bool) -> tuple[list[InputSample], dict[
         "aid_in": aids + 3 + len(aid_times),
         "aid_rejected_invalid": 3,
         "aid_rejected_gate": len(aid_times),
+        # every aid here is a GNSS one: its kind's counters sum the same
+        "aid_gps_in": aids + 3 + len(aid_times),
+        "aid_gps_rejected": 3 + len(aid_times),
     }
     return out, {k: v for k, v in counts.items() if v}
 
@@ -79,7 +82,7 @@ def with_faults(blk: SimBlock, outliers: bool) -> tuple[list[InputSample], dict[
 def test_closed_loop_counters_ages_and_nis_mean(block: SimBlock) -> None:
     samples, expected = with_faults(block, outliers=True)
     aids = int(block.aid_mask.sum())
-    expected |= {"aid_initialized": 1, "aid_accepted": aids - 1}
+    expected |= {"aid_initialized": 1, "aid_accepted": aids - 1, "aid_gps_accepted": aids - 1}
     pipeline = Pipeline(PipelineConfig(navigator=NavigatorConfig(nis_window=WINDOW)))
     for sample in samples:
         pipeline.feed(sample)
@@ -114,7 +117,7 @@ def test_seed_approaches_counters_and_nis_mean(block: SimBlock, approach: str) -
     samples, expected = with_faults(block, outliers=False)
     aids = int(block.aid_mask.sum())
     used = approach == "open_loop"
-    expected |= {"aid_accepted": aids} if used else {"aid_ignored": aids}
+    expected |= {"aid_accepted": aids, "aid_gps_accepted": aids} if used else {"aid_ignored": aids}
     config = PipelineConfig(approach=approach, navigator=NavigatorConfig(nis_window=WINDOW))
     pipeline = Pipeline(config)
     for sample in samples:

@@ -21,8 +21,8 @@ from typing import Protocol
 
 from navkf.estimator.approaches import APPROACHES
 from navkf.estimator.config import AccelOutcome, AidOutcome, Health, NavigatorConfig
-from navkf.estimator.navigator import ApproachRunner, Navigator
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status
+from navkf.estimator.navigator import AID_CODES, ApproachRunner, Navigator
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status, VelocityFix
 from navkf.validation import check_fields
 
 __all__ = ["Pipeline", "PipelineConfig", "Runner"]
@@ -51,6 +51,9 @@ class PipelineConfig:
         check_fields(self, ("filter_rate_hz", "filtered_cutoff_hz"))  # navkf.validation.RANGES
 
 
+_KIND = AID_CODES  # PositionFix.kind -> the navigator's aid code
+
+
 class Runner(Protocol):
     """What the pipeline drives: :class:`Navigator` or :class:`ApproachRunner`."""
 
@@ -60,10 +63,14 @@ class Runner(Protocol):
     last_aid_ns: int | None
 
     def on_accel(
-        self, stamp_ns: int, accel_mps2: float
+        self, stamp_ns: int, accel_mps2: float, span_s: float = 0.0
     ) -> tuple[AccelOutcome, Estimate | None]: ...
 
-    def on_position(self, stamp_ns: int, position_m: float, std_m: float) -> AidOutcome: ...
+    def on_position(
+        self, stamp_ns: int, position_m: float, std_m: float, kind: int = 0
+    ) -> AidOutcome: ...
+
+    def on_velocity(self, stamp_ns: int, velocity_mps: float, std_mps: float) -> AidOutcome: ...
 
     def health(self, now_ns: int) -> Health: ...
 
@@ -98,6 +105,7 @@ class Pipeline:
             )
         self._on_accel = self.runner.on_accel
         self._on_position = self.runner.on_position
+        self._on_velocity = self.runner.on_velocity
         self.last_outcome: AccelOutcome | AidOutcome | None = None
         """What the last fed sample did."""
         self.deferred_outcomes: list[AidOutcome] = self.runner.released
@@ -117,12 +125,19 @@ class Pipeline:
         """
         try:
             if type(sample) is AccelSample:
-                outcome, estimate = self._on_accel(sample.stamp_ns, sample.accel_mps2)
+                outcome, estimate = self._on_accel(
+                    sample.stamp_ns, sample.accel_mps2, sample.span_s
+                )
                 self.last_outcome = outcome
                 return estimate
             if type(sample) is PositionFix:
                 self.last_outcome = self._on_position(
-                    sample.stamp_ns, sample.position_m, sample.std_m
+                    sample.stamp_ns, sample.position_m, sample.std_m, _KIND[sample.kind]
+                )
+                return None
+            if type(sample) is VelocityFix:
+                self.last_outcome = self._on_velocity(
+                    sample.stamp_ns, sample.velocity_mps, sample.std_mps
                 )
                 return None
         except (ArithmeticError, ValueError) as exc:
@@ -131,7 +146,9 @@ class Pipeline:
                 AccelOutcome.FAILED if type(sample) is AccelSample else AidOutcome.FAILED
             )
             return None
-        raise TypeError(f"not an input sample (AccelSample or PositionFix): {sample!r}")
+        raise TypeError(
+            f"not an input sample (AccelSample, PositionFix or VelocityFix): {sample!r}"
+        )
 
     @property
     def counters(self) -> dict[str, int]:

@@ -116,6 +116,12 @@ RANGES: dict[str, Range] = {
     "initial_velocity_mps": Range(-1e4, 1e4, "m/s"),
     "nis_window": Range(1, 100_000, integer=True),
     "max_events": Range(1, 100_000, integer=True),
+    "delay_s": Range(0.0, 60.0, "s"),
+    "unobserved_accel_std_mps2": Range(1e-3, 1000.0, "m/s²"),
+    "std_scale": Range(1e-3, 1e3),
+    "adapt_window": Range(0, 100_000, integer=True),
+    "offset_std_m": Range(1e-3, 1e4, "m"),
+    "offset_tau_s": Range(1.0, 1e7, "s"),
     # -- sources -------------------------------------------------------------------------------
     "seed": Range(0, 10**18, integer=True),
     "aid_rate_hz": Range(1e-3, 10_000.0, "Hz"),

@@ -240,7 +240,7 @@ def test_outlier_after_a_long_silence_resets_at_once(block: SimBlock) -> None:
     events = got.pipeline.status(got.estimates[-1].stamp_ns).events
     resets = [e for e in events if "reset position" in e]
     assert len(resets) == 2
-    assert resets[0].startswith("t=52.000s") and "no accepted aid for 13.000 s" in resets[0]
+    assert resets[0].startswith("t=52.000s") and "no accepted gps aid for 13.000 s" in resets[0]
     assert resets[1].startswith("t=57.000s") and "5 consecutive gate rejections" in resets[1]
     assert_consistent(block, [e for e in got.estimates if e.stamp_ns > 57 * S])
 

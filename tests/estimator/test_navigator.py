@@ -436,7 +436,7 @@ def test_rejection_long_after_the_last_accepted_aid_resets_at_once() -> None:
     feed(nav, 1, 1001)
     assert nav.on_position(1000 * T, 5000.0, 2.5) is AidOutcome.RESET  # 10 s later, NIS huge
     assert nav.kf.position_m == 5000.0
-    assert any("no accepted aid for 10.000 s" in e for e in nav.drain_events())
+    assert any("no accepted gps aid for 10.000 s" in e for e in nav.drain_events())
 
 
 def test_events_are_bounded_and_drops_counted() -> None:

@@ -11,13 +11,18 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from navkf.estimator.model import ErrorStateModel
+from navkf.samples import AID_KINDS
 from navkf.validation import check_fields
 
 __all__ = [
     "ACCEL_COUNTERS",
     "AID_COUNTERS",
+    "AID_KIND_COUNTERS",
     "AccelOutcome",
+    "AidConfig",
     "AidOutcome",
+    "AidsConfig",
+    "BaroConfig",
     "Health",
     "NavigatorConfig",
 ]
@@ -93,6 +98,62 @@ AID_COUNTERS = (
 """Aid counters: ``aid_in`` = Σ of the final outcomes + aids still buffered;
 ``aid_buffered`` counts aids that were ever held; ``resets`` = ``aid_reset``."""
 
+AID_KIND_COUNTERS = tuple(
+    f"aid_{kind}_{what}" for kind in AID_KINDS for what in ("in", "accepted", "rejected")
+)
+"""Per aid kind (``gps``, ``baro``, ``gps_velocity``): in, accepted, rejected by any reason."""
+
+
+@dataclass(frozen=True, slots=True)
+class AidConfig:
+    """How the navigator takes one kind of aid: a ``[filter.aids.<kind>]`` table."""
+
+    delay_s: float = 0.0
+    """How long before its stamp the instant an aid describes lies [s]: it is fused at
+    ``stamp - delay_s`` (GNSS solutions arrive 0.1-0.2 s after their instant)."""
+    std_scale: float = 1.0
+    """The σ each aid carries is multiplied by this [-] (a receiver's ``epv`` is no
+    white-noise σ)."""
+    adapt_window: int = 0
+    """Innovations of this kind the σ is checked against [count]; 0 (default): never. When the last
+    ``adapt_window`` accepted aids show at 3σ confidence that their σ is wrong (their
+    ``ν² - H P Hᵀ`` against ``R``), ``R`` is re-estimated from them; within that band
+    nothing changes (see ``Navigator.on_aid``)."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+@dataclass(frozen=True, slots=True)
+class BaroConfig(AidConfig):
+    """The barometer: an aid with an offset of its own, carried as a fourth state.
+
+    The offset ``c`` (baro altitude minus the position) is a first-order Gauss-Markov
+    process (seed eqs. 13-15): stationary σ ``offset_std_m``, correlation time
+    ``offset_tau_s``. Precise over seconds, it may wander by metres over minutes.
+    """
+
+    offset_std_m: float = 2.0
+    """Stationary σ of how far the baro's offset wanders [m]."""
+    offset_tau_s: float = 300.0
+    """Correlation time of the offset [s]."""
+
+
+@dataclass(frozen=True, slots=True)
+class AidsConfig:
+    """The ``[filter.aids]`` tables, one per aid kind."""
+
+    gps: AidConfig = field(default_factory=AidConfig)
+    baro: BaroConfig = field(default_factory=BaroConfig)
+    gps_velocity: AidConfig = field(default_factory=AidConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("gps", "gps_velocity"):
+            if type(getattr(self, name)) is not AidConfig:
+                raise ValueError(f"{name} must be an AidConfig, got {getattr(self, name)!r}")
+        if type(self.baro) is not BaroConfig:
+            raise ValueError(f"baro must be a BaroConfig, got {self.baro!r}")
+
 
 @dataclass(frozen=True, slots=True)
 class NavigatorConfig:
@@ -146,10 +207,25 @@ class NavigatorConfig:
     """Accepted aids in the running NIS mean of the status [count]."""
     max_events: int = 100
     """Events kept between two status reads; older ones are dropped and counted [count]."""
+    unobserved_accel_std_mps2: float = 1.0
+    """Where accelerometer samples cover only part of the time (``AccelSample.span_s``, a
+    decimated log), how much the vehicle's own acceleration spreads by in the rest [m/s²]:
+    it weighs each sample against the vibration it carries (see ``Navigator.on_accel``)."""
+    aids: AidsConfig = field(default_factory=AidsConfig)
+    """Per aid kind: its delay, σ scale (and the barometer's offset model)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ErrorStateModel):
             raise ValueError(f"model must be an ErrorStateModel, got {self.model!r}")
+        if not isinstance(self.aids, AidsConfig):
+            raise ValueError(f"aids must be an AidsConfig, got {self.aids!r}")
+        for kind in AID_KINDS:
+            delay = getattr(self.aids, kind).delay_s
+            if delay > self.max_aid_delay_s:
+                raise ValueError(
+                    f"aids.{kind}.delay_s ({delay!r}) must be <= max_aid_delay_s "
+                    f"({self.max_aid_delay_s!r}): older aids are not kept"
+                )
         # every numeric field against its range (navkf.validation.RANGES), then the pairs
         check_fields(self)
         if self.max_time_jump_s < self.accel_timeout_s:

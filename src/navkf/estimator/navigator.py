@@ -55,17 +55,38 @@ from navkf.estimator.approaches import Approach, DiscreteModelCache, make_approa
 from navkf.estimator.config import (
     ACCEL_COUNTERS,
     AID_COUNTERS,
+    AID_KIND_COUNTERS,
     AccelOutcome,
     AidOutcome,
     Health,
     NavigatorConfig,
 )
-from navkf.estimator.covariance import Flat
+from navkf.estimator.covariance import NO_CROSS, Cross, Flat
 from navkf.estimator.model import ErrorStateModel
 from navkf.estimator.resample import Resampler
-from navkf.samples import Estimate
+from navkf.samples import AID_KINDS, Estimate
 
-__all__ = ["ApproachRunner", "Navigator", "StreamRunner"]
+__all__ = [
+    "AID_CODES",
+    "BARO",
+    "GPS",
+    "GPS_VELOCITY",
+    "ApproachRunner",
+    "Navigator",
+    "StreamRunner",
+]
+
+# Aid kinds as small integers on the hot path (samples.AID_KINDS order)
+GPS: Final = 0
+BARO: Final = 1
+GPS_VELOCITY: Final = 2
+AID_CODES: Final = {kind: code for code, kind in enumerate(AID_KINDS)}
+"""``{"gps": 0, "baro": 1, "gps_velocity": 2}``: what :meth:`Navigator.on_aid` takes."""
+_BARO_START: Final = 3  # in a step's aids: the barometer fix that started the offset state
+_REJECTED: Final = frozenset(o for o in AidOutcome if o.value.startswith("rejected"))
+# the accelerometer noise of a decimated stream: a running mean over about this many samples
+_NOISE_SAMPLES: Final = 64.0
+_COVERAGE_NOTE: Final = 0.5  # samples covering less of the time than this get the note
 
 # Final: compiled, these are C statics rather than module-dict lookups
 _NAN: Final = float("nan")
@@ -110,7 +131,12 @@ class StreamRunner:
         self._pos_lim = cfg.max_abs_position_m
         self._accel_timeout_ns = _ns(cfg.accel_timeout_s)
         self._jump_ns = _ns(cfg.max_time_jump_s)
-        self._counts: dict[str, int] = dict.fromkeys(ACCEL_COUNTERS + AID_COUNTERS, 0)
+        self._counts: dict[str, int] = dict.fromkeys(
+            ACCEL_COUNTERS + AID_COUNTERS + AID_KIND_COUNTERS, 0
+        )
+        self._kind_in = [f"aid_{k}_in" for k in AID_KINDS]
+        self._kind_accepted = [f"aid_{k}_accepted" for k in AID_KINDS]
+        self._kind_rejected = [f"aid_{k}_rejected" for k in AID_KINDS]
         self._nis: deque[float] = deque(maxlen=cfg.nis_window)
         self.accel_in = 0
         self.accel_accepted = 0
@@ -131,11 +157,32 @@ class StreamRunner:
         self._off_ns = 0  # last stamp of the candidate new timeline
         self._off_count = 0  # consecutive samples on it
         self._failing = False  # the last sample raised inside the filter
+        self._last_accel = _NAN  # the last accepted reading [m/s²]
+        self._noise_var = 0.0  # running ½ mean square of successive differences [(m/s²)²]
+        self._noise_n = 0.0
+        self._motion_var = cfg.unobserved_accel_std_mps2 * cfg.unobserved_accel_std_mps2
+        self._coverage_noted = False
+        self.step_q_vv = 0.0
+        """Velocity variance added to the last filter step for the time no sample saw
+        [(m/s)²] (0 unless the accelerometer is decimated; see :meth:`on_accel`)."""
 
     # -- accelerometer path -------------------------------------------------------------
 
-    def on_accel(self, stamp_ns: int, accel_mps2: float) -> tuple[AccelOutcome, Estimate | None]:
-        """Process one accelerometer sample: its outcome, and the estimate if the filter stepped."""
+    def on_accel(
+        self, stamp_ns: int, accel_mps2: float, span_s: float = 0.0
+    ) -> tuple[AccelOutcome, Estimate | None]:
+        """Process one accelerometer sample: its outcome, and the estimate if the filter stepped.
+
+        ``span_s`` > 0: the reading averages only the last ``span_s`` of its interval (a
+        decimated log) and is a noisy guess of the interval's mean: ``ā + e``, ``e`` of
+        variance ``u σ_e²`` (``u = 1 - span/Δt`` the unobserved share, ``σ_e²`` the running
+        ½ mean square of successive readings' differences: vibration and motion the
+        samples do not resolve). The step integrates the best linear guess of ``ā``,
+        ``λ ã`` with ``λ = σ_m² / (σ_m² + u σ_e²)`` (``σ_m``: ``unobserved_accel_std_mps2``,
+        what the vehicle's own acceleration spreads by), and adds its error variance
+        ``Δt² σ_m² u σ_e² / (σ_m² + u σ_e²)`` to the velocity; one event names the coverage.
+        A full-coverage sensor (``span_s`` 0 or ≥ Δt) is integrated as it is.
+        """
         self.accel_in += 1
         if self.released:
             self.released.clear()
@@ -156,13 +203,46 @@ class StreamRunner:
             self._dropout(stamp_ns, gap)
         self.last_accel_ns = stamp_ns
         self.accel_accepted += 1
+        q_vv = 0.0
+        if span_s > 0.0:
+            accel_mps2, q_vv = self._unobserved(stamp_ns, gap, accel_mps2, span_s)
         rs = self.resampler
         if not rs.push(stamp_ns, accel_mps2):
             return AccelOutcome.ACCUMULATED, None
+        self.step_q_vv = q_vv
         estimate = self._step(rs.stamp_ns, rs.accel_mps2, rs.dt_ns / 1e9)
         if self._failing:  # a step went through: a later failure is news again
             self._failing = False
         return _STEP, estimate
+
+    def _unobserved(
+        self, stamp_ns: int, gap: int, accel_mps2: float, span_s: float
+    ) -> tuple[float, float]:
+        """The acceleration to integrate over ``gap`` and the velocity variance it adds."""
+        last = self._last_accel
+        self._last_accel = accel_mps2
+        if last == last:  # not NaN: a difference to learn the acceleration's spread from
+            d = accel_mps2 - last
+            n = self._noise_n = min(self._noise_n + 1.0, _NOISE_SAMPLES)
+            self._noise_var += (0.5 * d * d - self._noise_var) / n
+        dt = gap / 1e9
+        coverage = span_s / dt
+        if coverage >= 1.0:
+            return accel_mps2, 0.0
+        if not self._coverage_noted and coverage < _COVERAGE_NOTE and self._noise_n >= 8.0:
+            self._coverage_noted = True
+            self._event(
+                stamp_ns,
+                f"accelerometer samples cover {coverage:.0%} of the time: each averages "
+                f"{span_s * 1e3:.1f} ms of a {dt * 1e3:.0f} ms interval; the motion between "
+                f"them (σ {math.sqrt(self._noise_var):.2g} m/s²) is added as process noise",
+            )
+        motion = self._motion_var
+        noise = (1.0 - coverage) * self._noise_var
+        if noise <= 0.0:
+            return accel_mps2, 0.0
+        gain = motion / (motion + noise)
+        return gain * accel_mps2, dt * dt * motion * noise / (motion + noise)
 
     def _off_timeline(self, stamp_ns: int, gap: int) -> tuple[AccelOutcome, Estimate | None]:
         if gap == 0:
@@ -219,22 +299,37 @@ class StreamRunner:
 
     # -- aid path ---------------------------------------------------------------------
 
-    def check_aid(self, stamp_ns: int, position_m: float, std_m: float) -> bool:
-        """Count the aid in; False (counted, with an event) if its values are implausible."""
+    def check_aid(self, stamp_ns: int, value: float, std: float, kind: int = GPS) -> bool:
+        """Count the aid in; False (counted, with an event) if its values are implausible.
+
+        ``value``, ``std``: a position [m] or, for ``gps_velocity``, a velocity [m/s]; both
+        within ``±max_abs_position_m``.
+        """
         counts = self._counts
         counts["aid_in"] += 1
+        counts[self._kind_in[kind]] += 1
         if self.released:
             self.released.clear()
         lim = self._pos_lim
-        if -lim <= position_m <= lim and 0.0 < std_m <= lim:  # also false for NaN
+        if -lim <= value <= lim and 0.0 < std <= lim:  # also false for NaN
             return True
         counts["aid_rejected_invalid"] += 1
+        counts[self._kind_rejected[kind]] += 1
+        what, unit = ("velocity", "m/s") if kind == GPS_VELOCITY else ("position", "m")
         self._event(
             stamp_ns,
-            f"aid rejected: invalid (position {position_m:.6g} m, std {std_m:.6g} m; "
-            f"limit ±{lim:.6g} m)",
+            f"{AID_KINDS[kind]} aid rejected: invalid ({what} {value:.6g} {unit}, std "
+            f"{std:.6g} {unit}; limit ±{lim:.6g})",
         )
         return False
+
+    def _tally(self, kind: int, outcome: AidOutcome) -> AidOutcome:
+        """Count a final outcome under its aid kind; returns it."""
+        if outcome is AidOutcome.ACCEPTED:
+            self._counts[self._kind_accepted[kind]] += 1
+        elif outcome in _REJECTED:
+            self._counts[self._kind_rejected[kind]] += 1
+        return outcome
 
     # -- status -------------------------------------------------------------------------
 
@@ -287,49 +382,135 @@ class _Filter:
     :mod:`navkf.estimator.covariance`); typed ``float`` so that, compiled, the
     hot path stays unboxed. ``ClosedLoopKF`` keeps the array-capable form for
     Monte Carlo; a test holds the two equal bit for bit.
+
+    The state is augmented with a barometer's offset ``c`` (seed eqs. 13-15,
+    :class:`~navkf.estimator.config.BaroConfig`) once a barometer is heard:
+    until then ``C`` stays :data:`NO_CROSS` and the arithmetic is exactly the
+    three-state filter's. Aids: GNSS ``H = [1 0 0 0]``, barometer ``[1 0 0 1]``,
+    GNSS velocity ``[0 1 0 0]``.
     """
 
-    def __init__(self, model: ErrorStateModel, position_m: float, velocity_mps: float) -> None:
+    def __init__(
+        self, model: ErrorStateModel, position_m: float, velocity_mps: float, tau_c_s: float
+    ) -> None:
         self.cache = DiscreteModelCache(model)
         self.position_m = position_m
         self.velocity_mps = velocity_mps
         self.accel_bias_mps2 = 0.0
+        self.baro_offset_m = 0.0
         self.P: Flat = covariance.flat(model.P0())
+        self.C: Cross = NO_CROSS
+        self.baro = False
+        """True once the offset state exists (the first barometer fix)."""
+        self.baro_var_m2 = 0.0  # stationary variance of the offset
+        self._tau_c_s = tau_c_s
         self._dt_s = -1.0
         self._phi: Flat = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)
         self._q: Flat = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._phi_c = 1.0
+        self._q_c = 0.0
 
-    def propagate(self, accel_mps2: float, dt_s: float) -> None:
+    def propagate(self, accel_mps2: float, dt_s: float, q_vv: float = 0.0) -> None:
         if dt_s != self._dt_s:
             if not (dt_s > 0.0 and dt_s < 1.0e9):
                 raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
             self._phi, self._q = self.cache.get(dt_s)
+            self._phi_c = math.exp(-dt_s / self._tau_c_s)
+            self._q_c = self.baro_var_m2 * (1.0 - self._phi_c * self._phi_c)
             self._dt_s = dt_s
         accel = accel_mps2 - self.accel_bias_mps2
         v = self.velocity_mps
         self.position_m = self.position_m + (v + 0.5 * accel * dt_s) * dt_s
         self.velocity_mps = v + accel * dt_s
         self.accel_bias_mps2 = self._phi[5] * self.accel_bias_mps2
-        self.P = covariance.predict(self.P, self._phi, self._q)
+        if self.baro:
+            self.baro_offset_m = self._phi_c * self.baro_offset_m
+            self.C = covariance.predict_cross(self.P, self.C, self._phi, self._phi_c, self._q_c)
+        P = covariance.predict(self.P, self._phi, self._q)
+        if q_vv > 0.0:
+            P = (P[0], P[1], P[2], P[3] + q_vv, P[4], P[5])
+        self.P = P
+
+    def start_baro(self, offset_m: float, var_m2: float, stationary_var_m2: float) -> None:
+        """The offset state from a first barometer fix: ``c = z - p̂`` (so ``δc = -δp - v``)."""
+        p00, p01, p02, _, _, _ = self.P
+        self.baro = True
+        self.baro_offset_m = offset_m
+        self.baro_var_m2 = stationary_var_m2
+        self._dt_s = -1.0  # recompute the offset's Φ and Q_d
+        self.C = (-p00, -p01, -p02, p00 + var_m2)
+
+    def innovation_var(self, kind: int, var: float) -> float:
+        """``H P Hᵀ + R`` of an aid of ``kind``."""
+        P = self.P
+        if kind == GPS:
+            return P[0] + var
+        if kind == GPS_VELOCITY:
+            return P[3] + var
+        C = self.C
+        return P[0] + 2.0 * C[0] + C[3] + var
+
+    def residual(self, kind: int, z: float) -> float:
+        if kind == GPS:
+            return z - self.position_m
+        if kind == GPS_VELOCITY:
+            return z - self.velocity_mps
+        return z - (self.position_m + self.baro_offset_m)
 
     def correct(self, position_m: float, std_m: float) -> None:
+        """A GNSS position (``H = [1 0 0 0]``)."""
         residual = position_m - self.position_m
-        self.P, k0, k1, k2, _ = covariance.update(self.P, std_m * std_m)
+        var = std_m * std_m
+        P0 = self.P
+        self.P, k0, k1, k2, S = covariance.update(P0, var)
+        if self.baro:
+            self.C, k3 = covariance.update_cross(P0, self.C, var, S)
+            self.baro_offset_m = self.baro_offset_m + k3 * residual
         self.position_m = self.position_m + k0 * residual
         self.velocity_mps = self.velocity_mps + k1 * residual
         self.accel_bias_mps2 = self.accel_bias_mps2 + k2 * residual
+
+    def apply(self, kind: int, z: float, std: float) -> None:
+        """Fuse an aid of any kind (or, ``_BARO_START``, start the offset state from it)."""
+        if kind == GPS:
+            self.correct(z, std)
+            return
+        if kind == _BARO_START:
+            self.start_baro(z - self.position_m, std * std, self.baro_var_m2)
+            return
+        residual = self.residual(kind, z)
+        if kind == GPS_VELOCITY:
+            h0, h1, h3 = 0.0, 1.0, 0.0
+        else:
+            h0, h1, h3 = 1.0, 0.0, 1.0
+        self.P, self.C, k0, k1, k2, k3, _ = covariance.update_general(
+            self.P, self.C, h0, h1, h3, std * std
+        )
+        self.position_m = self.position_m + k0 * residual
+        self.velocity_mps = self.velocity_mps + k1 * residual
+        self.accel_bias_mps2 = self.accel_bias_mps2 + k2 * residual
+        if self.baro:
+            self.baro_offset_m = self.baro_offset_m + k3 * residual
 
     def save(self, step: _Step) -> None:
         step.position_m = self.position_m
         step.velocity_mps = self.velocity_mps
         step.accel_bias_mps2 = self.accel_bias_mps2
+        step.baro_offset_m = self.baro_offset_m
         step.P = self.P
+        step.C = self.C
+        step.baro = self.baro
 
     def load(self, step: _Step) -> None:
         self.position_m = step.position_m
         self.velocity_mps = step.velocity_mps
         self.accel_bias_mps2 = step.accel_bias_mps2
+        self.baro_offset_m = step.baro_offset_m
         self.P = step.P
+        self.C = step.C
+        if step.baro != self.baro:
+            self.baro = step.baro
+            self._dt_s = -1.0
 
 
 class _Step:
@@ -340,12 +521,16 @@ class _Step:
         self.stamp_ns = 0
         self.accel_mps2 = 0.0
         self.dt_s = 0.0
+        self.q_vv = 0.0
         self.position_m = 0.0
         self.velocity_mps = 0.0
         self.accel_bias_mps2 = 0.0
+        self.baro_offset_m = 0.0
         self.P: Flat = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.aids: list[tuple[float, float]] | None = None
-        """Aids fused at the end of this step, ``(position_m, std_m)``, re-applied on re-runs."""
+        self.C: Cross = NO_CROSS
+        self.baro = False
+        self.aids: list[tuple[int, float, float]] | None = None
+        """Aids fused at the end of this step, ``(kind, value, std)``, re-applied on re-runs."""
 
 
 class Navigator(StreamRunner):
@@ -373,13 +558,33 @@ class Navigator(StreamRunner):
         self._head = 0
         self._size = 0
         self._present = _Step()  # the state while a delayed aid looks back
-        self._pending: list[tuple[int, float, float]] = []
+        self._pending: list[tuple[int, int, float, float]] = []  # (stamp, kind, value, std)
+        aids = cfg.aids
+        kinds = (aids.gps, aids.baro, aids.gps_velocity)
+        self._delay_ns = [_ns(a.delay_s) for a in kinds]
+        self._std_scale = [a.std_scale for a in kinds]
+        # the σ check of each kind: running means of ν², H P Hᵀ and R over its window
+        self._adapt_n = [float(a.adapt_window) for a in kinds]
+        self._seen = [0.0, 0.0, 0.0]
+        self._nu2 = [0.0, 0.0, 0.0]
+        self._hph = [0.0, 0.0, 0.0]
+        self._r = [0.0, 0.0, 0.0]
+        self.r_scale = [1.0, 1.0, 1.0]
+        """Per kind: the σ factor the innovations have shown (1 until they show otherwise)."""
+        self._baro_var = aids.baro.offset_std_m * aids.baro.offset_std_m
+        self._streaks = [0, 0, 0]  # consecutive gate rejections per kind
+        self._streak_start = (0, 0.0)  # (stamp, residual) of the first rejection of a streak
+        self._last_accepted_ns = [_NEVER, _NEVER, _NEVER]
+        self.baro_datum = False
+        """True while the position's datum is the barometer's (no GNSS fix yet)."""
         self.initialized = False
         """True once the position is known (first aid, or ``initial_position_m``)."""
         self.last_nis: float | None = None
+        self.last_innovation = (-1, 0.0, 0.0)
+        """``(kind, ν, S)`` of the last aid fused as a Kalman update (what ``navkf tune``'s
+        likelihood sums); the kind is ``-1`` before the first."""
         self._last_reset_ns = _NEVER
         self._last_reject_ns = _NEVER
-        self._streak = 0  # consecutive gate rejections
         self._health = Health.INVALID  # status of the last estimate
         self._ok_lo = 0  # stamps in [_ok_lo, _ok_hi) are known to be OK (fast path)
         self._ok_hi = 0
@@ -387,10 +592,26 @@ class Navigator(StreamRunner):
 
     # -- public API -------------------------------------------------------------------
 
-    def on_position(self, stamp_ns: int, position_m: float, std_m: float) -> AidOutcome:
-        """Process one position aid (``std_m``: its 1-σ [m]); returns its outcome."""
-        if not self.check_aid(stamp_ns, position_m, std_m):
+    def on_position(
+        self, stamp_ns: int, position_m: float, std_m: float, kind: int = GPS
+    ) -> AidOutcome:
+        """Process one position aid (``std_m``: its 1-σ [m]; ``kind``: GPS or BARO)."""
+        return self.on_aid(stamp_ns, position_m, std_m, kind)
+
+    def on_velocity(self, stamp_ns: int, velocity_mps: float, std_mps: float) -> AidOutcome:
+        """Process one velocity aid (a GNSS Doppler velocity; ``std_mps``: its 1-σ [m/s])."""
+        return self.on_aid(stamp_ns, velocity_mps, std_mps, GPS_VELOCITY)
+
+    def on_aid(self, stamp_ns: int, value: float, std: float, kind: int) -> AidOutcome:
+        """Process one aid of ``kind`` (:data:`AID_CODES`); returns its outcome.
+
+        The kind's ``delay_s`` moves the aid back to the instant it describes and its
+        ``std_scale`` multiplies its σ, before anything else looks at it.
+        """
+        if not self.check_aid(stamp_ns, value, std, kind):
             return AidOutcome.REJECTED_INVALID
+        stamp_ns -= self._delay_ns[kind]
+        std *= self._std_scale[kind] * self.r_scale[kind]
         counts = self._counts
         now = self.stamp_ns
         if now is None or stamp_ns > now:
@@ -399,14 +620,14 @@ class Navigator(StreamRunner):
             elif len(self._pending) >= self.config.max_pending_aids:
                 why = f"{len(self._pending)} aids already waiting for the accelerometer"
             else:
-                self._pending.append((stamp_ns, position_m, std_m))
+                self._pending.append((stamp_ns, kind, value, std))
                 self._pending.sort()
                 counts["aid_buffered"] += 1
                 return AidOutcome.BUFFERED
             counts["aid_rejected_early"] += 1
-            self._event(stamp_ns, f"aid rejected: {why}")
-            return AidOutcome.REJECTED_EARLY
-        return self._fuse(stamp_ns, position_m, std_m)
+            self._event(stamp_ns, f"{AID_KINDS[kind]} aid rejected: {why}")
+            return self._tally(kind, AidOutcome.REJECTED_EARLY)
+        return self._tally(kind, self._fuse(stamp_ns, kind, value, std))
 
     def health(self, now_ns: int) -> Health:
         """Status at sensor time ``now_ns`` (rules in the module doc, first match wins)."""
@@ -447,9 +668,16 @@ class Navigator(StreamRunner):
 
     @property
     def state(self) -> tuple[float, float, float, tuple[float, ...]]:
-        """``(position_m, velocity_mps, accel_bias_mps2, P)`` now, ``P`` flat upper triangle."""
+        """``(position_m, velocity_mps, accel_bias_mps2, P)`` now, ``P`` the flat upper
+        triangle of ``[δp, δv, b]`` (the barometer's offset: :attr:`baro_state`)."""
         kf = self.kf
         return (kf.position_m, kf.velocity_mps, kf.accel_bias_mps2, kf.P)
+
+    @property
+    def baro_state(self) -> tuple[float, float] | None:
+        """``(offset_m, offset_std_m)`` of the barometer, None before its first fix."""
+        kf = self.kf
+        return (kf.baro_offset_m, math.sqrt(kf.C[3])) if kf.baro else None
 
     # -- accelerometer path -------------------------------------------------------------
 
@@ -458,6 +686,7 @@ class Navigator(StreamRunner):
             self.config.model,
             0.0 if position_m is None else float(position_m),
             float(self.config.initial_velocity_mps),
+            self.config.aids.baro.offset_tau_s,
         )
 
     def _push(self, stamp_ns: int, accel_mps2: float, dt_s: float) -> _Step:
@@ -478,6 +707,7 @@ class Navigator(StreamRunner):
         step.stamp_ns = stamp_ns
         step.accel_mps2 = accel_mps2
         step.dt_s = dt_s
+        step.q_vv = self.step_q_vv
         step.aids = None
         self.kf.save(step)
         return step
@@ -490,7 +720,7 @@ class Navigator(StreamRunner):
 
     def _step(self, stamp_ns: int, accel_mps2: float, dt_s: float) -> Estimate:
         # the common case: one filter step, its history entry, its estimate
-        self.kf.propagate(accel_mps2, dt_s)
+        self.kf.propagate(accel_mps2, dt_s, self.step_q_vv)
         self._push(stamp_ns, accel_mps2, dt_s)
         self.stamp_ns = stamp_ns
         if self._pending:
@@ -502,6 +732,7 @@ class Navigator(StreamRunner):
         self.stamp_ns = self.last_accel_ns = stamp_ns
         self.resampler.start(stamp_ns)
         self._size = 0
+        self.step_q_vv = 0.0
         self._push(stamp_ns, 0.0, 0.0)
         self.accel_accepted += 1
         counts = self._counts
@@ -537,8 +768,9 @@ class Navigator(StreamRunner):
                 keep.append(aid)
         self._pending = keep
         self.initialized = False
+        self.baro_datum = False
         self.last_aid_ns = None
-        self._streak = 0
+        self._streaks = [0, 0, 0]
         self._ok_hi = 0
 
     def _dropout(self, stamp_ns: int, gap: int) -> None:
@@ -591,16 +823,17 @@ class Navigator(StreamRunner):
         now: int = self.stamp_ns  # type: ignore[assignment]
         pending = self._pending
         while pending and pending[0][0] <= now:
-            stamp, position, std = pending.pop(0)
-            self.released.append(self._fuse(stamp, position, std))
+            stamp, kind, value, std = pending.pop(0)
+            self.released.append(self._tally(kind, self._fuse(stamp, kind, value, std)))
 
-    def _fuse(self, stamp_ns: int, position_m: float, std_m: float) -> AidOutcome:
+    def _fuse(self, stamp_ns: int, kind: int, value: float, std: float) -> AidOutcome:
         """Fuse an aid at its own time ``stamp_ns`` ≤ filter time."""
         counts = self._counts
         now: int = self.stamp_ns  # type: ignore[assignment]
+        name = AID_KINDS[kind]
         if now - stamp_ns > self._max_delay_ns or stamp_ns < self._at(0).stamp_ns:
             counts["aid_rejected_late"] += 1
-            self._event(stamp_ns, f"aid rejected: {_num((now - stamp_ns) / 1e9, 's')} late")
+            self._event(stamp_ns, f"{name} aid rejected: {_num((now - stamp_ns) / 1e9, 's')} late")
             return AidOutcome.REJECTED_LATE
         last = self._size - 1
         j = last
@@ -611,80 +844,214 @@ class Navigator(StreamRunner):
         if j < last:  # go back to the aid's time (slots hold the state before their aids)
             kf.save(self._present)
             kf.load(entry)
-            for z, s in entry.aids or ():
-                kf.correct(z, s)
+            for k, z, s in entry.aids or ():
+                kf.apply(k, z, s)
         tau_s = (stamp_ns - entry.stamp_ns) / 1e9
         if tau_s:  # move the measurement back to the step, along the INS motion
             accel = self._at(j + 1).accel_mps2 - kf.accel_bias_mps2
-            position_m = position_m - (kf.velocity_mps * tau_s + 0.5 * accel * tau_s * tau_s)
+            if kind == GPS_VELOCITY:
+                value = value - accel * tau_s
+            else:
+                value = value - (kf.velocity_mps * tau_s + 0.5 * accel * tau_s * tau_s)
+        if kind != GPS_VELOCITY:
+            started = self._start_position(j, last, entry, stamp_ns, kind, value, std)
+            if started is not None:
+                return started
+        var = std * std
+        residual = kf.residual(kind, value)
+        nis = residual * residual / kf.innovation_var(kind, var)
+        if nis > self._gate:
+            self._streaks[kind] += 1
+            streak = self._streaks[kind]
+            if streak == 1:
+                self._streak_start = (stamp_ns, residual)
+            self._last_reject_ns = stamp_ns
+            self._ok_hi = 0
+            last_ok = self._last_accepted_ns[kind]
+            age_ns = stamp_ns - (stamp_ns if last_ok == _NEVER else last_ok)
+            if streak >= self.config.reset_after_rejections:
+                why = f"{streak} consecutive gate rejections"
+            elif age_ns >= self._reset_after_ns:
+                why = f"no accepted {name} aid for {_num(age_ns / 1e9, 's')}"
+            else:
+                if j < last:
+                    kf.load(self._present)
+                counts["aid_rejected_gate"] += 1
+                self._event(stamp_ns, f"{name} aid rejected: NIS {nis:.4g} > gate {self._gate:g}")
+                return AidOutcome.REJECTED_GATE
+            counts["aid_reset"] += 1
+            self._last_reset_ns = stamp_ns
+            self._ok_hi = 0
+            # the velocity error the streak implies: how fast its residuals grew (0 for an
+            # outlier after a silence: no streak; a jump of the aid: residuals constant)
+            t0, r0 = self._streak_start
+            drift = abs(residual - r0) / ((stamp_ns - t0) / 1e9) if stamp_ns > t0 else 0.0
+            self._reset_to(j, stamp_ns, kind, value, std, drift, why, nis)
+            return AidOutcome.RESET
+        if self._adapt_n[kind] > 0.0:
+            self._adapt(stamp_ns, kind, residual * residual, kf.innovation_var(kind, 0.0), var)
+        self.last_innovation = (kind, residual, kf.innovation_var(kind, var))
+        kf.apply(kind, value, std)
+        self._streaks[kind] = 0
+        self.last_nis = nis
+        self._nis.append(nis)
+        if stamp_ns > self._last_accepted_ns[kind]:
+            self._last_accepted_ns[kind] = stamp_ns
+        if kind != GPS_VELOCITY and (self.last_aid_ns is None or stamp_ns > self.last_aid_ns):
+            self.last_aid_ns = stamp_ns
+        counts["aid_accepted"] += 1
+        self._record(entry, kind, value, std)
+        if j < last:
+            self._rerun(j + 1)
+        return AidOutcome.ACCEPTED
+
+    def _adapt(self, stamp_ns: int, kind: int, nu2: float, hph: float, var: float) -> None:
+        """Check the σ of ``kind`` against its innovations; re-estimate it if they disagree.
+
+        ``E[ν²] = H P Hᵀ + R`` when ``R`` is right, so ``R̂ = mean ν² - mean H P Hᵀ``; the
+        mean NIS of ``n`` consistent innovations spreads by ``√(2/n)``, so ``R̂`` replaces ``R``
+        only when ``R̂/R`` is off by more than ``3 √(2/n)``: the seed's own σ stays exact.
+        """
+        window = self._adapt_n[kind]
+        scale2 = self.r_scale[kind] * self.r_scale[kind]
+        seen = self._seen[kind] = self._seen[kind] + 1.0
+        n = min(seen, window)
+        self._nu2[kind] += (nu2 - self._nu2[kind]) / n
+        self._hph[kind] += (hph - self._hph[kind]) / n
+        self._r[kind] += (var / scale2 - self._r[kind]) / n  # R before this check's factor
+        if seen < 0.5 * window:
+            return
+        r_hat = self._nu2[kind] - self._hph[kind]
+        r = self._r[kind]
+        want2 = min(max(r_hat / r, 1e-4), 1e4)
+        if abs(want2 / scale2 - 1.0) <= 3.0 * math.sqrt(2.0 / n):
+            return
+        self.r_scale[kind] = math.sqrt(want2)
+        self._event(
+            stamp_ns,
+            f"{AID_KINDS[kind]} aid σ × {math.sqrt(want2):.3g}: the last {n:.0f} innovations "
+            f"show it (σ {math.sqrt(r * want2):.3g} for {math.sqrt(r):.3g} claimed)",
+        )
+
+    @staticmethod
+    def _record(entry: _Step, kind: int, value: float, std: float) -> None:
+        if entry.aids is None:
+            entry.aids = [(kind, value, std)]
+        else:
+            entry.aids.append((kind, value, std))
+
+    def _start_position(
+        self, j: int, last: int, entry: _Step, stamp_ns: int, kind: int, value: float, std: float
+    ) -> AidOutcome | None:
+        """The first position of a kind: the position, the barometer's offset, or the datum.
+
+        * no position yet: the aid sets it (a barometer: its reading is the datum, offset 0,
+          until a GNSS fix moves the datum to GNSS);
+        * a barometer's first fix with a position: the offset state starts at ``z - p̂``;
+        * the first GNSS fix on a barometer datum: the position moves to GNSS, the offset
+          takes the difference (the barometer's prediction unchanged).
+        Returns the outcome, or None when the aid is to be fused as usual.
+        """
+        kf = self.kf
+        counts = self._counts
         if not self.initialized:
             self.initialized = True
             counts["aid_initialized"] += 1
             if counts["reinitialisations"] or counts["filter_failures"]:  # degraded as on a reset
                 self._last_reset_ns = stamp_ns
                 self._ok_hi = 0
-            self._event(stamp_ns, f"position initialized to {_num(position_m, 'm')} from an aid")
-            self._reset_to(j, stamp_ns, position_m, std_m, None)
-            return AidOutcome.INITIALIZED
-        residual = position_m - kf.position_m
-        nis = residual * residual / (kf.P[0] + std_m * std_m)
-        if nis > self._gate:
-            self._streak += 1
-            self._last_reject_ns = stamp_ns
-            self._ok_hi = 0
-            last_aid = stamp_ns if self.last_aid_ns is None else self.last_aid_ns
-            aid_age_ns = stamp_ns - last_aid
-            if self._streak >= self.config.reset_after_rejections:
-                why = f"{self._streak} consecutive gate rejections"
-            elif aid_age_ns >= self._reset_after_ns:
-                why = f"no accepted aid for {_num(aid_age_ns / 1e9, 's')}"
-            else:
-                if j < last:
-                    kf.load(self._present)
-                counts["aid_rejected_gate"] += 1
-                self._event(stamp_ns, f"aid rejected: NIS {nis:.4g} > gate {self._gate:g}")
-                return AidOutcome.REJECTED_GATE
-            counts["aid_reset"] += 1
-            self._last_reset_ns = stamp_ns
-            self._ok_hi = 0
             self._event(
-                stamp_ns, f"reset position to aid {_num(position_m, 'm')}: {why}, NIS {nis:.4g}"
+                stamp_ns,
+                f"position initialized to {_num(value, 'm')} from a {AID_KINDS[kind]} aid",
             )
-            self._reset_to(j, stamp_ns, position_m, std_m, self.config.reset_velocity_std_mps)
-            return AidOutcome.RESET
-        kf.correct(position_m, std_m)
-        self._streak = 0
-        self.last_nis = nis
-        self._nis.append(nis)
-        if self.last_aid_ns is None or stamp_ns > self.last_aid_ns:
-            self.last_aid_ns = stamp_ns
-        counts["aid_accepted"] += 1
-        if entry.aids is None:
-            entry.aids = [(position_m, std_m)]
-        else:
-            entry.aids.append((position_m, std_m))
-        if j < last:
-            self._rerun(j + 1)
-        return AidOutcome.ACCEPTED
+            if kind == BARO:
+                self.baro_datum = True
+            self._reset_to(j, stamp_ns, GPS, value, std, 0.0, "", 0.0)
+            if kind == BARO:  # the barometer is the datum: offset 0, known exactly
+                kf.start_baro(0.0, 0.0, self._baro_var)
+                kf.C = (0.0, 0.0, 0.0, 0.0)
+                kf.save(self._at(0))
+            self._last_accepted_ns[kind] = stamp_ns
+            return AidOutcome.INITIALIZED
+        if kind == BARO and not kf.baro:
+            kf.start_baro(value - kf.position_m, std * std, self._baro_var)
+            self._record(entry, _BARO_START, value, std)
+            self._event(
+                stamp_ns, f"barometer offset {_num(kf.baro_offset_m, 'm')} from its first fix"
+            )
+            self._last_accepted_ns[kind] = stamp_ns
+            if j < last:
+                self._rerun(j + 1)
+            return AidOutcome.INITIALIZED
+        if kind == GPS and self.baro_datum:
+            self.baro_datum = False
+            shift = value - kf.position_m
+            offset = kf.baro_offset_m - shift
+            p00 = kf.P[0]
+            c33 = kf.C[3]
+            counts["aid_initialized"] += 1
+            self._event(
+                stamp_ns,
+                f"position moved to the GNSS datum by {_num(shift, 'm')} "
+                f"(barometer offset {_num(offset, 'm')})",
+            )
+            self._reset_to(j, stamp_ns, GPS, value, std, 0.0, "", 0.0)
+            kf.baro_offset_m = offset
+            kf.C = (0.0, 0.0, 0.0, c33 + p00 + std * std)
+            kf.save(self._at(0))
+            self._rerun(1)
+            self._last_accepted_ns[kind] = stamp_ns
+            return AidOutcome.INITIALIZED
+        return None
 
     def _reset_to(
         self,
         j: int,
         stamp_ns: int,
-        position_m: float,
-        std_m: float,
-        velocity_std_mps: float | None,
+        kind: int,
+        value: float,
+        std: float,
+        drift_mps: float,
+        why: str,
+        nis: float,
     ) -> None:
-        """Set the position at history entry ``j`` to the aid of ``stamp_ns``; drop older ones."""
+        """Set the state at history entry ``j`` to the aid of ``stamp_ns``; drop older ones.
+
+        ``why`` non-empty: a reset after gate rejections (an event says so). A position
+        reset keeps the velocity but raises its σ to at least ``reset_velocity_std_mps`` and
+        to ``drift_mps``, the velocity error the rejected aids' growing residuals imply: a
+        velocity that diverged must not stay with a confident σ.
+        """
         kf = self.kf
-        _, _, _, p11, p12, p22 = kf.P
-        if velocity_std_mps is not None:
-            p11 = max(p11, velocity_std_mps * velocity_std_mps)
-        kf.position_m = position_m
-        kf.P = (std_m * std_m, 0.0, 0.0, p11, p12, p22)
-        self._streak = 0
-        if self.last_aid_ns is None or stamp_ns > self.last_aid_ns:
-            self.last_aid_ns = stamp_ns
+        p00, p01, p02, p11, p12, p22 = kf.P
+        p03, p13, p23, p33 = kf.C
+        var = std * std
+        name = AID_KINDS[kind]
+        if kind == GPS:
+            if why:
+                floor = self.config.reset_velocity_std_mps
+                p11 = max(p11, floor * floor, drift_mps * drift_mps)
+            kf.position_m = value
+            kf.P = (var, 0.0, 0.0, p11, p12, p22)
+            kf.C = (0.0, p13, p23, p33)
+            if self.last_aid_ns is None or stamp_ns > self.last_aid_ns:
+                self.last_aid_ns = stamp_ns
+            text = f"reset position to {name} aid {_num(value, 'm')}"
+        elif kind == GPS_VELOCITY:
+            kf.velocity_mps = value
+            kf.P = (p00, 0.0, p02, var, 0.0, p22)
+            kf.C = (p03, 0.0, p23, p33)
+            text = f"reset velocity to {name} aid {_num(value, 'm/s')}"
+        else:
+            kf.baro_offset_m = value - kf.position_m
+            kf.C = (-p00, -p01, -p02, p00 + var)
+            if self.last_aid_ns is None or stamp_ns > self.last_aid_ns:
+                self.last_aid_ns = stamp_ns
+            text = f"reset barometer offset to {_num(kf.baro_offset_m, 'm')}"
+        if why:
+            self._event(stamp_ns, f"{text}: {why}, NIS {nis:.4g}")
+        self._streaks[kind] = 0
+        self._last_accepted_ns[kind] = stamp_ns
         self._head = (self._head + j) % len(self._ring)
         self._size -= j
         first = self._at(0)
@@ -697,10 +1064,10 @@ class Navigator(StreamRunner):
         kf = self.kf
         for i in range(start, self._size):
             entry = self._at(i)
-            kf.propagate(entry.accel_mps2, entry.dt_s)
+            kf.propagate(entry.accel_mps2, entry.dt_s, entry.q_vv)
             kf.save(entry)
-            for z, s in entry.aids or ():
-                kf.correct(z, s)
+            for k, z, s in entry.aids or ():
+                kf.apply(k, z, s)
 
 
 class ApproachRunner(StreamRunner):
@@ -748,8 +1115,11 @@ class ApproachRunner(StreamRunner):
         self.stamp_ns = stamp_ns
         return self._emit()
 
-    def on_position(self, stamp_ns: int, position_m: float, std_m: float) -> AidOutcome:
-        if not self.check_aid(stamp_ns, position_m, std_m):
+    def on_position(
+        self, stamp_ns: int, position_m: float, std_m: float, kind: int = GPS
+    ) -> AidOutcome:
+        """Every position kind is fused as the seed's position aid (no barometer offset)."""
+        if not self.check_aid(stamp_ns, position_m, std_m, kind):
             return AidOutcome.REJECTED_INVALID
         counts = self._counts
         nis = self.estimator.correct(position_m, std_m)
@@ -760,7 +1130,14 @@ class ApproachRunner(StreamRunner):
         counts["aid_accepted"] += 1
         if self.last_aid_ns is None or stamp_ns > self.last_aid_ns:
             self.last_aid_ns = stamp_ns
-        return AidOutcome.ACCEPTED
+        return self._tally(kind, AidOutcome.ACCEPTED)
+
+    def on_velocity(self, stamp_ns: int, velocity_mps: float, std_mps: float) -> AidOutcome:
+        """The seed's approaches take no velocity aid: ignored (counted)."""
+        if not self.check_aid(stamp_ns, velocity_mps, std_mps, GPS_VELOCITY):
+            return AidOutcome.REJECTED_INVALID
+        self._counts["aid_ignored"] += 1
+        return AidOutcome.IGNORED
 
     def health(self, now_ns: int) -> Health:
         last = self.last_accel_ns

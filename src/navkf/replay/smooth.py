@@ -49,7 +49,7 @@ from navkf.logs.source import LogSource
 from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.replay.engine import ReplayError
 from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix
+from navkf.samples import AccelSample, Estimate, InputSample
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, SMOOTHED_TOPIC
 
 __all__ = [
@@ -133,7 +133,7 @@ class StepRecorder:
                 self.seq.append(estimate.seq)
                 self.stamp_ns.append(estimate.stamp_ns)
                 self.emitted_position_m.append(estimate.position_m)
-        elif type(sample) is PositionFix and len(self.seq):
+        elif len(self.seq):  # an aid: a position or a velocity
             if outcome is AidOutcome.ACCEPTED:
                 self._set_filt()
             elif outcome in _SEGMENT_STARTS:
@@ -164,6 +164,9 @@ class StepRecorder:
         x_pred = (p + (v + 0.5 * accel * dt_s) * dt_s, v + accel * dt_s, phi[5] * b)
         P_prev = tuple(self.P_filt[-6:])
         P_pred = covariance.predict(P_prev, phi, q)  # type: ignore[arg-type]
+        q_vv = self._nav.step_q_vv  # the unobserved motion of a decimated accelerometer
+        if q_vv > 0.0:
+            P_pred = (P_pred[0], P_pred[1], P_pred[2], P_pred[3] + q_vv, P_pred[4], P_pred[5])
         x_now, P_now = self._state()
         if not released and (x_now != x_pred or P_now != P_pred):
             self.mismatches += 1
