@@ -51,13 +51,15 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.sim.stream",
             "navkf.metrics",  # RMS and its table files, shared by demo and report
             "navkf.plotting",  # figure helpers (writes PNGs), shared by demo and report
+            "navkf.batch",  # jobs on processes or a Dask cluster (tune, replay of many logs)
         ),
         False,
     ),
     ("drivers", ("navkf.drivers",), False),
     ("apps", ("navkf.service", "navkf.replay", "navkf.client"), True),
     # a report re-runs logs through replay; identify reads any log through replay's importers
-    ("reports", ("navkf.report", "navkf.demo", "navkf.identify"), True),
+    # tune, like identify, reads any log through replay's importers
+    ("reports", ("navkf.report", "navkf.demo", "navkf.identify", "navkf.tune"), True),
     ("cli", ("navkf.cli", "navkf.__main__"), False),
 )
 

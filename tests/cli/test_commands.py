@@ -32,6 +32,7 @@ WRITERS = {
     ("log", "recover"): "FILE",
     ("log", "convert"): "FILE",
     ("identify",): "FILE",
+    ("tune",): "FILE",
 }
 
 

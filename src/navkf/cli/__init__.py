@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "log": ("navkf.cli.log", "log", "Inspect, recover and convert logs."),
     "identify": ("navkf.cli.identify", "identify", "Accelerometer noise from a static log."),
+    "tune": ("navkf.cli.tune", "tune", "Noise parameters from flight logs (max. likelihood)."),
     "health": ("navkf.cli.health", "health", "Ask a running service whether it is healthy."),
 }
 

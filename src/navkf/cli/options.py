@@ -28,13 +28,17 @@ __all__ = [
     "aid_rate_option",
     "check_out_dir",
     "check_out_file",
+    "dask_option",
     "duration_option",
     "force_option",
     "in_range",
     "input_file",
+    "jobs_option",
     "out_dir_option",
     "out_file_option",
     "plural",
+    "seed_option",
+    "validated",
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -143,7 +147,7 @@ def aid_rate_option(**kwargs: Any) -> Callable[[F], F]:
     )
 
 
-def _validated(name: str) -> Callable[..., Any]:
+def validated(name: str) -> Callable[..., Any]:
     """A click callback checking a value against its range in :data:`navkf.validation.RANGES`."""
 
     def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
@@ -157,4 +161,25 @@ def _validated(name: str) -> Callable[..., Any]:
 
 def seed_option(flag: str = "--seed", **kwargs: Any) -> Callable[[F], F]:
     """A simulator seed, in the same range as the ``seed`` key of a ``[sources.*]`` table."""
-    return click.option(flag, type=int, metavar="N", callback=_validated("seed"), **kwargs)
+    return click.option(flag, type=int, metavar="N", callback=validated("seed"), **kwargs)
+
+
+def jobs_option(what: str) -> Callable[[F], F]:
+    return click.option(
+        "--jobs",
+        type=click.IntRange(1, 256),
+        default=1,
+        show_default=True,
+        metavar="N",
+        help=f"Run {what} in N worker processes on this machine.",
+    )
+
+
+def dask_option(what: str) -> Callable[[F], F]:
+    return click.option(
+        "--dask",
+        "dask",
+        metavar="tcp://HOST:PORT",
+        help=f"Send {what} to this Dask scheduler (needs navkf[cluster]); the workers must "
+        "reach the LOG paths.",
+    )

@@ -9,7 +9,15 @@ from pathlib import Path
 import click
 
 from navkf import wire
-from navkf.cli.options import check_out_file, force_option, input_file, out_file_option
+from navkf.cli.options import (
+    check_out_dir,
+    check_out_file,
+    dask_option,
+    force_option,
+    input_file,
+    jobs_option,
+    out_file_option,
+)
 from navkf.errors import DecodeError
 from navkf.estimator.approaches import APPROACHES
 from navkf.logs.reader import LogReader
@@ -88,7 +96,7 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
 
 
 @click.command("replay")
-@click.argument("source", type=input_file)
+@click.argument("sources", nargs=-1, required=True, type=input_file)
 @click.option(
     "--speed",
     type=float,
@@ -96,7 +104,10 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
     help="Pace by the log's timestamps at SPEED × real time (1 = as recorded).",
 )
 @click.option("--max", "max_speed", is_flag=True, help="As fast as possible (the default).")
-@out_file_option("Output MCAP (default: SOURCE with .replay.mcap).")
+@out_file_option(
+    "Output MCAP (default: SOURCE with .replay.mcap); with several SOURCEs, the folder their "
+    "<name>.replay.mcap go to."
+)
 @force_option()
 @click.option(
     "--approach",
@@ -128,8 +139,10 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
     default=None,
     help="Progress bar on stderr (default: only when stderr is a terminal).",
 )
+@jobs_option("the replays of several SOURCEs")
+@dask_option("the replays of several SOURCEs")
 def replay(
-    source: Path,
+    sources: tuple[Path, ...],
     speed: float | None,
     max_speed: bool,
     out: Path | None,
@@ -140,8 +153,10 @@ def replay(
     no_truth: bool,
     smooth: bool,
     progress: bool | None,
+    jobs: int,
+    dask: str | None,
 ) -> None:
-    """Re-run the inputs of a log through the estimator.
+    """Re-run the inputs of a log (or of several) through the estimator.
 
     Feeds /navkf/accel and /navkf/position to the pipeline in log-time order
     (the processing order of the run that wrote SOURCE) and writes a new,
@@ -158,10 +173,23 @@ def replay(
     compared field by field with the replayed ones; the first mismatch is
     printed and the exit code is 1 (0 when identical). --approach with
     --verify must be the approach SOURCE recorded (else a usage error).
+
+    Several SOURCEs (`navkf replay A.mcap B.ulg ... -o DIR`): each is replayed
+    as above, at max speed, into DIR/<name>.replay.mcap, as independent jobs
+    on --jobs N worker processes or a --dask cluster; the summaries are
+    printed in the order given, and the exit code is 1 if any failed.
     """
     from navkf.replay import default_out_path, replay_log, resolve_filter, verify_log
     from navkf.replay.smooth import smooth_log
 
+    if jobs > 1 and dask is not None:
+        raise click.UsageError("--jobs and --dask exclude each other")
+    if len(sources) > 1 or jobs > 1 or dask is not None:
+        _replay_many(
+            sources, out, force, approach, config_path, verify, speed, no_truth, smooth, jobs, dask
+        )
+        return
+    source = sources[0]
     if speed is not None and max_speed:
         raise click.UsageError("--speed and --max exclude each other")
     if smooth and verify:
@@ -225,3 +253,48 @@ def replay(
             "after its deadline"
         )
     _report_problems(summary.problem_counts, summary.problems, source)
+
+
+def _replay_many(
+    sources: tuple[Path, ...],
+    out: Path | None,
+    force: bool,
+    approach: str | None,
+    config_path: Path | None,
+    verify: bool,
+    speed: float | None,
+    no_truth: bool,
+    smooth: bool,
+    jobs: int,
+    dask: str | None,
+) -> None:
+    """Several SOURCEs, or any with --jobs/--dask: one job per log (navkf.replay.many)."""
+    from navkf.batch import Batch
+    from navkf.replay.many import out_paths, replay_to
+
+    if verify or speed is not None:
+        raise click.UsageError(
+            "several SOURCEs (or --jobs/--dask) replay at max speed: drop --verify/--speed"
+        )
+    if out is None:
+        raise click.UsageError("several SOURCEs (or --jobs/--dask) need -o DIR")
+    check_out_dir(out, force)
+    targets = out_paths(list(sources), out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = None if config_path is None else str(config_path)
+    calls = [
+        (str(s), str(t), cfg, approach, smooth, not no_truth)
+        for s, t in zip(sources, targets, strict=True)
+    ]
+    with Batch(jobs, dask) as batch:
+        results = batch.map(replay_to, calls)
+    failed = 0
+    for job in results:
+        if job.ok:
+            click.echo(job.text)
+        else:
+            failed += 1
+            click.echo(f"navkf: {job.text}", err=True)
+    click.echo(f"replayed {len(results) - failed} of {len(results)} logs into {out}")
+    if failed:
+        sys.exit(1)

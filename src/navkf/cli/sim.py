@@ -19,9 +19,11 @@ from navkf.cli.options import (
     force_option,
     out_file_option,
     seed_option,
+    validated,
 )
 from navkf.drivers.emulator import EMULATORS, Emulator, open_emulator
 from navkf.errors import ConfigError
+from navkf.estimator.model import STANDARD_GRAVITY_MPS2, AccelErrorModel
 from navkf.pacing import Pacer
 from navkf.sim.profiles import PROFILES
 from navkf.sim.scenario import SimConfig, Simulator
@@ -30,6 +32,8 @@ from navkf.sim.stream import block_samples, write_sim_log
 __all__ = ["sim"]
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_MG = 1e-3 * STANDARD_GRAVITY_MPS2
+_DEFAULT_AID_STD_M = SimConfig().position_std_m
 
 
 @contextmanager
@@ -123,6 +127,46 @@ _LINKS = ", ".join(f"{scheme}:..." for scheme in sorted(EMULATORS))
     help="True motion.",
 )
 @click.option(
+    "--vrw",
+    "vrw_mg",
+    type=float,
+    metavar="MG",
+    callback=validated("vrw_mg_per_rthz"),
+    help="Accelerometer velocity random walk [mg/√Hz] (default: the seed's 1).",
+)
+@click.option(
+    "--bias-instability",
+    "bias_mg",
+    type=float,
+    metavar="MG",
+    callback=validated("bias_instability_mg"),
+    help="Gauss-Markov bias σ [mg] (default: the seed's 7).",
+)
+@click.option(
+    "--bias-tau",
+    "bias_tau_s",
+    type=float,
+    metavar="S",
+    callback=validated("bias_tau_s"),
+    help="Gauss-Markov bias correlation time [s] (default: the seed's 6).",
+)
+@click.option(
+    "--aid-std",
+    "aid_std_m",
+    type=float,
+    metavar="M",
+    callback=validated("position_std_m"),
+    help="True σ of the position aid's noise [m] (default: the seed's 2.5).",
+)
+@click.option(
+    "--aid-claimed-std",
+    "aid_claimed_std_m",
+    type=float,
+    metavar="M",
+    callback=validated("position_std_m"),
+    help="The σ each aid carries [m] (default: its true σ).",
+)
+@click.option(
     "--progress/--no-progress",
     default=None,
     help="Progress bar on stderr (default: only when stderr is a terminal).",
@@ -138,6 +182,11 @@ def sim(
     seed: int,
     aid_rate_hz: float,
     profile: str,
+    vrw_mg: float | None,
+    bias_mg: float | None,
+    bias_tau_s: float | None,
+    aid_std_m: float | None,
+    aid_claimed_std_m: float | None,
     progress: bool | None,
 ) -> None:
     """Simulate the seed scenario to an MCAP log (-o) or stream it to a link (--to).
@@ -161,7 +210,20 @@ def sim(
     if out is not None and duration_s is None:
         raise click.UsageError("-o FILE needs --duration S")
     try:
-        config = SimConfig(profile=profile, aid_rate_hz=aid_rate_hz, seed=seed)
+        default = AccelErrorModel()
+        accel = AccelErrorModel.from_datasheet(
+            default.vrw_mps2_per_rthz / _MG if vrw_mg is None else vrw_mg,
+            default.bias_instability_mps2 / _MG if bias_mg is None else bias_mg,
+            default.bias_tau_s if bias_tau_s is None else bias_tau_s,
+        )
+        config = SimConfig(
+            profile=profile,
+            aid_rate_hz=aid_rate_hz,
+            seed=seed,
+            accel=accel,
+            position_std_m=_DEFAULT_AID_STD_M if aid_std_m is None else aid_std_m,
+            claimed_std_m=aid_claimed_std_m,
+        )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
     if to is not None:

@@ -48,13 +48,18 @@ class SimConfig:
     position_std_m: float = 2.5
     seed: int = 0
     trials: int = 1
+    claimed_std_m: float | None = None
+    """The σ each aid carries [m]; None: the true ``position_std_m`` (a receiver's claim
+    that is wrong by a factor is what ``navkf tune`` finds as ``std_scale``)."""
 
     def __post_init__(self) -> None:
         profile(self.profile)  # raises on an unknown name
         # Checked here, not when drawing: drivers build this from user config and map
         # ValueError to a config error; numpy would fail later, in a reader thread.
-        for name in ("rate_hz", "aid_rate_hz", "position_std_m"):
+        for name in ("rate_hz", "aid_rate_hz", "position_std_m", "claimed_std_m"):
             value = getattr(self, name)
+            if name == "claimed_std_m" and value is None:
+                continue
             if not (_is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if self.period_ns < 1:
@@ -90,7 +95,7 @@ class SimBlock:
     accel_bias_mps2: Array  # (N,) or (N, trials)
     accel_meas_mps2: Array
     aid_position_m: Array  # NaN where no aid at that stamp
-    position_std_m: float
+    position_std_m: float  # the σ each aid carries (SimConfig.claimed_std_m, else the true σ)
 
     @property
     def time_s(self) -> Array:
@@ -158,7 +163,8 @@ class Simulator:
         noise = self._aid_rng.normal(0.0, cfg.position_std_m, (int(has_aid.sum()), *trial_shape))
         aid[has_aid] = pos[has_aid][broadcast] + noise
         self._k += n
-        return SimBlock(stamp, pos, vel, mean_accel, bias, meas, aid, cfg.position_std_m)
+        claimed = cfg.position_std_m if cfg.claimed_std_m is None else cfg.claimed_std_m
+        return SimBlock(stamp, pos, vel, mean_accel, bias, meas, aid, claimed)
 
 
 def simulate(duration_s: float, config: SimConfig | None = None) -> SimBlock:
