@@ -2,4 +2,5 @@
 
 from navkf.cli import main
 
-main()
+if __name__ == "__main__":  # a spawned worker process (--jobs) imports this module too
+    main()

@@ -142,10 +142,16 @@ def _fd_steps(params: Sequence[Param], x: Sequence[float], scale: float = 1.0) -
     return steps
 
 
-def _minimise(obj: _Objective, x0: Sequence[float], ftol: float) -> tuple[np.ndarray, str]:
+def _minimise(
+    obj: _Objective, x0: Sequence[float], ftol: float, scale: Sequence[float]
+) -> tuple[np.ndarray, str]:
+    """L-BFGS-B in ``u = (x - x0) / scale`` (``scale``: 1/√curvature, so that every
+    coordinate bends alike and the line search seldom needs a second try)."""
     params = obj.params
+    x0a, sc = np.asarray(x0, dtype=float), np.asarray(scale, dtype=float)
 
-    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+    def fun(u: np.ndarray) -> tuple[float, np.ndarray]:
+        x = x0a + u * sc
         steps = _fd_steps(params, list(x))
         points = [list(x)]
         for i, h in enumerate(steps):
@@ -154,20 +160,52 @@ def _minimise(obj: _Objective, x0: Sequence[float], ftol: float) -> tuple[np.nda
             points.append(p)
         values = obj.many(points)
         f0 = values[0]
-        grad = np.array([(fi - f0) / h for fi, h in zip(values[1:], steps, strict=True)])
+        grad = np.array([(fi - f0) / h for fi, h in zip(values[1:], steps, strict=True)]) * sc
         if not np.all(np.isfinite(grad)):
             grad = np.nan_to_num(grad, nan=0.0, posinf=1e6, neginf=-1e6)
         return f0, grad
 
+    bounds = [
+        ((lo - x) / s, (hi - x) / s)
+        for (lo, hi), x, s in zip((p.x_bounds for p in params), x0a, sc, strict=True)
+    ]
     result = minimize(
         fun,
-        np.asarray(x0, dtype=float),
+        np.zeros(len(params)),
         jac=True,
         method="L-BFGS-B",
-        bounds=[p.x_bounds for p in params],
-        options={"ftol": ftol, "gtol": 0.1, "maxiter": 40, "maxls": 10},
+        bounds=bounds,
+        options={"ftol": ftol, "gtol": 0.05, "maxiter": 40, "maxls": 10},
     )
-    return np.asarray(result.x, dtype=float), f"{result.message} ({result.nit} iterations)"
+    lows = np.array([p.x_bounds[0] for p in params])
+    highs = np.array([p.x_bounds[1] for p in params])
+    x = np.minimum(np.maximum(x0a + np.asarray(result.x, dtype=float) * sc, lows), highs)
+    return x, f"{result.message} ({result.nit} iterations, {result.nfev} calls)"
+
+
+def _curvatures(obj: _Objective, x: Sequence[float]) -> list[float]:
+    """The NLL's second difference along each coordinate at ``x`` (2n + 1 points, a batch)."""
+    params = obj.params
+    points: list[list[float]] = [list(x)]
+    moves = []
+    for i, p in enumerate(params):
+        step = _HESSIAN_STEP[p.log]
+        lo, hi = p.x_bounds
+        central = lo <= x[i] - step and x[i] + step <= hi
+        d = step if x[i] + step <= hi else -step
+        a, b = (d, -d) if central else (d, 2 * d)
+        moves.append((central, d))
+        for m in (a, b):
+            q = list(x)
+            q[i] += m
+            points.append(q)
+    values = obj.many(points)
+    f0 = values[0]
+    out = []
+    for i, (central, d) in enumerate(moves):
+        f1, f2 = values[1 + 2 * i], values[2 + 2 * i]
+        out.append((f1 + f2 - 2 * f0) / d**2 if central else (f2 - 2 * f1 + f0) / d**2)
+    return out
 
 
 def _hessian(obj: _Objective, x: Sequence[float]) -> np.ndarray:
@@ -326,16 +364,20 @@ def tune(
                 )
     ftol = 0.02 / max(abs(nll_before), 1.0)
     say(f"fitting {len(params)} parameters over {len(logs)} log(s) on {batch.where}")
-    free = list(range(len(params)))
     x = np.asarray(start, dtype=float)
     fitted = [Fitted(p, prior, prior) for p, prior in zip(params, priors, strict=True)]
     messages: list[str] = []
     hess_diag: dict[str, float] = {}
+    # curvature along each coordinate at the start: the scale of the fit (no screen: far
+    # from the optimum a parameter may look flat that is not, T_c at a wrong σ_BI)
+    curv = _curvatures(obj, list(x))
+    free = list(range(len(params)))
+    scale = [1.0 / math.sqrt(c) if c > 0 else 1.0 for c in curv]
     for _round in range(3):
         sub = _Objective(batch, logs, base_table, [params[i] for i in free])
         # one memo: each round's keys have their own length (fewer free parameters)
         sub.memo, sub.base = obj.memo, obj.table(list(x))
-        xs, message = _minimise(sub, [x[i] for i in free], ftol)
+        xs, message = _minimise(sub, [x[i] for i in free], ftol, [scale[i] for i in free])
         obj.evaluations += sub.evaluations
         messages.append(message)
         for k, i in enumerate(free):
@@ -396,20 +438,22 @@ def tune(
         hessian_diag=hess_diag,
     )
     if profiles:
-        result.profiles = _profiles(obj, params, x, fitted)
+        result.profiles = _profiles(obj, params, x, hess_diag)
         result.evaluations = obj.evaluations
     return result
 
 
 def _profiles(
-    obj: _Objective, params: Sequence[Param], x: np.ndarray, fitted: Sequence[Fitted]
+    obj: _Objective, params: Sequence[Param], x: np.ndarray, curvature: Mapping[str, float]
 ) -> dict[str, tuple[list[float], list[float]]]:
     """The NLL along each parameter through the optimum (9 points each, one batch)."""
     grids: dict[str, list[float]] = {}
     points = []
     for i, p in enumerate(params):
         lo, hi = p.x_bounds
-        width = 4 * _HESSIAN_STEP[p.log] if p.log else 0.2
+        curv = curvature.get(p.key, 0.0)
+        # past the 95 % interval (ΔNLL 1.92) on both sides; a flat one: a factor e either way
+        width = 1.4 * Z95 / math.sqrt(curv) if curv > 0 else (1.0 if p.log else 0.2)
         grid = [min(max(x[i] + width * (k - 4) / 4, lo), hi) for k in range(9)]
         grid = sorted(set(grid))
         grids[p.key] = grid
