@@ -168,10 +168,10 @@ def test_cli_refuses_too_little_aid_data(tmp_path: Path) -> None:
 
 
 def test_cli_refuses_a_parameter_at_its_bound(tmp_path: Path) -> None:
-    # the fixes claim 2.5 m but scatter by 2 cm: std_scale 0.008, below its bound 0.02
-    tight = _sim(tmp_path / "tight.mcap", 40.0, 6, true_m=0.02)
+    # the fixes claim 2.5 m but scatter by 1 mm: std_scale 0.0004, below its bound 0.001
+    tight = _sim(tmp_path / "tight.mcap", 40.0, 6, true_m=0.001)
     line = _refused(tight)
-    assert "aids.gps.std_scale ran to its bound 0.02" in line
+    assert "aids.gps.std_scale ran to its bound 0.001" in line
 
 
 def test_replay_of_several_logs_on_two_processes_matches_one_by_one(

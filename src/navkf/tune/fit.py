@@ -412,16 +412,21 @@ def tune(
         if not free:
             break
     for i in free:
+        # at its bound: there, or its 95 % interval reaches it (the logs cannot exclude it)
         p, f = params[i], fitted[i]
         lo, hi = p.x_bounds
-        span = hi - lo
-        at_low = x[i] - lo < 1e-3 * span and not p.natural_low
-        if at_low or hi - x[i] < 1e-3 * span:
+        reach = 1e-3 * (hi - lo)
+        at_low = not p.natural_low and (x[i] - lo < reach or f.low <= p.low)
+        if at_low or hi - x[i] < reach or f.high >= p.high:
             bound = p.low if at_low else p.high
+            hint = (
+                "raise max_aid_delay_s in --config's [filter] if the aid is that late"
+                if p.path[-1] == "delay_s"
+                else "check the logs and the mapping, or set it by hand"
+            )
             raise TuneError(
-                f"{p.key} ran to its bound {bound:g}{' ' + p.unit if p.unit else ''}: these logs "
-                "push it out of the range navkf fits; check the logs (or the mapping) and set it "
-                "by hand"
+                f"{p.key} ran to its bound {bound:g}{' ' + p.unit if p.unit else ''} "
+                f"(tuned {f.value:.4g}, 95 % CI {f.low:.4g} – {f.high:.4g}): {hint}"
             )
     after = obj.detailed(list(x))
     result = TuneResult(

@@ -58,7 +58,7 @@ ACCEL_PARAMS = (
 def aid_params(kind: str, max_delay_s: float) -> tuple[Param, ...]:
     """``std_scale`` and ``delay_s`` of one aid kind (the delay below ``max_aid_delay_s``)."""
     return (
-        Param(("aids", kind, "std_scale"), "", 0.02, 50.0, True, 1e-4),
+        Param(("aids", kind, "std_scale"), "", 1e-3, 1e3, True, 1e-4),
         Param(("aids", kind, "delay_s"), "s", 0.0, 0.9 * max_delay_s, False, 1e-4, True),
     )
 
