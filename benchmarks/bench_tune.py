@@ -31,6 +31,7 @@ from navkf.estimator.model import AccelErrorModel
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.tune.fit import _Objective, tune
+from navkf.tune.likelihood import load_cached
 from navkf.tune.output import coverage, filter_toml
 from navkf.tune.params import ACCEL_PARAMS, aid_params
 
@@ -104,7 +105,7 @@ def part_scale(args: argparse.Namespace) -> None:
         timings: dict[str, tuple[float, list[float]]] = {}
 
         def run(label: str, batch: Batch) -> None:
-            batch.map(_load, [(path,) for path, _ in logs] * 4)  # workers load their logs
+            batch.warm(load_cached, logs)  # every worker loads every log, untimed
             obj = _Objective(batch, logs, {}, params)
             started = time.perf_counter()
             values = obj.many(points)
@@ -131,12 +132,6 @@ def part_scale(args: argparse.Namespace) -> None:
     for label, (seconds, got) in timings.items():
         same = "identical" if got == values else "DIFFERENT"
         print(f"  {label:16s} {seconds:6.2f} s  speed-up {base / seconds:4.2f}×  numbers {same}")
-
-
-def _load(path: str) -> int:
-    from navkf.tune.likelihood import _cached
-
-    return len(_cached(path, None).samples)
 
 
 def part_flights(args: argparse.Namespace) -> None:

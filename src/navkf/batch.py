@@ -40,11 +40,32 @@ class Batch:
         self._own_client = False
         if dask is not None:
             self._client, self._own_client = _dask_client(dask), isinstance(dask, str)
-        elif jobs > 1:
-            # spawn: a fresh interpreter per worker (no forked locks, same on every OS)
-            self._pool = concurrent.futures.ProcessPoolExecutor(
-                jobs, mp_context=multiprocessing.get_context("spawn")
-            )
+
+    def warm(self, fn: Callable[..., object], calls: Iterable[tuple[Any, ...]]) -> None:
+        """Run ``fn(*args)`` for every ``args`` once on *every* worker, before any job
+        (each worker loads its logs once; jobs then find them in its cache)."""
+        calls = list(calls)
+        if self._client is not None:
+            self._client.run(_run_all, fn, calls)
+        elif self.jobs > 1 and self._pool is None:
+            # a worker meeting the others at the barrier takes no second task: one each,
+            # so when all return, every worker has run its initializer (loaded the logs)
+            context = multiprocessing.get_context("spawn")
+            barrier = context.Barrier(self.jobs)
+            self._pool = self._new_pool((fn, calls, barrier))
+            for future in [self._pool.submit(_meet) for _ in range(self.jobs)]:
+                future.result()
+        elif self.jobs == 1:
+            _run_all(fn, calls)
+
+    def _new_pool(
+        self, warm: tuple[Any, ...] | None = None
+    ) -> concurrent.futures.ProcessPoolExecutor:
+        # spawn: a fresh interpreter per worker (no forked locks, same on every OS)
+        init: dict[str, Any] = {} if warm is None else {"initializer": _init, "initargs": warm}
+        return concurrent.futures.ProcessPoolExecutor(
+            self.jobs, mp_context=multiprocessing.get_context("spawn"), **init
+        )
 
     @property
     def where(self) -> str:
@@ -52,7 +73,7 @@ class Batch:
         if self._client is not None:
             workers = len(self._client.scheduler_info().get("workers", {}))
             return f"Dask cluster at {self._client.scheduler.address} ({workers} workers)"
-        if self._pool is not None:
+        if self.jobs > 1:
             return f"{self.jobs} worker processes"
         return "this process"
 
@@ -64,8 +85,11 @@ class Batch:
             futures = [self._client.submit(fn, *args, pure=False) for args in calls]
             results: list[T] = self._client.gather(futures)
             return results
-        if self._pool is not None:
-            return [f.result() for f in [self._pool.submit(fn, *args) for args in calls]]
+        if self.jobs > 1:
+            if self._pool is None:
+                self._pool = self._new_pool()
+            pool = self._pool
+            return [f.result() for f in [pool.submit(fn, *args) for args in calls]]
         return [fn(*args) for args in calls]
 
     def close(self) -> None:
@@ -81,6 +105,25 @@ class Batch:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _run_all(fn: Callable[..., object], calls: list[tuple[Any, ...]]) -> None:
+    for args in calls:
+        fn(*args)
+
+
+_BARRIER: Any = None
+_WARM_TIMEOUT_S = 3600.0
+
+
+def _init(fn: Callable[..., object], calls: list[tuple[Any, ...]], barrier: Any) -> None:
+    global _BARRIER
+    _BARRIER = barrier
+    _run_all(fn, calls)
+
+
+def _meet() -> None:
+    _BARRIER.wait(_WARM_TIMEOUT_S)
 
 
 def _dask_client(dask: Any) -> Any:

@@ -188,3 +188,27 @@ def test_replay_of_several_logs_on_two_processes_matches_one_by_one(
             ea = [repr(s) for _, _, _, s in a.records(["/navkf/estimate"])]  # NaN-safe
             eb = [repr(s) for _, _, _, s in b.records(["/navkf/estimate"])]
         assert len(ea) == len(eb) > 10_000 and ea == eb
+
+
+def test_replay_of_several_logs_on_a_dask_cluster_by_its_address(
+    tmp_path: Path, logs: list[Path]
+) -> None:
+    import distributed
+
+    many = tmp_path / "many"
+    with distributed.LocalCluster(
+        n_workers=2, processes=True, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        done = run_navkf("replay", *logs, "-o", many, "--dask", address, timeout_s=120)
+    assert done.returncode == 0, done.stderr
+    assert f"replayed 2 of 2 logs into {many}" in done.stdout
+    for log in logs:
+        with LogSource(many / f"{log.stem}.replay.mcap") as out:
+            assert sum(1 for _ in out.records(["/navkf/estimate"])) == 15_001
+
+
+def test_dask_needs_a_scheduler_address() -> None:
+    done = run_navkf("tune", __file__, "--dask", "127.0.0.1:8786")
+    assert done.returncode == 2 and "tcp://HOST:PORT" in done.stderr

@@ -25,7 +25,7 @@ from navkf.batch import Batch
 from navkf.errors import NavkfError
 from navkf.estimator.config import NavigatorConfig
 from navkf.samples import AID_KINDS
-from navkf.tune.likelihood import LogEval, LogInputs, log_job
+from navkf.tune.likelihood import LogEval, LogInputs, load_cached, log_job
 from navkf.tune.params import ACCEL_PARAMS, Param, aid_params, get_path, with_values
 
 __all__ = [
@@ -331,6 +331,7 @@ def tune(
 ) -> TuneResult:
     """Fit the noise parameters to ``logs`` ((path, mapping config) each), from ``base``."""
     say = on_stage or (lambda text: None)
+    batch.warm(load_cached, logs)  # every worker decodes every log once, up front
     summaries = []
     for got in batch.map(log_job, [(path, cfg, None) for path, cfg in logs]):
         assert isinstance(got, LogInputs)

@@ -39,6 +39,7 @@ __all__ = [
     "LogEval",
     "LogInputs",
     "evaluate",
+    "load_cached",
     "load_log",
     "log_job",
 ]
@@ -132,7 +133,7 @@ _LOADED: dict[tuple[str, str | None], LogInputs] = {}
 """The logs this process has loaded (a worker keeps its own)."""
 
 
-def _cached(path: str, config_path: str | None) -> LogInputs:
+def load_cached(path: str, config_path: str | None) -> LogInputs:
     key = (path, config_path)
     if key not in _LOADED:
         _LOADED[key] = load_log(path, config_path)
@@ -144,7 +145,7 @@ def log_job(
 ) -> LogEval | LogInputs:
     """Worker entry point: the log's summary (``table`` None, samples dropped) or one
     evaluation with that ``[filter]`` table."""
-    inputs = _cached(path, config_path)
+    inputs = load_cached(path, config_path)
     if table is None:
         return LogInputs(
             inputs.path, [], inputs.importer, inputs.sources, inputs.counts, inputs.span_s
