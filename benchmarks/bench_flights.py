@@ -59,7 +59,8 @@ FLIGHTS = (
     ("PX4 1.12 at rest (9 s)", "px4_fmuv5_roboto.ulg", "ulog"),
 )
 DECIMATED = "px4_fmuv3_lowrate_accel.ulg"
-WARMUP_S = 5.0
+WARMUP_S = 2.0
+DOPPLER_SIGMA = True  # σ coverage counts the receiver's own Doppler σ (--no-doppler-sigma: not)
 
 # the receiver's own Doppler σ, per raw topic: (field, time field, is a variance)
 _DOPPLER_STD = {
@@ -176,7 +177,7 @@ def score(
     sd = np.where(np.isfinite(sd), sd, 0.0)
     ok = np.isfinite(f) & np.isfinite(s) & np.isfinite(e)
     err = (f - truth)[ok]
-    sigma = np.sqrt(sf[ok] ** 2 + sd[ok] ** 2)
+    sigma = np.sqrt(sf[ok] ** 2 + (sd[ok] ** 2 if DOPPLER_SIGMA else 0.0))
     return Score(
         log.name,
         rms(err),
@@ -211,7 +212,14 @@ def main() -> int:
     parser.add_argument("--fuse-doppler", action="store_true")
     parser.add_argument("--filter", default="", help="a [filter] TOML snippet to apply")
     parser.add_argument("--events", action="store_true", help="print navkf's last events")
+    parser.add_argument(
+        "--no-doppler-sigma",
+        action="store_true",
+        help="σ coverage against navkf's σ alone (the Doppler taken as truth)",
+    )
     args = parser.parse_args()
+    global DOPPLER_SIGMA
+    DOPPLER_SIGMA = not args.no_doppler_sigma
     data = args.data.resolve()
     if not data.is_dir():
         print(f"no flight logs: {data} is absent", file=sys.stderr)

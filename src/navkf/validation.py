@@ -120,6 +120,9 @@ RANGES: dict[str, Range] = {
     "unobserved_accel_std_mps2": Range(1e-3, 1000.0, "m/s²"),
     "std_scale": Range(1e-3, 1e3),
     "adapt_window": Range(0, 100_000, integer=True),
+    "window_s": Range(0.05, 60.0, "s"),
+    "max_accel_std_mps2": Range(0.0, 100.0, "m/s²", low_open=True),
+    "std_mps": Range(1e-4, 100.0, "m/s"),
     "offset_std_m": Range(1e-3, 1e4, "m"),
     "offset_tau_s": Range(1.0, 1e7, "s"),
     # -- sources -------------------------------------------------------------------------------

@@ -63,6 +63,7 @@ def _oracle(
     kf.P[:3, :3] = model.P0()
     x = np.zeros(4)  # nominal p, v, b, c
     baro = False
+    mean = 0.0  # the offset's datum (its first fix): the Gauss-Markov part wanders about it
     out = []
     for k in range(len(accel)):
         if k:
@@ -73,7 +74,7 @@ def _oracle(
                     x[0] + x[1] * 0.01 + 0.5 * a * 1e-4,
                     x[1] + a * 0.01,
                     Phi[2, 2] * x[2],
-                    Phi[3, 3] * x[3],
+                    mean + Phi[3, 3] * (x[3] - mean),
                 ]
             )
             if not baro:  # no offset state yet: its row and column stay zero
@@ -83,7 +84,7 @@ def _oracle(
             kind, z, std = aids[k]
             if kind == BARO and not baro:
                 baro = True
-                x[3] = z - x[0]
+                x[3] = mean = z - x[0]
                 P = kf.P
                 P[3, :3] = P[:3, 3] = -P[0, :3]
                 P[3, 3] = P[0, 0] + std**2

@@ -211,7 +211,7 @@ def _trial(seed: int, aid_rate_hz: float) -> tuple[float, float, float]:
     x_pred, P_pred, x_filt, P_filt, phi = recorder.arrays()
     lo = int(np.flatnonzero(np.frombuffer(recorder.start, dtype=np.int8))[-1])
     _, Ps = rts_smooth(x_pred[lo:], P_pred[lo:], x_filt[lo:], P_filt[lo:], phi[lo:])
-    Ps = Ps[window[lo:]]
+    Ps = Ps[window[lo:]][:, :3, :3]  # [p, v, b] (the offset state is unused here)
     nees = np.einsum("ki,ki->k", e_s, np.linalg.solve(Ps, e_s[:, :, None])[:, :, 0])
     return float(np.mean(e_f**2)), float(np.mean(e_s[:, 0] ** 2)), float(np.mean(nees))
 

@@ -18,11 +18,13 @@ __all__ = [
     "ACCEL_COUNTERS",
     "AID_COUNTERS",
     "AID_KIND_COUNTERS",
+    "ZERO_VELOCITY_COUNTERS",
     "AccelOutcome",
     "AidConfig",
     "AidOutcome",
     "AidsConfig",
     "BaroConfig",
+    "ZeroVelocityConfig",
     "Health",
     "NavigatorConfig",
 ]
@@ -98,6 +100,10 @@ AID_COUNTERS = (
 """Aid counters: ``aid_in`` = Σ of the final outcomes + aids still buffered;
 ``aid_buffered`` counts aids that were ever held; ``resets`` = ``aid_reset``."""
 
+ZERO_VELOCITY_COUNTERS = ("zero_velocity_updates", "zero_velocity_skipped")
+"""Zero-velocity updates fused at rest, and at-rest windows skipped (the filter's velocity
+not near zero, or the update beyond the gate)."""
+
 AID_KIND_COUNTERS = tuple(
     f"aid_{kind}_{what}" for kind in AID_KINDS for what in ("in", "accepted", "rejected")
 )
@@ -128,15 +134,41 @@ class AidConfig:
 class BaroConfig(AidConfig):
     """The barometer: an aid with an offset of its own, carried as a fourth state.
 
-    The offset ``c`` (baro altitude minus the position) is a first-order Gauss-Markov
-    process (seed eqs. 13-15): stationary σ ``offset_std_m``, correlation time
-    ``offset_tau_s``. Precise over seconds, it may wander by metres over minutes.
+    The offset ``c`` (baro altitude minus the position) is its first fix's value plus a
+    first-order Gauss-Markov process about it (seed eqs. 13-15): stationary σ
+    ``offset_std_m``, correlation time ``offset_tau_s``. Precise over seconds, a barometer
+    may wander by metres over minutes; the datum itself (a baro's zero at take-off against
+    GNSS's MSL) is whatever the first fix says, never pulled towards 0.
     """
 
     offset_std_m: float = 2.0
     """Stationary σ of how far the baro's offset wanders [m]."""
     offset_tau_s: float = 300.0
     """Correlation time of the offset [s]."""
+
+
+@dataclass(frozen=True, slots=True)
+class ZeroVelocityConfig:
+    """Zero-velocity updates while the vehicle is at rest: the ``[filter.zero_velocity]`` table.
+
+    At rest: over each ``window_s`` the accelerometer's readings spread by at most
+    ``max_accel_std_mps2`` (its noise floor; readings that do not vary at all are a stuck
+    or synthetic stream, not a vehicle at rest), and the filter's own velocity is within
+    3σ of zero (a vehicle already known to move at a steady speed is not stopped by a quiet
+    accelerometer). Then a velocity of 0 with σ ``std_mps`` is fused at the window's end,
+    as PX4 and ArduPilot do on the ground.
+    """
+
+    enabled: bool = True
+    window_s: float = 0.5
+    """How long a stretch each decision looks at [s]; three quiet ones in a row: at rest."""
+    max_accel_std_mps2: float = 0.08
+    """The spread of readings at rest, at most [m/s²] (1 mg/√Hz at 100 Hz is 0.098)."""
+    std_mps: float = 0.05
+    """The σ of each zero-velocity update [m/s]."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,12 +243,18 @@ class NavigatorConfig:
     """Where accelerometer samples cover only part of the time (``AccelSample.span_s``, a
     decimated log), how much the vehicle's own acceleration spreads by in the rest [m/s²]:
     it weighs each sample against the vibration it carries (see ``Navigator.on_accel``)."""
+    zero_velocity: ZeroVelocityConfig = field(default_factory=ZeroVelocityConfig)
+    """Zero-velocity updates at rest."""
     aids: AidsConfig = field(default_factory=AidsConfig)
     """Per aid kind: its delay, σ scale (and the barometer's offset model)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ErrorStateModel):
             raise ValueError(f"model must be an ErrorStateModel, got {self.model!r}")
+        if not isinstance(self.zero_velocity, ZeroVelocityConfig):
+            raise ValueError(
+                f"zero_velocity must be a ZeroVelocityConfig, got {self.zero_velocity!r}"
+            )
         if not isinstance(self.aids, AidsConfig):
             raise ValueError(f"aids must be an AidsConfig, got {self.aids!r}")
         for kind in AID_KINDS:

@@ -56,6 +56,7 @@ from navkf.estimator.config import (
     ACCEL_COUNTERS,
     AID_COUNTERS,
     AID_KIND_COUNTERS,
+    ZERO_VELOCITY_COUNTERS,
     AccelOutcome,
     AidOutcome,
     Health,
@@ -87,6 +88,7 @@ _REJECTED: Final = frozenset(o for o in AidOutcome if o.value.startswith("reject
 # the accelerometer noise of a decimated stream: a running mean over about this many samples
 _NOISE_SAMPLES: Final = 64.0
 _COVERAGE_NOTE: Final = 0.5  # samples covering less of the time than this get the note
+_REST_WINDOWS: Final = 3  # quiet windows in a row before the vehicle counts as at rest
 
 # Final: compiled, these are C statics rather than module-dict lookups
 _NAN: Final = float("nan")
@@ -132,7 +134,7 @@ class StreamRunner:
         self._accel_timeout_ns = _ns(cfg.accel_timeout_s)
         self._jump_ns = _ns(cfg.max_time_jump_s)
         self._counts: dict[str, int] = dict.fromkeys(
-            ACCEL_COUNTERS + AID_COUNTERS + AID_KIND_COUNTERS, 0
+            ACCEL_COUNTERS + AID_COUNTERS + AID_KIND_COUNTERS + ZERO_VELOCITY_COUNTERS, 0
         )
         self._kind_in = [f"aid_{k}_in" for k in AID_KINDS]
         self._kind_accepted = [f"aid_{k}_accepted" for k in AID_KINDS]
@@ -161,6 +163,18 @@ class StreamRunner:
         self._noise_var = 0.0  # running ½ mean square of successive differences [(m/s²)²]
         self._noise_n = 0.0
         self._motion_var = cfg.unobserved_accel_std_mps2 * cfg.unobserved_accel_std_mps2
+        zv = cfg.zero_velocity
+        self._rest_window_ns = _ns(zv.window_s) if zv.enabled else 0
+        self._rest_var = zv.max_accel_std_mps2 * zv.max_accel_std_mps2
+        self._rest_n = 0
+        self._rest_start_ns = 0
+        self._rest_first = 0.0
+        self._rest_sum = 0.0
+        self._rest_sum2 = 0.0
+        self._rest_due = False  # a window just ended at rest: a zero-velocity update is due
+        self._quiet_windows = 0
+        self.at_rest = False
+        """The last at-rest window's verdict (see ``ZeroVelocityConfig``)."""
         self._coverage_noted = False
         self.step_q_vv = 0.0
         """Velocity variance added to the last filter step for the time no sample saw
@@ -203,6 +217,8 @@ class StreamRunner:
             self._dropout(stamp_ns, gap)
         self.last_accel_ns = stamp_ns
         self.accel_accepted += 1
+        if self._rest_window_ns:
+            self._rest_sample(stamp_ns, accel_mps2)
         q_vv = 0.0
         if span_s > 0.0:
             accel_mps2, q_vv = self._unobserved(stamp_ns, gap, accel_mps2, span_s)
@@ -214,6 +230,28 @@ class StreamRunner:
         if self._failing:  # a step went through: a later failure is news again
             self._failing = False
         return _STEP, estimate
+
+    def _rest_sample(self, stamp_ns: int, accel_mps2: float) -> None:
+        """Accumulate the at-rest window; at its end, decide (:attr:`at_rest`)."""
+        if self._rest_n == 0:
+            self._rest_start_ns = stamp_ns
+            self._rest_first = accel_mps2
+        d = accel_mps2 - self._rest_first  # about the first: no cancellation in the variance
+        self._rest_n += 1
+        self._rest_sum += d
+        self._rest_sum2 += d * d
+        if stamp_ns - self._rest_start_ns < self._rest_window_ns:
+            return
+        n = self._rest_n
+        mean = self._rest_sum / n
+        var = self._rest_sum2 / n - mean * mean
+        self._rest_n = 0
+        self._rest_sum = self._rest_sum2 = 0.0
+        # bit-identical readings: a stuck or synthetic stream, no vehicle at rest
+        quiet = n >= 5 and 0.0 < var <= self._rest_var
+        self._quiet_windows = self._quiet_windows + 1 if quiet else 0
+        self.at_rest = self._quiet_windows >= _REST_WINDOWS
+        self._rest_due = self.at_rest
 
     def _unobserved(
         self, stamp_ns: int, gap: int, accel_mps2: float, span_s: float
@@ -398,6 +436,8 @@ class _Filter:
         self.velocity_mps = velocity_mps
         self.accel_bias_mps2 = 0.0
         self.baro_offset_m = 0.0
+        self.baro_mean_m = 0.0
+        """The offset's datum: the Gauss-Markov part wanders about it (set by the first fix)."""
         self.P: Flat = covariance.flat(model.P0())
         self.C: Cross = NO_CROSS
         self.baro = False
@@ -415,8 +455,7 @@ class _Filter:
             if not (dt_s > 0.0 and dt_s < 1.0e9):
                 raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
             self._phi, self._q = self.cache.get(dt_s)
-            self._phi_c = math.exp(-dt_s / self._tau_c_s)
-            self._q_c = self.baro_var_m2 * (1.0 - self._phi_c * self._phi_c)
+            self._phi_c, self._q_c = self.offset_discrete(dt_s)
             self._dt_s = dt_s
         accel = accel_mps2 - self.accel_bias_mps2
         v = self.velocity_mps
@@ -424,18 +463,24 @@ class _Filter:
         self.velocity_mps = v + accel * dt_s
         self.accel_bias_mps2 = self._phi[5] * self.accel_bias_mps2
         if self.baro:
-            self.baro_offset_m = self._phi_c * self.baro_offset_m
+            mean = self.baro_mean_m
+            self.baro_offset_m = mean + self._phi_c * (self.baro_offset_m - mean)
             self.C = covariance.predict_cross(self.P, self.C, self._phi, self._phi_c, self._q_c)
         P = covariance.predict(self.P, self._phi, self._q)
         if q_vv > 0.0:
             P = (P[0], P[1], P[2], P[3] + q_vv, P[4], P[5])
         self.P = P
 
+    def offset_discrete(self, dt_s: float) -> tuple[float, float]:
+        """``(Φ_c, Q_c)`` of the barometer's offset over ``dt_s`` (exact Gauss-Markov)."""
+        phi_c = math.exp(-dt_s / self._tau_c_s)
+        return phi_c, self.baro_var_m2 * (1.0 - phi_c * phi_c)
+
     def start_baro(self, offset_m: float, var_m2: float, stationary_var_m2: float) -> None:
         """The offset state from a first barometer fix: ``c = z - p̂`` (so ``δc = -δp - v``)."""
         p00, p01, p02, _, _, _ = self.P
         self.baro = True
-        self.baro_offset_m = offset_m
+        self.baro_offset_m = self.baro_mean_m = offset_m
         self.baro_var_m2 = stationary_var_m2
         self._dt_s = -1.0  # recompute the offset's Φ and Q_d
         self.C = (-p00, -p01, -p02, p00 + var_m2)
@@ -497,6 +542,7 @@ class _Filter:
         step.velocity_mps = self.velocity_mps
         step.accel_bias_mps2 = self.accel_bias_mps2
         step.baro_offset_m = self.baro_offset_m
+        step.baro_mean_m = self.baro_mean_m
         step.P = self.P
         step.C = self.C
         step.baro = self.baro
@@ -506,6 +552,7 @@ class _Filter:
         self.velocity_mps = step.velocity_mps
         self.accel_bias_mps2 = step.accel_bias_mps2
         self.baro_offset_m = step.baro_offset_m
+        self.baro_mean_m = step.baro_mean_m
         self.P = step.P
         self.C = step.C
         if step.baro != self.baro:
@@ -526,6 +573,7 @@ class _Step:
         self.velocity_mps = 0.0
         self.accel_bias_mps2 = 0.0
         self.baro_offset_m = 0.0
+        self.baro_mean_m = 0.0
         self.P: Flat = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self.C: Cross = NO_CROSS
         self.baro = False
@@ -577,6 +625,11 @@ class Navigator(StreamRunner):
         self._last_accepted_ns = [_NEVER, _NEVER, _NEVER]
         self.baro_datum = False
         """True while the position's datum is the barometer's (no GNSS fix yet)."""
+        self._zv_std = cfg.zero_velocity.std_mps
+        self._zv_var = self._zv_std * self._zv_std
+        self._resting = False
+        self.step_zero_velocity = False
+        """True when the last filter step ended with a zero-velocity update."""
         self.initialized = False
         """True once the position is known (first aid, or ``initial_position_m``)."""
         self.last_nis: float | None = None
@@ -721,11 +774,36 @@ class Navigator(StreamRunner):
     def _step(self, stamp_ns: int, accel_mps2: float, dt_s: float) -> Estimate:
         # the common case: one filter step, its history entry, its estimate
         self.kf.propagate(accel_mps2, dt_s, self.step_q_vv)
-        self._push(stamp_ns, accel_mps2, dt_s)
+        entry = self._push(stamp_ns, accel_mps2, dt_s)
         self.stamp_ns = stamp_ns
         if self._pending:
             self._release()
+        self.step_zero_velocity = False
+        if self._rest_due:
+            self._rest_due = False
+            self._zero_velocity(stamp_ns, entry)
+        elif self._resting and not self.at_rest:
+            self._resting = False
+            self._event(stamp_ns, "moving: zero-velocity updates stopped")
         return self._emit()
+
+    def _zero_velocity(self, stamp_ns: int, entry: _Step) -> None:
+        """At rest: fuse a velocity of 0 now (recorded with the step, so re-runs keep it)."""
+        kf = self.kf
+        var = self._zv_var
+        S = kf.P[3] + var
+        nis = kf.velocity_mps * kf.velocity_mps / S
+        if nis > 9.0:  # beyond 3σ: the filter knows it moves
+            self._counts["zero_velocity_skipped"] += 1
+            return
+        kf.apply(GPS_VELOCITY, 0.0, self._zv_std)
+        self._record(entry, GPS_VELOCITY, 0.0, self._zv_std)
+        self.step_zero_velocity = True
+        counts = self._counts
+        if counts["zero_velocity_updates"] == 0 or not self._resting:
+            self._event(stamp_ns, "at rest: zero-velocity updates")
+        self._resting = True
+        counts["zero_velocity_updates"] += 1
 
     def _start(self, stamp_ns: int) -> None:
         """First sample: time origin; position from the configuration or the first aid."""
@@ -996,6 +1074,7 @@ class Navigator(StreamRunner):
                 f"(barometer offset {_num(offset, 'm')})",
             )
             self._reset_to(j, stamp_ns, GPS, value, std, 0.0, "", 0.0)
+            kf.baro_mean_m = kf.baro_mean_m - shift
             kf.baro_offset_m = offset
             kf.C = (0.0, 0.0, 0.0, c33 + p00 + std * std)
             kf.save(self._at(0))
@@ -1043,7 +1122,7 @@ class Navigator(StreamRunner):
             kf.C = (p03, 0.0, p23, p33)
             text = f"reset velocity to {name} aid {_num(value, 'm/s')}"
         else:
-            kf.baro_offset_m = value - kf.position_m
+            kf.baro_offset_m = kf.baro_mean_m = value - kf.position_m
             kf.C = (-p00, -p01, -p02, p00 + var)
             if self.last_aid_ns is None or stamp_ns > self.last_aid_ns:
                 self.last_aid_ns = stamp_ns

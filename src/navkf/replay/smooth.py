@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 
 from navkf import wire
 from navkf.estimator import covariance
+from navkf.estimator.covariance import Cross, Flat
 from navkf.estimator.approaches import DiscreteModelCache
 from navkf.estimator.config import AccelOutcome, AidOutcome
 from navkf.estimator.navigator import Navigator
@@ -66,7 +67,10 @@ SMOOTH_METADATA = "navkf.smooth"
 Array = NDArray[np.float64]
 
 _SEGMENT_STARTS = (AidOutcome.INITIALIZED, AidOutcome.RESET)
-_UPPER = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # flat upper triangle → full symmetric
+_UPPER3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # flat upper triangle → full symmetric
+# navkf.estimator.covariance's (P00 P01 P02 P11 P12 P22) then Cross (P03 P13 P23 P33)
+_UPPER = np.array([[0, 1, 2, 6], [1, 3, 4, 7], [2, 4, 5, 8], [6, 7, 8, 9]])
+_NO_OFFSET: Cross = (0.0, 0.0, 0.0, 1.0)  # before the offset state exists: uncoupled, σ 1
 
 
 def _same(a: float, b: float) -> bool:
@@ -89,7 +93,7 @@ class StepRecorder:
 
     :meth:`feed` is :meth:`Pipeline.feed` (the same estimates); :meth:`smooth`
     runs :func:`~navkf.estimator.smoother.rts_smooth` over each segment.
-    Memory: 25 floats per step in flat arrays (≈ 72 MB per hour at 100 Hz).
+    Memory: 39 floats per step in flat arrays (≈ 110 MB per hour at 100 Hz).
     """
 
     def __init__(self, config: PipelineConfig | None = None) -> None:
@@ -125,7 +129,8 @@ class StepRecorder:
             if estimate is not None:
                 released = self.pipeline.deferred_outcomes
                 if outcome is AccelOutcome.STEP:
-                    self._step(bool(released))
+                    # aids released by this sample, or a zero-velocity update: x⁺ ≠ x⁻
+                    self._step(bool(released) or self._nav.step_zero_velocity)
                 else:  # INITIALIZED / REINITIALIZED: a fresh filter
                     self._begin()
                 if any(o in _SEGMENT_STARTS for o in released):
@@ -141,9 +146,17 @@ class StepRecorder:
         return estimate
 
     # -- recording ------------------------------------------------------------------------
-    def _state(self) -> tuple[tuple[float, float, float], tuple[float, ...]]:
-        p, v, b, P = self._nav.state
-        return (p, v, b), P
+    # The state is the four-state filter's [p, v, b, c] (c: the barometer's offset). Before
+    # the first barometer fix c does not exist: it is recorded as 0 with a variance of 1,
+    # uncoupled (Φ_c = 1), which leaves the other three states' smoothing exactly as it is.
+    def _state(self) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
+        kf = self._nav.kf
+        if kf.baro:
+            return (kf.position_m, kf.velocity_mps, kf.accel_bias_mps2, kf.baro_offset_m), (
+                *kf.P,
+                *kf.C,
+            )
+        return (kf.position_m, kf.velocity_mps, kf.accel_bias_mps2, 0.0), (*kf.P, *_NO_OFFSET)
 
     def _begin(self) -> None:
         x, P = self._state()
@@ -151,22 +164,34 @@ class StepRecorder:
         self.P_pred.extend(P)
         self.x_filt.extend(x)
         self.P_filt.extend(P)
-        self.phi.extend((1.0, 0.0, 0.0, 1.0, 0.0, 1.0))
+        self.phi.extend((1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0))
         self.start.append(1)
 
     def _step(self, released: bool) -> None:
         """A prediction from the last step's x⁺, P⁺, as ``_Filter.propagate`` computes it."""
-        rs = self._nav.resampler
+        nav = self._nav
+        kf = nav.kf
+        rs = nav.resampler
         dt_s = rs.dt_ns / 1e9
         phi, q = self._cache.get(dt_s)
-        p, v, b = self.x_filt[-3:]
+        p, v, b, c = self.x_filt[-4:]
+        P_prev = tuple(self.P_filt[-10:])
+        P3: Flat = P_prev[:6]  # type: ignore[assignment]
         accel = rs.accel_mps2 - b
-        x_pred = (p + (v + 0.5 * accel * dt_s) * dt_s, v + accel * dt_s, phi[5] * b)
-        P_prev = tuple(self.P_filt[-6:])
-        P_pred = covariance.predict(P_prev, phi, q)  # type: ignore[arg-type]
-        q_vv = self._nav.step_q_vv  # the unobserved motion of a decimated accelerometer
+        P_pred3 = covariance.predict(P3, phi, q)
+        q_vv = nav.step_q_vv  # the unobserved motion of a decimated accelerometer
         if q_vv > 0.0:
-            P_pred = (P_pred[0], P_pred[1], P_pred[2], P_pred[3] + q_vv, P_pred[4], P_pred[5])
+            P_pred3 = (P_pred3[0], P_pred3[1], P_pred3[2], P_pred3[3] + q_vv, *P_pred3[4:])
+        if kf.baro:
+            phi_c, q_c = kf.offset_discrete(dt_s)
+            mean = kf.baro_mean_m
+            c_pred = mean + phi_c * (c - mean)
+            C_prev: Cross = P_prev[6:]  # type: ignore[assignment]
+            cross = covariance.predict_cross(P3, C_prev, phi, phi_c, q_c)
+        else:
+            phi_c, c_pred, cross = 1.0, 0.0, _NO_OFFSET
+        x_pred = (p + (v + 0.5 * accel * dt_s) * dt_s, v + accel * dt_s, phi[5] * b, c_pred)
+        P_pred = (*P_pred3, *cross)
         x_now, P_now = self._state()
         if not released and (x_now != x_pred or P_now != P_pred):
             self.mismatches += 1
@@ -175,35 +200,38 @@ class StepRecorder:
         self.P_pred.extend(P_pred)
         self.x_filt.extend(x_now)
         self.P_filt.extend(P_now)
-        self.phi.extend(phi)
+        self.phi.extend((*phi, phi_c))
         self.start.append(0)
 
     def _set_filt(self) -> None:
         x, P = self._state()
-        self.x_filt[-3:] = array("d", x)
-        self.P_filt[-6:] = array("d", P)
+        self.x_filt[-4:] = array("d", x)
+        self.P_filt[-10:] = array("d", P)
 
     def _restart_here(self) -> None:
         """This step's state is no Kalman update of its prediction: a segment starts."""
         self._set_filt()
-        self.x_pred[-3:] = self.x_filt[-3:]
-        self.P_pred[-6:] = self.P_filt[-6:]
+        self.x_pred[-4:] = self.x_filt[-4:]
+        self.P_pred[-10:] = self.P_filt[-10:]
         self.start[-1] = 1
 
     # -- smoothing ------------------------------------------------------------------------
     def arrays(self) -> tuple[Array, Array, Array, Array, Array]:
-        """``(x⁻, P⁻, x⁺, P⁺, Φ)`` of every step, shapes (N, 3) and (N, 3, 3)."""
+        """``(x⁻, P⁻, x⁺, P⁺, Φ)`` of every step, shapes (N, 4) and (N, 4, 4)."""
         n = len(self)
 
         def full(flat: array[float]) -> Array:
-            return np.frombuffer(flat, dtype=np.float64).reshape(n, 6)[:, _UPPER]
+            return np.frombuffer(flat, dtype=np.float64).reshape(n, 10)[:, _UPPER]
 
-        phi = full(self.phi)
+        phi_flat = np.frombuffer(self.phi, dtype=np.float64).reshape(n, 7)
+        phi = np.zeros((n, 4, 4))
+        phi[:, :3, :3] = phi_flat[:, :6][:, _UPPER3]
         phi[:, 1, 0] = phi[:, 2, 0] = phi[:, 2, 1] = 0.0  # Φ is upper triangular
+        phi[:, 3, 3] = phi_flat[:, 6]
         return (
-            np.frombuffer(self.x_pred, dtype=np.float64).reshape(n, 3),
+            np.frombuffer(self.x_pred, dtype=np.float64).reshape(n, 4),
             full(self.P_pred),
-            np.frombuffer(self.x_filt, dtype=np.float64).reshape(n, 3),
+            np.frombuffer(self.x_filt, dtype=np.float64).reshape(n, 4),
             full(self.P_filt),
             phi,
         )
@@ -220,8 +248,8 @@ class StepRecorder:
             xs, Ps = rts_smooth(
                 x_pred[lo:hi], P_pred[lo:hi], x_filt[lo:hi], P_filt[lo:hi], phi[lo:hi]
             )
-            x_s[lo:hi] = xs
-            std[lo:hi] = np.sqrt(np.diagonal(Ps, axis1=1, axis2=2))
+            x_s[lo:hi] = xs[:, :3]
+            std[lo:hi] = np.sqrt(np.diagonal(Ps, axis1=1, axis2=2))[:, :3]
             del xs, Ps
         return Smoothed(
             np.frombuffer(self.stamp_ns, dtype=np.int64).copy(),
