@@ -211,12 +211,23 @@ def _doc_rows() -> dict[str, list[str]]:
     return rows
 
 
+def _leaves(prefix: str, table: dict[str, object]) -> dict[str, object]:
+    """``{dotted key: value}`` of a table's leaves (sub-tables such as ``[filter.aids.gps]``)."""
+    out: dict[str, object] = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out |= _leaves(f"{prefix}.{key}", value)
+        else:
+            out[f"{prefix}.{key}"] = value
+    return out
+
+
 def _numeric_keys() -> dict[str, object]:
     """``{documented key: default}`` of every key of the config with a number default."""
     table = load_config().table
     out: dict[str, object] = {}
     for section in ("filter", "log", "bus"):
-        out |= {f"{section}.{k}": v for k, v in table[section].items()}
+        out |= _leaves(section, table[section])
     out |= {f"sources.<name>.{k}": v for k, v in table["sources"]["sim"].items()}
     # optional keys, unset by default (absent from the effective table)
     out |= {"filter.initial_position_m": 0.0, "filter.initial_bias_std_mps2": 1.0}
@@ -226,8 +237,9 @@ def _numeric_keys() -> dict[str, object]:
 
 def test_every_key_is_documented() -> None:
     rows = _doc_rows()
-    keys = [f"filter.{k}" for k in filter_keys()]
     table = load_config().table
+    keys = list(_leaves("filter", table["filter"]))
+    keys += [f"filter.{k}" for k in filter_keys() if not isinstance(table["filter"].get(k), dict)]
     for section in ("vehicle", "zenoh", "log", "bus"):
         keys += [f"{section}.{k}" for k in table[section]]
     keys += ["zenoh.config_file"]
@@ -296,7 +308,12 @@ def _set(key: str, value: float) -> dict[str, dict[str, object]]:
     values = {leaf: value, **companions.get(leaf, {})}
     if section == "sources.<name>":
         return {"sources": {"sim": {"driver": "sim", **values}}}
-    return {section: values}
+    top, *inner = section.split(".")
+    if leaf == "delay_s":  # an aid's delay must be within the history kept
+        return {top: {"max_aid_delay_s": 60.0, inner[0]: {inner[1]: values}}}
+    for name in reversed(inner):  # a sub-table: [filter.aids.gps], [filter.zero_velocity]
+        values = {name: values}
+    return {top: values}
 
 
 def _problems_with(tmp_path: Path, key: str, value: float) -> list[str]:

@@ -24,9 +24,9 @@ __all__ = [
     "AidOutcome",
     "AidsConfig",
     "BaroConfig",
-    "ZeroVelocityConfig",
     "Health",
     "NavigatorConfig",
+    "ZeroVelocityConfig",
 ]
 
 

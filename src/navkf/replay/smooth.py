@@ -40,9 +40,9 @@ from numpy.typing import NDArray
 
 from navkf import wire
 from navkf.estimator import covariance
-from navkf.estimator.covariance import Cross, Flat
 from navkf.estimator.approaches import DiscreteModelCache
 from navkf.estimator.config import AccelOutcome, AidOutcome
+from navkf.estimator.covariance import Cross, Flat
 from navkf.estimator.navigator import Navigator
 from navkf.estimator.smoother import rts_smooth
 from navkf.logs import LogWriter
