@@ -17,10 +17,16 @@ from navkf.pipeline import PipelineConfig
 from navkf.replay import replay_samples
 from navkf.report import write_report
 from navkf.report.accuracy import common_start, run_approaches
-from navkf.report.figures import _moving_rms, counter_rates, running_mean
+from navkf.report.figures import (
+    GAP_PERIODS,
+    _moving_rms,
+    break_at_gaps,
+    counter_rates,
+    running_mean,
+)
 from navkf.report.outcomes import aid_outcomes
-from navkf.report.series import LogSeries
-from navkf.samples import AccelSample, InputSample, PositionFix, Status
+from navkf.report.series import EstimateSeries, LogSeries
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.wire import TOPICS
@@ -211,3 +217,25 @@ def test_a_report_over_an_earlier_one_leaves_none_of_its_files(tmp_path: Path) -
     left = {p.name for p in out.iterdir()}
     assert left == names | {"notes.txt"}
     assert len(first.figures) == len(second.figures) + 1
+
+
+def test_lines_break_at_gaps_of_more_than_a_few_periods() -> None:
+    t = np.concatenate((np.arange(0.0, 1.0, 0.1), 1.0 + 628.0 + np.arange(0.0, 1.0, 0.1)))
+    y = np.arange(t.size, dtype=np.float64)
+    t2, y2, s2 = break_at_gaps(t, y, 2 * y)
+    assert t2.size == t.size + 1 and np.isnan(y2[10]) and np.isnan(s2[10])
+    assert t[9] < t2[10] < t[10]  # the NaN sits inside the gap: the line breaks there
+    np.testing.assert_array_equal(np.delete(y2, 10), y)
+    # a step just under GAP_PERIODS periods is no gap; just over it is one
+    for step, breaks in ((GAP_PERIODS * 0.1 * 0.9, False), (GAP_PERIODS * 0.1 * 1.1, True)):
+        t = np.concatenate((np.arange(0.0, 1.0, 0.1), 0.9 + step + np.arange(0.0, 1.0, 0.1)))
+        assert (break_at_gaps(t, t)[0].size == t.size + 1) is breaks
+
+
+def test_a_kf_without_position_sigma_still_has_a_covariance() -> None:
+    """A closed-loop run that never fused an aid: position σ NaN, velocity σ finite (issue 19)."""
+    nan = math.nan
+    kf = [Estimate(k, k, 0.0, 0.0, 0.0, nan, 0.1, 0.07, "initializing") for k in range(5)]
+    assert EstimateSeries.from_estimates(kf, "closed_loop").has_std
+    direct = [Estimate(k, k, 0.0, 0.0, 0.0, nan, nan, nan, "ok", "direct") for k in range(5)]
+    assert not EstimateSeries.from_estimates(direct, "direct").has_std

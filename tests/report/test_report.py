@@ -154,3 +154,17 @@ def test_report_of_a_log_without_readable_inputs_is_one_error(
         main(["report", str(cut), "-o", str(tmp_path / "r")])
     assert exc.value.code == 1
     assert not (tmp_path / "r").exists()  # nothing written for a log that says nothing
+
+
+def test_cli_report_config_filter_is_used_like_replay(sim_log: SimLog, tmp_path: Path) -> None:
+    """`report --config` runs the [filter] of the file (issue 19: it used the defaults)."""
+    source = sim_log(8.0, seed=5, name="raw.mcap")  # no estimates: replayed in memory
+    config = tmp_path / "f.toml"
+    config.write_text('[filter]\napproach = "direct"\n')
+    result = CliRunner().invoke(cli, ["report", str(source), "--config", str(config)])
+    assert result.exit_code == 0, result.output
+    assert f"approach direct; filter from --config {config})" in result.output
+    loaded = load_log(source, config_path=config)
+    assert loaded.series.estimates.approach == "direct" and not loaded.series.estimates.has_std
+    default = CliRunner().invoke(cli, ["report", str(source), "-o", str(tmp_path / "d")])
+    assert "approach closed_loop; filter from defaults)" in default.output

@@ -68,6 +68,7 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Pat
                     "counters": conversion.counters,
                     "rejected_by_reason": conversion.rejected_by_reason,
                     "events": conversion.events,
+                    "damage": conversion.damage,
                 }
             click.echo(json.dumps(out, indent=2))
             return

@@ -14,7 +14,7 @@ from navkf.errors import DecodeError
 from navkf.estimator.approaches import APPROACHES
 from navkf.logs.reader import LogReader
 from navkf.logs.source import LogSource
-from navkf.replay.imports import is_mcap, prepared, require_mapped
+from navkf.replay.imports import damage_line, is_mcap, prepared, require_mapped
 from navkf.samples import Estimate
 
 __all__ = ["replay"]
@@ -190,10 +190,13 @@ def replay(
 
     target = out if out is not None else default_out_path(source)
     check_out_file(target, force)  # the summary below names it: printed once
+    damaged = ""
     with prepared(source, config_path) as (log_path, conversion):
         if conversion is not None:
             click.echo(conversion.describe(temporary=True))
             require_mapped(conversion)
+            if conversion.damage:
+                damaged = damage_line(conversion, f"the rest is replayed into {target}")
         # open once up front: a missing file or a non-MCAP fails here with one line
         with LogSource(log_path) as log:
             log.require_inputs()
@@ -225,3 +228,6 @@ def replay(
             "after its deadline"
         )
     _report_problems(summary.problem_counts, summary.problems, source)
+    if damaged:  # a part of the log is gone: not a clean replay, whatever the rest did
+        click.echo(f"navkf: error: {damaged}", err=True)
+        sys.exit(1)

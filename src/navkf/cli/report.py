@@ -29,7 +29,8 @@ __all__ = ["report"]
     "config_path",
     type=input_file,
     metavar="FILE",
-    help="For a foreign log: TOML whose [sources.<name>] table maps its messages.",
+    help="TOML whose [filter] table configures the estimator (as for `navkf replay --config`) "
+    "and, for a foreign log, whose [sources.<name>] table maps its messages.",
 )
 def report(
     source: Path, out_dir: Path | None, force: bool, settle_s: float, config_path: Path | None
@@ -50,12 +51,15 @@ def report(
         if conversion is not None:
             click.echo(conversion.describe(temporary=True))
             require_mapped(conversion)
-        result = write_report(path, target, settle_s=settle_s, name=source.name)
+        result = write_report(
+            path, target, settle_s=settle_s, name=source.name, config_path=config_path
+        )
     log = result.log
     how = "replayed in memory" if log.replayed else "as recorded"
     click.echo(
         f"navkf report: {source} ({log.series.duration_s:.1f} s, "
-        f"{len(log.series.estimates)} estimates {how}, approach {log.series.estimates.approach})"
+        f"{len(log.series.estimates)} estimates {how}, approach {log.series.estimates.approach}; "
+        f"filter from {log.setup.origin})"
     )
     if result.rms:
         click.echo("")

@@ -1,4 +1,7 @@
-"""ArduPilot DataFlash (``.bin``) as a log source (driver ``"dataflash"``), read with pymavlink.
+"""ArduPilot DataFlash (``.bin``, or Mission Planner's text ``.log``) as a log source.
+
+Driver ``"dataflash"``, read with pymavlink (``DFReader_binary``, or
+``DFReader_text`` for a file whose first line is a text ``FMT`` record).
 
 Mapping (defaults: the vertical channel, no configuration needed):
 
@@ -15,13 +18,23 @@ Mapping (defaults: the vertical channel, no configuration needed):
   ``position_std_m``; aid ``baro``: ``BARO`` ``Alt`` (instance
   ``baro_instance``), σ = ``baro_std_m`` (default 2 m, ArduPilot's
   ``EK3_ALT_M_NSE``);
-* time: ``TimeUS`` (µs since boot) is the sensor time; the log time is
-  ``TimeUS`` too, never going backwards (file order is ArduPilot's write order).
+* time: ``TimeUS`` (µs since boot) is the sensor time; ArduCopter ≤ 3.2 stamps
+  records ``TimeMS`` (ms since boot) instead, and its ``GPS`` record's
+  ``TimeMS`` is the GNSS time of week (it has a ``Week`` column), so the boot
+  time of that record is its ``T`` column (ms). The log time is the sensor
+  time too, never going backwards (file order is ArduPilot's write order). A
+  record of a mapped type without any time field is counted
+  (``no_time_field``) and said once per type in :attr:`events`.
 
 Damage: pymavlink resynchronises on the next record header after bad bytes
 and stops at a record cut by the end of the file; both are counted
 (``corrupt_bytes``, ``truncated_bytes``) and said in :attr:`events`, and every
-valid record is used.
+valid record is used. A damaged ``FMT`` record (a column list that does not
+match its format characters, or a mapped type without the columns it needs:
+one flipped bit turns ``Status`` into ``Stauus``) makes that record type
+unreadable: its records are counted (``damaged_format``) and not used, the
+damage is said in :attr:`events` and :attr:`damage`, and the other types are
+read as usual.
 
 Raw topics (``raw = "read"``, default): every record of the types read, plus
 the autopilot's own estimate (``XKF1``/``NKF1``, ``POS``) for comparison
@@ -45,7 +58,14 @@ import orjson
 from pymavlink import DFReader
 
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic
-from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic, quiet_library
+from navkf.drivers.importer import (
+    ImportRecord,
+    LogImporter,
+    RawRecord,
+    RawTopic,
+    is_dataflash_text,
+    quiet_library,
+)
 from navkf.errors import ConfigError, LogFormatError
 from navkf.options import build
 from navkf.samples import PositionFix
@@ -59,6 +79,31 @@ _REFERENCE = ("XKF1", "NKF1", "POS")
 """The autopilot's own estimate, copied raw for comparison; never fused."""
 _TEXT = ("MSG", "ERR", "EV", "MODE")
 _OLD_INSTANCE_NAMES = {"IMU": ("IMU", "IMU2", "IMU3"), "BARO": ("BARO", "BAR2", "BAR3")}
+_NEEDS: dict[str, tuple[str, ...]] = {
+    **dict.fromkeys(_OLD_INSTANCE_NAMES["IMU"], ("AccX", "AccY", "AccZ")),
+    **dict.fromkeys(_OLD_INSTANCE_NAMES["BARO"], ("Alt",)),
+    "GPS": ("Status", "Lat", "Lng", "Alt"),
+    "GPA": ("VAcc", "HAcc"),
+    "ATT": ("Roll", "Pitch", "Yaw"),
+    "AHR2": ("Roll", "Pitch", "Yaw"),
+}
+"""The columns each mapped record type must have (a damaged FMT record lacks one)."""
+
+
+def _time_column(colhash: dict[str, int]) -> tuple[str, int] | None:
+    """The boot-time column of a record type and its nanoseconds per unit, or None.
+
+    ``TimeUS`` (µs); before ArduCopter 3.3 ``TimeMS`` (ms), except in the
+    ``GPS`` record, where ``TimeMS`` is the GNSS time of week (beside ``Week``)
+    and the boot time is ``T`` (ms).
+    """
+    if "TimeUS" in colhash:
+        return "TimeUS", 1_000
+    if "TimeMS" in colhash:
+        if "Week" in colhash:
+            return ("T", 1_000_000) if "T" in colhash else None
+        return "TimeMS", 1_000_000
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,23 +152,26 @@ class DataflashImporter(LogImporter):
             raise LogFormatError(
                 f"cannot open: {exc.strerror or exc}", path=str(self.path)
             ) from exc
-        if head[:3] != _HEADER + bytes([_FMT_TYPE]) or len(head) < _FMT_LEN:
+        self.text = is_dataflash_text(head)
+        if not self.text and (head[:3] != _HEADER + bytes([_FMT_TYPE]) or len(head) < _FMT_LEN):
             raise LogFormatError(
-                f"not an ArduPilot DataFlash log (it must start with a FMT record, "
-                f"bytes A3 95 80; got {head[:3].hex(' ') or 'an empty file'})",
+                f"not an ArduPilot DataFlash log (it must start with a FMT record: bytes "
+                f"A3 95 80, or a text line 'FMT, ...'; got {head[:3].hex(' ') or 'an empty file'})",
                 path=str(self.path),
                 offset=0,
             )
         self._chatter = io.StringIO()  # pymavlink prints every bad header to stderr
+        kind = DFReader.DFReader_text if self.text else DFReader.DFReader_binary
         try:
             with quiet_library(self._chatter):
-                self._reader = DFReader.DFReader_binary(str(self.path), zero_time_base=True)
+                self._reader = kind(str(self.path), zero_time_base=True)
         except Exception as exc:  # wrapped: a damaged file is a user problem
             raise LogFormatError(
                 f"not a readable DataFlash log ({type(exc).__name__}: {exc})",
                 path=str(self.path),
             ) from exc
         present = self._present()
+        self._time_of, self._unreadable = self._check_formats(present)
         if not any(n in present for n in _OLD_INSTANCE_NAMES["IMU"]):
             raise LogFormatError(
                 "no accelerometer (IMU records) in this DataFlash log "
@@ -133,10 +181,11 @@ class DataflashImporter(LogImporter):
         if opts.attitude == "level":
             self.attitude_name = ""
         elif opts.attitude_message == "auto":
-            self.attitude_name = next((n for n in ("ATT", "AHR2") if n in present), "")
+            usable = present - self._unreadable  # a damaged ATT: AHR2, else level
+            self.attitude_name = next((n for n in ("ATT", "AHR2") if n in usable), "")
         else:
             self.attitude_name = opts.attitude_message
-        self.mapper = LineMapper(opts, self, self.attitude_name in present)
+        self.mapper = LineMapper(opts, self, self.attitude_name in present - self._unreadable)
         aid_names = ("GPS",) if opts.aid == "gps" else _OLD_INSTANCE_NAMES["BARO"]
         if not any(n in present for n in aid_names):
             self.events.append(f"no {'GPS' if opts.aid == 'gps' else 'BARO'} records in the log")
@@ -164,18 +213,72 @@ class DataflashImporter(LogImporter):
         counts = getattr(self._reader, "counts", None)
         out = set()
         for name, type_id in self._reader.name_to_id.items():
-            if isinstance(counts, list | tuple) and type_id < len(counts):
+            if isinstance(counts, dict):  # the text reader counts by name
+                if counts.get(name):
+                    out.add(name)
+            elif isinstance(counts, list | tuple) and type_id < len(counts):
                 if counts[type_id]:
                     out.add(name)
             else:
                 out.add(name)
         return out
 
+    def _format(self, name: str) -> Any:
+        """The reader's format of record type ``name`` (the text reader keys them by name)."""
+        formats = self._reader.formats
+        return formats[name] if self.text else formats[self._reader.name_to_id[name]]
+
+    def _check_formats(self, present: set[str]) -> tuple[dict[str, tuple[str, int]], set[str]]:
+        """``(time column and ns per unit by type, the types not to read)`` from the FMT records.
+
+        A type whose column list does not match its format characters, or a
+        mapped type without a column it needs, is damaged (one event each).
+        A mapped type without a time column is said once; its records are then
+        counted ``no_time_field`` as they come.
+        """
+        time_of: dict[str, tuple[str, int]] = {}
+        unreadable: set[str] = set()
+        for name in sorted(present):
+            fmt = self._format(name)
+            columns = list(fmt.columns)
+            needed = _NEEDS.get(name, ())
+            lost = [c for c in needed if c not in fmt.colhash]
+            if len(columns) != len(fmt.msg_fmts) or len(set(columns)) != len(columns):
+                why = (
+                    f"its FMT lists {len(columns)} columns for {len(fmt.msg_fmts)} fields "
+                    f"({','.join(columns)[:120]})"
+                )
+            elif lost:
+                why = f"no column {', '.join(lost)} (columns: {','.join(columns)[:120]})"
+            else:
+                why = ""
+            if why:
+                unreadable.add(name)
+                self.damage.append(
+                    f"FMT of {name} damaged: {why}; its {self._count(name)} records are not used"
+                )
+                continue
+            found = _time_column(fmt.colhash)
+            if found is not None:
+                time_of[name] = found
+            elif name in _NEEDS:
+                self.events.append(
+                    f"{name} records carry no time field (TimeUS, TimeMS): not used "
+                    "(counted as no_time_field)"
+                )
+        return time_of, unreadable
+
+    def _count(self, name: str) -> int:
+        counts = self._reader.counts
+        if isinstance(counts, dict):
+            return int(counts.get(name, 0))
+        return int(counts[self._reader.name_to_id[name]])
+
     @property
     def raw_topics(self) -> tuple[RawTopic, ...]:
         out = []
         for name in sorted(self._raw_names):
-            fmt = self._reader.formats[self._reader.name_to_id[name]]
+            fmt = self._format(name)
             out.append(json_raw_topic(f"/dataflash/{name}", f"dataflash.{name}", list(fmt.columns)))
         return tuple(out)
 
@@ -187,6 +290,8 @@ class DataflashImporter(LogImporter):
         counters = self.counters
         raw_names = self._raw_names
         attitude_name = self.attitude_name
+        time_of = self._time_of
+        unreadable = self._unreadable
         log_ns = 0
         pending: Any = None  # a GPS record waiting for the GPA that follows it
         accuracy: tuple[float, float] = (float("nan"), float("nan"))  # last (VAcc, HAcc)
@@ -199,11 +304,15 @@ class DataflashImporter(LogImporter):
                 if m is None:
                     break
                 name = m.get_type()
-                skipped = reader.offset - start - m.fmt.len
-                if skipped > 0:
-                    self._corrupt(skipped, start)
+                if not self.text:  # a text line has no fixed length
+                    skipped = reader.offset - start - m.fmt.len
+                    if skipped > 0:
+                        self._corrupt(skipped, start)
                 counters["received"] += 1
                 counters[f"messages.{name}"] += 1
+                if name in unreadable:
+                    self.reject("damaged_format")
+                    continue
                 if pending is not None and not (
                     name == "GPA" and _instance(m, name) == o.gps_instance
                 ):  # no GPA of its own: the fix goes with the last accuracy known
@@ -211,9 +320,11 @@ class DataflashImporter(LogImporter):
                     if fix is not None:
                         yield log_ns, fix
                     pending = None
-                time_us = getattr(m, "TimeUS", None) if "TimeUS" in m.fmt.colhash else None
-                if time_us is not None:
-                    log_ns = max(log_ns, int(time_us) * 1000)
+                timing = time_of.get(name)
+                stamp_ns = -1
+                if timing is not None:
+                    stamp_ns = int(getattr(m, timing[0])) * timing[1]
+                    log_ns = max(log_ns, stamp_ns)
                 if name == "PARM":
                     self.parameters[str(m.Name)] = float(m.Value)
                     continue
@@ -221,9 +332,10 @@ class DataflashImporter(LogImporter):
                     body = m.to_dict()
                     del body["mavpackettype"]
                     yield log_ns, RawRecord(f"/dataflash/{name}", orjson.dumps(body))
-                if time_us is None:
+                if stamp_ns < 0:
+                    if name in _NEEDS:
+                        self.reject("no_time_field")
                     continue
-                stamp_ns = int(time_us) * 1000
                 if name == attitude_name:
                     mapper.euler_deg(m.Roll, m.Pitch, m.Yaw)
                 elif name in _OLD_INSTANCE_NAMES["IMU"]:
@@ -233,7 +345,7 @@ class DataflashImporter(LogImporter):
                             yield log_ns, sample
                 elif o.aid == "gps" and name == "GPS":
                     if _instance(m, name) == o.gps_instance:
-                        pending = m
+                        pending = (stamp_ns, m)
                 elif o.aid == "gps" and name == "GPA":
                     if _instance(m, name) == o.gps_instance:
                         accuracy = (float(m.VAcc), float(m.HAcc))
@@ -255,7 +367,7 @@ class DataflashImporter(LogImporter):
                 if fix is not None:
                     yield log_ns, fix
             # from the end of the last whole record: a cut record, or bad bytes up to the end
-            left = reader.data_len - start
+            left = 0 if self.text else reader.data_len - start
             if left > 0:
                 counters["truncated_bytes"] += left
                 self.events.append(
@@ -263,12 +375,13 @@ class DataflashImporter(LogImporter):
                     f"{start} cut off): truncated; everything before it is used"
                 )
 
-    def _fix(self, m: Any, v_acc_m: float, h_acc_m: float) -> PositionFix | None:
+    def _fix(self, pending: tuple[int, Any], v_acc_m: float, h_acc_m: float) -> PositionFix | None:
+        stamp_ns, m = pending
         if int(m.Status) < 3:
             self.reject("no_3d_fix")
             return None
         return self.mapper.gnss(
-            int(m.TimeUS) * 1000, float(m.Lat), float(m.Lng), float(m.Alt), v_acc_m, h_acc_m
+            stamp_ns, float(m.Lat), float(m.Lng), float(m.Alt), v_acc_m, h_acc_m
         )
 
     def _corrupt(self, skipped: int, offset: int) -> None:

@@ -9,7 +9,11 @@ nothing). It uses the same mapping code as the live driver of that protocol
 give the same samples.
 
 Importers are found by file suffix in :data:`IMPORTERS`, like drivers by name:
-``suffix → (module, class)``, imported on first use. ``navkf replay``,
+``suffix → (module, class)``, imported on first use; where a suffix is shared
+(``.log``: a candump CAN log, or an ArduPilot DataFlash text log as Mission
+Planner writes it) the file's first bytes decide (:func:`importer_class`).
+A ``[sources.<name>]`` table's ``driver`` names its importer in
+:data:`DRIVER_IMPORTERS` and then wins over the file's type. ``navkf replay``,
 ``navkf report`` and ``navkf log convert`` take any of them
 (:mod:`navkf.replay.imports`).
 """
@@ -34,6 +38,7 @@ from navkf.errors import ConfigError, LogFormatError
 from navkf.samples import AccelSample, PositionFix
 
 __all__ = [
+    "DRIVER_IMPORTERS",
     "IMPORTERS",
     "MCAP_MAGIC",
     "ImportRecord",
@@ -41,6 +46,7 @@ __all__ = [
     "RawRecord",
     "RawTopic",
     "importer_class",
+    "is_dataflash_text",
     "is_mcap",
     "open_importer",
     "quiet_library",
@@ -58,6 +64,16 @@ IMPORTERS: dict[str, tuple[str, str]] = {
     ".blf": ("navkf.drivers.can.logfile", "CanLogImporter"),
     ".trc": ("navkf.drivers.can.logfile", "CanLogImporter"),
 }
+#: a ``[sources.<name>]`` table's ``driver`` → (module, class) of the importer it configures
+DRIVER_IMPORTERS: dict[str, tuple[str, str]] = {
+    "mavlink": IMPORTERS[".tlog"],
+    "ulog": IMPORTERS[".ulg"],
+    "dataflash": IMPORTERS[".bin"],
+    "can": IMPORTERS[".log"],
+}
+_TEXT_DATAFLASH = ".bin"
+"""The importer of a ``.log`` whose content is an ArduPilot DataFlash text log."""
+_SNIFF_BYTES = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +122,10 @@ class LogImporter(Closing, ABC):
         self.rejected_by_reason: Counter[str] = Counter()
         self.events: list[str] = []
         """Notes a user must see (a level assumption, a fused-estimate aid...)."""
+        self.damage: list[str] = []
+        """Damage in the file's own definitions (a header, a format record) that left a part
+        of it unreadable, one line each; the rest is read. ``log info`` lists it,
+        ``replay`` fails on it (exit 1) after replaying the rest."""
 
     @property
     @abstractmethod
@@ -141,8 +161,34 @@ def is_mcap(path: str | os.PathLike[str]) -> bool:
         return False
 
 
-def importer_class(path: str | os.PathLike[str]) -> type[LogImporter]:
-    """The importer of ``path`` by suffix. :class:`LogFormatError` for an unknown type."""
+def is_dataflash_text(head: bytes) -> bool:
+    """True when ``head`` (a file's first bytes) starts a DataFlash text log (``FMT, 128, …``)."""
+    first = head.lstrip(b"\xef\xbb\xbf \t\r\n")  # a BOM or blank lines before the first record
+    return first.startswith(b"FMT,") and first[4:].lstrip()[:1].isdigit()
+
+
+def _head(path: str | os.PathLike[str]) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read(_SNIFF_BYTES)
+    except OSError:
+        return b""  # the importer says why it cannot open it
+
+
+def importer_class(path: str | os.PathLike[str], driver: str | None = None) -> type[LogImporter]:
+    """The importer of ``path``: the one of ``driver`` when given, else by suffix and content.
+
+    :class:`LogFormatError` for an unknown type, :class:`ConfigError` for a
+    driver that has no importer.
+    """
+    if driver is not None:
+        if driver not in DRIVER_IMPORTERS:
+            raise ConfigError(
+                f"{path}: driver {driver!r} reads no log file (drivers with a log importer: "
+                f"{', '.join(sorted(DRIVER_IMPORTERS))})"
+            )
+        by_driver: type[LogImporter] = lazy_class(DRIVER_IMPORTERS, driver, LogImporter)
+        return by_driver
     suffix = Path(path).suffix.lower()
     if suffix not in IMPORTERS:
         known = ", ".join(["mcap", *sorted(s.lstrip(".") for s in IMPORTERS)])
@@ -150,6 +196,8 @@ def importer_class(path: str | os.PathLike[str]) -> type[LogImporter]:
             f"{path}: not an MCAP file and no importer for {suffix or 'files without a suffix'!r} "
             f"(readable: {known})"
         )
+    if suffix == ".log" and is_dataflash_text(_head(path)):
+        suffix = _TEXT_DATAFLASH
     cls: type[LogImporter] = lazy_class(IMPORTERS, suffix, LogImporter)
     return cls
 
@@ -179,16 +227,16 @@ def quiet_library(sink: io.StringIO) -> Iterator[None]:
 def open_importer(path: str | os.PathLike[str], table: dict[str, Any] | None = None) -> LogImporter:
     """The importer of ``path`` configured by a ``[sources.<name>]`` ``table`` (or defaults).
 
-    A ``driver`` key in ``table`` must match the importer's (a CAN table for a
-    CAN log): :class:`ConfigError` otherwise.
+    A ``driver`` key in ``table`` chooses the importer, whatever the file's
+    suffix (:class:`ConfigError` for a driver without one).
     """
-    cls = importer_class(path)
     options = dict(table or {})
-    driver = options.pop("driver", cls.driver)
+    driver = options.pop("driver", None)
+    if driver is None or driver in DRIVER_IMPORTERS:
+        cls = importer_class(path, None if driver is None else str(driver))
+    else:  # an importer known by its suffix only (a plug-in)
+        cls = importer_class(path)
+        if driver != cls.driver:
+            importer_class(path, str(driver))  # raises: the driver reads no log file
     source = str(options.pop("name", "") or "")
-    if driver != cls.driver:
-        raise ConfigError(
-            f"{path}: a {Path(path).suffix} log is read by the {cls.driver!r} driver's mapping, "
-            f"but the config's source uses driver {driver!r}"
-        )
     return cls(path, source=source, **options)

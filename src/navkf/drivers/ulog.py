@@ -130,8 +130,16 @@ class UlogImporter(LogImporter):
         chatter = io.StringIO()  # pyulog prints what it finds damaged on stdout
         try:
             # pyulog raises anything from struct.error to IndexError on a damaged header
-            wanted = None if opts.raw == "all" else list(_READ_TOPICS + _REFERENCE_TOPICS)
             with quiet_library(chatter):
+                definitions = ULog(str(self.path), None, True, True).message_formats
+                damaged = self._damaged_definitions(definitions)
+                wanted = [
+                    name
+                    for name in (
+                        definitions if opts.raw == "all" else _READ_TOPICS + _REFERENCE_TOPICS
+                    )
+                    if name not in damaged
+                ]
                 self._ulog = ULog(str(self.path), wanted, True)  # parses only what it keeps
         except FileNotFoundError as exc:
             raise LogFormatError(f"cannot open: {exc.strerror}", path=str(self.path)) from exc
@@ -147,24 +155,60 @@ class UlogImporter(LogImporter):
             dict.fromkeys(filter(None, map(str.strip, chatter.getvalue().splitlines())))
         )
         self.events += [f"pyulog: {line}" for line in self.library_says[:_MAX_SAID]]
+        self._data: list[Any] = list(self._ulog.data_list)
         self._streams = self._select()
+
+    def _damaged_definitions(self, formats: dict[str, Any]) -> set[str]:
+        """The topics whose format definition lost its ``timestamp`` field (a flipped bit).
+
+        pyulog stops reading the whole file at the first message of such a
+        topic (it looks for the time where there is none), so they are left
+        out of the parse: their messages are lost, the rest of the file is
+        read. A type used only inside others (no ``timestamp`` of its own) is
+        not a topic. Topics navkf reads go to :attr:`damage`, others to
+        :attr:`events`.
+        """
+        nested = {type_name for f in formats.values() for type_name, _, _ in f.fields}
+        damaged = {
+            name
+            for name, f in formats.items()
+            if name not in nested and not any(field == "timestamp" for _, _, field in f.fields)
+        }
+        read = set(_READ_TOPICS + _REFERENCE_TOPICS)
+        for name in sorted(damaged):
+            fields = ", ".join(field for _, _, field in formats[name].fields[:4])
+            line = (
+                f"format definition of {name} damaged: no 'timestamp' field (fields: {fields}, "
+                "…); its messages are not read"
+            )
+            if name in read or self.ulog_options.raw == "all":
+                self.damage.append(line)
+            else:
+                self.events.append(f"{line} (navkf does not use {name})")
+        return damaged
 
     # -- what the log holds -----------------------------------------------------------------
     def _dataset(self, name: str, multi_id: int = 0) -> Any | None:
-        for d in self._ulog.data_list:
+        for d in self._data:
             if d.name == name and d.multi_id == multi_id and len(d.data["timestamp"]):
                 return d
         return None
 
     def _select(self) -> list[_Stream]:
         o = self.ulog_options
-        with_data = sorted({str(d.name) for d in self._ulog.data_list if len(d.data["timestamp"])})
+        with_data = sorted({str(d.name) for d in self._data if len(d.data["timestamp"])})
         accel = None
         if o.accel in ("auto", "sensor_combined"):
             accel = self._dataset("sensor_combined")
         if accel is None and o.accel in ("auto", "sensor_accel"):
             accel = self._dataset("sensor_accel", o.accel_instance)
-        if accel is None:
+        if accel is None and any(
+            line.startswith(f"format definition of {t} ")
+            for t in ("sensor_combined", "sensor_accel")
+            for line in self.damage
+        ):
+            pass  # said in self.damage: the rest of the log is still read (log info lists it)
+        elif accel is None:
             wanted = (
                 "sensor_combined or sensor_accel"
                 if o.accel == "auto"
@@ -218,7 +262,7 @@ class UlogImporter(LogImporter):
         ]
         used = {(d.name, d.multi_id) for d, _ in chosen}
         if o.raw != "none":
-            for d in self._ulog.data_list:
+            for d in self._data:
                 key = (d.name, d.multi_id)
                 if key in used or not len(d.data["timestamp"]):
                     continue

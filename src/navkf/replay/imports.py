@@ -29,8 +29,15 @@ from pathlib import Path
 from typing import Any
 
 from navkf import __version__
-from navkf.drivers.importer import LogImporter, RawRecord, importer_class, is_mcap, open_importer
-from navkf.errors import ConfigError
+from navkf.drivers.importer import (
+    DRIVER_IMPORTERS,
+    LogImporter,
+    RawRecord,
+    importer_class,
+    is_mcap,
+    open_importer,
+)
+from navkf.errors import ConfigError, LogFormatError
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
 from navkf.samples import AccelSample
@@ -42,6 +49,8 @@ __all__ = [
     "IMPORT_METADATA",
     "ConvertSummary",
     "convert_log",
+    "damage_line",
+    "file_table",
     "is_mcap",
     "prepared",
     "require_mapped",
@@ -70,6 +79,8 @@ class ConvertSummary:
     counters: dict[str, int] = field(default_factory=dict)
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)
+    damage: list[str] = field(default_factory=list)
+    """Parts of the file its own definitions left unreadable (a damaged header), one line each."""
 
     def describe(self, *, temporary: bool = False) -> str:
         """What was converted; ``temporary``: the output is a throw-away file, not named."""
@@ -86,7 +97,22 @@ class ConvertSummary:
             why = ", ".join(f"{r} {n}" for r, n in sorted(self.rejected_by_reason.items()))
             lines.append(f"  rejected: {why}")
         lines += [f"  note: {event}" for event in self.events]
+        lines += [f"  damaged: {line}" for line in self.damage]
         return "\n".join(lines)
+
+
+def _tables(config_path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    path = Path(config_path)
+    sources = read_toml(path).get("sources", {})
+    if not isinstance(sources, dict):
+        raise ConfigError(f"{path}: [sources] is not a table")
+    return {name: table for name, table in sources.items() if isinstance(table, dict)}
+
+
+def _options(name: str, table: dict[str, Any]) -> dict[str, Any]:
+    options = {k: v for k, v in table.items() if k not in _LINK_KEYS}
+    options["name"] = name
+    return options
 
 
 def source_table(config_path: str | os.PathLike[str] | None, driver: str) -> dict[str, Any]:
@@ -97,29 +123,51 @@ def source_table(config_path: str | os.PathLike[str] | None, driver: str) -> dic
     """
     if config_path is None:
         return {}
-    path = Path(config_path)
-    sources = read_toml(path).get("sources", {})
-    if not isinstance(sources, dict):
-        raise ConfigError(f"{path}: [sources] is not a table")
-    found = [
-        (name, table)
-        for name, table in sources.items()
-        if isinstance(table, dict) and table.get("driver") == driver
-    ]
+    found = [(n, t) for n, t in _tables(config_path).items() if t.get("driver") == driver]
     if not found:
         return {}
     if len(found) > 1:
         names = ", ".join(f"sources.{n}" for n, _ in found)
-        raise ConfigError(f'{path}: several tables with driver = "{driver}" ({names}): keep one')
-    name, table = found[0]
-    options = {k: v for k, v in table.items() if k not in _LINK_KEYS}
-    options["name"] = name
-    return options
+        raise ConfigError(
+            f'{config_path}: several tables with driver = "{driver}" ({names}): keep one'
+        )
+    return _options(*found[0])
+
+
+def file_table(config_path: str | os.PathLike[str] | None, source: Path) -> dict[str, Any]:
+    """The ``[sources.<name>]`` table that maps the foreign log ``source`` ({} = defaults).
+
+    The table whose driver reads this file's type (suffix, and content where a
+    suffix is shared); else the one table for a file (no link key such as
+    ``url``) whose driver has a log importer: its ``driver`` then wins over the
+    file's type. A live link's table of another driver (a ``navkf run``
+    config given for its ``[filter]``) is not applied to the file.
+    """
+    if config_path is None:
+        return {}
+    try:
+        driver = importer_class(source).driver
+    except LogFormatError:  # an unknown suffix: only a table's driver can read it
+        driver = None
+    if driver is not None:
+        table = source_table(config_path, driver)
+        if table:
+            return table
+    files = [
+        (name, table)
+        for name, table in _tables(config_path).items()
+        if table.get("driver") in DRIVER_IMPORTERS and not any(k in table for k in _LINK_KEYS)
+    ]
+    if len(files) > 1:
+        names = ", ".join(f"sources.{n}" for n, _ in files)
+        raise ConfigError(
+            f"{config_path}: several [sources] tables could read {source.name} ({names}): keep one"
+        )
+    return _options(*files[0]) if files else {}
 
 
 def _open(source: Path, config_path: str | os.PathLike[str] | None) -> tuple[LogImporter, str]:
-    cls = importer_class(source)
-    table = source_table(config_path, cls.driver)
+    table = file_table(config_path, source)
     origin = f"--config {config_path}" if table else "defaults"
     return open_importer(source, table), origin
 
@@ -175,11 +223,13 @@ def convert_log(
             summary.counters = dict(importer.counters)
             summary.rejected_by_reason = dict(importer.rejected_by_reason)
             summary.events = list(importer.events)
+            summary.damage = list(importer.damage)
             # the importer's own record wins (its effective options, defaults included)
             meta = {
                 "options": json.dumps(importer.options, sort_keys=True, default=str),
                 "mapping": "\n".join(summary.mapping),
                 "events": "\n".join(summary.events),
+                "damage": "\n".join(summary.damage),
                 **importer.metadata(),
                 "config_origin": origin,
                 "navkf_version": __version__,
@@ -195,7 +245,12 @@ def convert_log(
 
 
 def require_mapped(conversion: ConvertSummary) -> None:
-    """:class:`~navkf.replay.ReplayError` when nothing of the log became an estimator input."""
+    """:class:`~navkf.replay.ReplayError` when nothing of the log became an estimator input.
+
+    A log whose header damage cost it every accelerometer sample says that instead.
+    """
+    if conversion.damage and ACCEL_TOPIC not in conversion.inputs:
+        raise ReplayError(damage_line(conversion, "no accelerometer sample left to replay"))
     if conversion.inputs:
         return
     read = conversion.counters.get("received", 0)
@@ -204,6 +259,13 @@ def require_mapped(conversion: ConvertSummary) -> None:
         "a position fix (the mapping is printed above; --config with a [sources.<name>] table "
         "changes it)"
     )
+
+
+def damage_line(conversion: ConvertSummary, outcome: str) -> str:
+    """One line for a log whose own definitions are damaged: the first damage, then ``outcome``."""
+    more = len(conversion.damage) - 1
+    also = f" (and {more} more damaged definition{'s' if more > 1 else ''})" if more > 0 else ""
+    return f"{conversion.source}: damaged header: {conversion.damage[0]}{also}; {outcome}"
 
 
 @contextlib.contextmanager

@@ -82,14 +82,16 @@ def write_report(
     *,
     settle_s: float = 20.0,
     name: str | None = None,
+    config_path: str | os.PathLike[str] | None = None,
 ) -> ReportResult:
     """Render the report of ``path`` into ``out_dir`` (default :func:`default_report_dir`).
 
     ``settle_s`` is where the RMS window starts (clamped to half the log);
     ``name`` titles the figures (default the file's name; the foreign log a
-    temporary MCAP was converted from).
+    temporary MCAP was converted from); ``config_path``: a TOML whose
+    ``[filter]`` configures every filter run, as for ``navkf replay --config``.
     """
-    log = load_log(path)
+    log = load_log(path, config_path=config_path)
     out = Path(out_dir) if out_dir is not None else default_report_dir(path)
     out.mkdir(parents=True, exist_ok=True)
     name = name or log.path.name

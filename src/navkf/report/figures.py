@@ -6,6 +6,8 @@ a second line), axis labels with units and a legend outside the axes
 drawn thin and transparent underneath the estimate. Long logs are thinned for
 drawing only (at most ``MAX_POINTS`` points per line; statistics use every
 sample). An axis that clips data says so (how many points, and the largest).
+Lines and σ bands break where the log has a gap (:func:`break_at_gaps`), so
+no line is drawn across time the log does not cover.
 """
 
 from __future__ import annotations
@@ -26,9 +28,11 @@ from navkf.report.series import EstimateSeries, LogSeries
 from navkf.samples import Status
 
 __all__ = [
+    "GAP_PERIODS",
     "MAX_POINTS",
     "NIS_WINDOW",
     "RATE_BIN_S",
+    "break_at_gaps",
     "counter_rates",
     "plot_approaches",
     "plot_errors",
@@ -47,6 +51,8 @@ NIS_WINDOW = 21
 """Aids in the centred running NIS mean (10 either side; fewer at the ends of the log)."""
 RATE_BIN_S = 5.0
 """Shortest interval of the status figure's rates [s]."""
+GAP_PERIODS = 5.0
+"""A step in time longer than this many median sample periods is a gap: lines break there."""
 
 _EST = "tab:blue"
 _AID = "tab:red"
@@ -61,6 +67,28 @@ _HEALTH_COLORS = {
 
 def _thin(n: int) -> slice:
     return slice(None, None, max(1, math.ceil(n / MAX_POINTS)))
+
+
+def break_at_gaps(t: Array, *series: Array) -> tuple[Array, ...]:
+    """``(t, *series)`` with one NaN point inside each gap (a step > ``GAP_PERIODS`` periods).
+
+    The period is the median step of ``t`` (as drawn, after thinning); a NaN
+    breaks a matplotlib line and a ``fill_between`` band there.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    arrays = tuple(np.asarray(y, dtype=np.float64) for y in series)
+    if t.size < 3:
+        return (t, *arrays)
+    dt = np.diff(t)
+    steps = dt[dt > 0]
+    if not steps.size:
+        return (t, *arrays)
+    gap = np.flatnonzero(dt > GAP_PERIODS * float(np.median(steps)))
+    if not gap.size:
+        return (t, *arrays)
+    at = gap + 1
+    mid = 0.5 * (t[gap] + t[at])
+    return (np.insert(t, at, mid), *(np.insert(y, at, np.nan) for y in arrays))
 
 
 def _title(est: EstimateSeries) -> str:
@@ -189,7 +217,7 @@ def plot_states(
                 "velocity_mps": truth.velocity_mps,
                 "bias": truth.accel_bias_mps2,
             }[key]
-            ax.plot(t_truth[tsel], true[tsel], **TRUTH_STYLE, label="truth")
+            ax.plot(*break_at_gaps(t_truth[tsel], true[tsel]), **TRUTH_STYLE, label="truth")
         if key == "position_m" and log.aid_stamp_ns.size:
             t_aid = log.t_s(log.aid_stamp_ns)
             akeep = _window(t_aid, span_s)
@@ -203,8 +231,9 @@ def plot_states(
                 zorder=1,
                 label="position aid",
             )
-        _band(ax, t, value[sel], sigma[sel], "±1σ (filter)")
-        ax.plot(t, value[sel], color=_EST, lw=0.9, zorder=3, label="estimate")
+        t_line, v_line, s_line = break_at_gaps(t, value[sel], sigma[sel])
+        _band(ax, t_line, v_line, s_line, "±1σ (filter)")
+        ax.plot(t_line, v_line, color=_EST, lw=0.9, zorder=3, label="estimate")
         if log.smoothed is not None:
             _smoothed(ax, log, key, span_s)
         title = label.capitalize()
@@ -262,7 +291,12 @@ def plot_innovations(log: LogSeries, name: str, path: Path) -> Path:
         label = f"fused aids\n({share:.0%} inside ±√S, 68% expected)"
         ax.set_title("Innovation z = aid − p̂⁻ (the estimate just before the aid)")
     else:
-        label = "aid − estimate\n(no covariance in this approach, no √S)"
+        why = (
+            "no aid fused by the filter, no √S"
+            if log.estimates.has_std
+            else "no covariance in this approach, no √S"
+        )
+        label = f"aid − estimate\n({why})"
         ax.set_title("Aid − estimate")
     ax.plot(t[fused], inn.innovation_m[fused], ".", color=_AID, ms=3, label=label)
     if other.any():
@@ -506,9 +540,9 @@ def _smoothed(
         value = getattr(errors_against(sm, log.truth), value_key)
     sigma = getattr(sm, std_key)[sel]
     center = np.zeros(sel.size) if truth else value[sel]
-    t = t_all[sel]
+    t, line, center, sigma = break_at_gaps(t_all[sel], value[sel], center, sigma)
     label = "smoothed − truth" if truth else "smoothed (RTS)"
-    ax.plot(t, value[sel], color=_SMOOTHED, lw=0.9, zorder=4, label=label)
+    ax.plot(t, line, color=_SMOOTHED, lw=0.9, zorder=4, label=label)
     ax.plot(t, center + sigma, color=_SMOOTHED, lw=0.6, ls="--", zorder=4, label="±1σ (smoothed)")
     ax.plot(t, center - sigma, color=_SMOOTHED, lw=0.6, ls="--", zorder=4)
 
@@ -529,10 +563,11 @@ def plot_errors(log: LogSeries, name: str, path: Path) -> Path:
         ("accelerometer bias", "m/s²", err.accel_bias_mps2, est.accel_bias_std_mps2),
     )
     for ax, (label, unit, e, sigma) in zip(axes, rows, strict=True):
-        _band(ax, t, np.zeros_like(t), sigma[sel], "±1σ (filter)")
+        t_line, e_line, s_line = break_at_gaps(t, e[sel], sigma[sel])
+        _band(ax, t_line, np.zeros_like(t_line), s_line, "±1σ (filter)")
         share = _inside(e, sigma)
         extra = "" if math.isnan(share) else f"\n({share:.0%} inside ±1σ, 68% expected)"
-        ax.plot(t, e[sel], color=_EST, lw=0.8, zorder=3, label=f"estimate − truth{extra}")
+        ax.plot(t_line, e_line, color=_EST, lw=0.8, zorder=3, label=f"estimate − truth{extra}")
         if log.smoothed is not None:
             _smoothed(ax, log, label, None, truth=True)
         ax.axhline(0.0, color="black", lw=0.6)
@@ -640,14 +675,17 @@ def plot_reference(
     sel = np.arange(t_est.size)[_thin(t_est.size)]
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(12, 7), sharex=True, layout="constrained")
     _suptitle(fig, name, "vertical velocity against the vehicle's own references", est)
-    _band(top, t_est[sel], est.velocity_mps[sel], est.velocity_std_mps[sel], "±1σ (navkf)")
-    top.plot(t_est[sel], est.velocity_mps[sel], color=_EST, lw=0.9, zorder=3, label="navkf")
+    t_line, v_line, s_line = break_at_gaps(
+        t_est[sel], est.velocity_mps[sel], est.velocity_std_mps[sel]
+    )
+    _band(top, t_line, v_line, s_line, "±1σ (navkf)")
+    top.plot(t_line, v_line, color=_EST, lw=0.9, zorder=3, label="navkf")
     doppler = next((r for r in references if r.label == DOPPLER), None)
     for ref in references:
         t_ref = log.t_s(ref.stamp_ns)
         color = _REFERENCE_COLORS.get(ref.label, "tab:orange")
         style = {"marker": ".", "ms": 3, "lw": 0} if ref is doppler else {"lw": 0.9}
-        top.plot(t_ref, ref.velocity_mps, color=color, label=ref.label, **style)
+        top.plot(*break_at_gaps(t_ref, ref.velocity_mps), color=color, label=ref.label, **style)
     top.set(title="Vertical velocity", ylabel="velocity (m/s)")
     if doppler is not None:
         t_dop = log.t_s(doppler.stamp_ns)

@@ -3,7 +3,8 @@
 A log written by ``navkf run`` or ``navkf replay`` holds estimates: the report
 shows those. A raw input log (``navkf sim``) has none: its inputs are
 replayed in memory with the filter configuration of
-:func:`navkf.replay.resolve_filter`, and the report says so. Either way the
+:func:`navkf.replay.resolve_filter` (``--config``'s ``[filter]``, else the
+log's own record, else the defaults), and the report says so. Either way the
 inputs are re-run once more to learn each aid's outcome
 (:func:`navkf.report.outcomes.aid_outcomes`), which the log does not record.
 """
@@ -41,8 +42,17 @@ class LoadedLog:
     problems: list[str] = field(default_factory=list)
 
 
-def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> LoadedLog:
+def load_log(
+    path: str | os.PathLike[str],
+    setup: FilterSetup | None = None,
+    *,
+    config_path: str | os.PathLike[str] | None = None,
+) -> LoadedLog:
     """Read every ``/navkf/...`` sample of ``path`` in log-time order (one pass).
+
+    The filter: ``setup``, else :func:`~navkf.replay.resolve_filter` of
+    ``config_path`` (its ``[filter]``, exactly as ``navkf replay --config``)
+    and the log's own record.
 
     :class:`~navkf.replay.ReplayError` if the log has no readable inputs.
     """
@@ -57,7 +67,7 @@ def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> 
             else:
                 records.append((log_time, sample))  # type: ignore[arg-type]
         has_estimates = any(type(s) is Estimate for _, s in records)
-        setup = setup or resolve_filter(metadata=log.metadata)
+        setup = setup or resolve_filter(config_path, log.metadata)
         inputs: list[tuple[int, InputSample]] = [
             (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix)
         ]

@@ -70,8 +70,15 @@ class EstimateSeries:
 
     @property
     def has_std(self) -> bool:
-        """Whether the approach estimates its uncertainty (the KFs do)."""
-        return bool(np.isfinite(self.position_std_m).any())
+        """Whether the approach estimates its uncertainty (the KFs do): any σ of any state.
+
+        A KF that never saw an aid has no position σ yet but has velocity and
+        bias σ: it still has a covariance (the titles and panels must agree).
+        """
+        return any(
+            bool(np.isfinite(std).any())
+            for std in (self.position_std_m, self.velocity_std_mps, self.accel_bias_std_mps2)
+        )
 
 
 @dataclass(frozen=True, slots=True)

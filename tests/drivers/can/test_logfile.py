@@ -251,8 +251,10 @@ def test_bus_keys_ignored_and_bad_options_refused(tmp_path: Path) -> None:
     assert len(mapped) == 103
     with pytest.raises(ConfigError, match="protocol"):
         open_importer(path, {"driver": "can", "protocol": "j1939"})
-    with pytest.raises(ConfigError, match="driver"):
-        open_importer(path, {"driver": "mavlink"})
+    with pytest.raises(ConfigError, match="driver 'sim' reads no log file"):
+        open_importer(path, {"driver": "sim"})
+    with open_importer(path, {"driver": "mavlink"}) as other:  # the table's driver wins
+        assert type(other).__name__ == "TlogImporter"
     with pytest.raises(LogError, match="no such file"):
         open_importer(tmp_path / "absent.blf", {})
     (tmp_path / "junk.blf").write_bytes(b"this is not a BLF file at all" * 10)
