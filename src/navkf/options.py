@@ -59,6 +59,20 @@ def _describe(value: Any) -> str:
     return f"{type(value).__name__} {value!r}"
 
 
+def _expected(hint: Any) -> str:
+    """What a value of type ``hint`` is, in a user's words ("a string", "an array of strings")."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return f"one of {list(typing.get_args(hint))}"
+    if origin in (tuple, list):
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        plural = {str: "strings", int: "integers", float: "numbers", bool: "booleans"}
+        inner = plural.get(args[0], _expected(args[0])) if args else "values"
+        return f"an array of {inner}"
+    names = {str: "a string", int: "an integer", float: "a number", bool: "true or false"}
+    return names.get(hint, "a table" if dataclasses.is_dataclass(hint) else str(hint))
+
+
 def coerce(value: Any, hint: Any, where: str, problems: list[str]) -> Any:
     """``value`` (from TOML) as type ``hint``, or ``_MISSING`` after appending a problem."""
     origin = typing.get_origin(hint)
@@ -72,13 +86,20 @@ def coerce(value: Any, hint: Any, where: str, problems: list[str]) -> Any:
             out = coerce(value, option, where, trial)
             if not trial:
                 return out
-        problems.append(f"{where}: expected one of {options}, got {_describe(value)}")
+        expected = " or ".join(_expected(o) for o in options)
+        problems.append(f"{where}: expected {expected}, got {_describe(value)}")
         return _MISSING
     if origin is typing.Literal:
         allowed = typing.get_args(hint)
-        if value in allowed:
+        if not isinstance(value, list) and value in allowed:
             return value
-        problems.append(f"{where}: expected one of {list(allowed)}, got {value!r}")
+        # an array where one value is expected must not read "expected one of [a, b], got [a, b]"
+        if isinstance(value, list):
+            problems.append(
+                f"{where}: expected one value (one of {list(allowed)}), not an array: got {value!r}"
+            )
+        else:
+            problems.append(f"{where}: expected one of {list(allowed)}, got {value!r}")
         return _MISSING
     if origin in (tuple, list):
         args = typing.get_args(hint)

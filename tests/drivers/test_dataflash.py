@@ -254,7 +254,8 @@ def test_options_instances_attitude_and_baro(tmp_path: Path) -> None:
     np.testing.assert_allclose(
         [s.position_m for s in baro], flight.block.position_m[::10] + 0.3, atol=1e-4
     )
-    assert imp.mapping["aid"] == "BARO[0]"
+    assert imp.aids == ("baro",) and "gps" not in imp.mapping
+    assert imp.mapping["baro"] == "BARO[0].Alt" and imp.counters["aid.baro"] == 101
     # GPA's VAcc wins over position_std_m; without GPA records the option is the σ
     _, records = _replayed(flight.path, position_std_m=7.0)
     assert {s.std_m for _, s in records if type(s) is PositionFix} == {2.5}

@@ -63,6 +63,7 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Pat
                     "importer": conversion.importer,
                     "config_origin": conversion.config_origin,
                     "inputs": conversion.inputs,
+                    "aids": conversion.aids,
                     "raw": conversion.raw,
                     "mapping": conversion.mapping,
                     "counters": conversion.counters,

@@ -57,7 +57,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (the MAV
 import orjson
 from pymavlink import DFReader
 
-from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic
+from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import (
     ImportRecord,
     LogImporter,
@@ -68,7 +68,7 @@ from navkf.drivers.importer import (
 )
 from navkf.errors import ConfigError, LogFormatError
 from navkf.options import build
-from navkf.samples import PositionFix
+from navkf.samples import PositionFix, VelocityFix
 
 __all__ = ["DataflashImporter", "DataflashOptions"]
 
@@ -115,6 +115,7 @@ class DataflashOptions(FlightLogOptions):
     gps_instance: int = 0
     baro_instance: int = 0
     baro_std_m: float = 2.0  # ArduPilot EK3_ALT_M_NSE default
+    velocity_std_mps: float = 0.7  # ArduPilot EK3_VELD_M_NSE default
 
     def __post_init__(self) -> None:
         FlightLogOptions.__post_init__(self)
@@ -186,19 +187,37 @@ class DataflashImporter(LogImporter):
         else:
             self.attitude_name = opts.attitude_message
         self.mapper = LineMapper(opts, self, self.attitude_name in present - self._unreadable)
-        aid_names = ("GPS",) if opts.aid == "gps" else _OLD_INSTANCE_NAMES["BARO"]
-        if not any(n in present for n in aid_names):
-            self.events.append(f"no {'GPS' if opts.aid == 'gps' else 'BARO'} records in the log")
+        usable = present - self._unreadable
+        available = set()
+        if "GPS" in usable:
+            available.add("gps")
+            if "VZ" in self._format("GPS").colhash:
+                available.add("gps_velocity")
+        if usable & set(_OLD_INSTANCE_NAMES["BARO"]):
+            available.add("baro")
+        self.aids, notes = resolve_aids(opts, available)
+        self.events += notes
+        if "GPS" not in present and (opts.aid is None or "gps" in opts.aid):
+            self.events.append("no GPS records in the log")
+        self._gpa_sacc = "GPA" in usable and "SAcc" in self._format("GPA").colhash
         self.present = present
+        g, b = opts.gps_instance, opts.baro_instance
+        vertical = opts.axis in ("up", "down")
+        mapped_aids = {
+            "gps": f"GPS[{g}].Alt (+GPA.VAcc)" if vertical else f"GPS[{g}].Lat/Lng (+GPA.HAcc)",
+            "baro": f"BARO[{b}].Alt",
+            "gps_velocity": f"GPS[{g}].VZ (+GPA.SAcc)",
+        }
         self.mapping = {
             "accel": f"IMU[{opts.imu_instance}]",
             "attitude": self.attitude_name or "level",
-            "aid": f"GPS[{opts.gps_instance}] (+GPA)"
-            if opts.aid == "gps"
-            else f"BARO[{opts.baro_instance}]",
+            **{k: v for k, v in mapped_aids.items() if k in self.aids},
         }
         read = {*_OLD_INSTANCE_NAMES["IMU"], self.attitude_name}
-        read |= {"GPS", "GPA"} if opts.aid == "gps" else set(_OLD_INSTANCE_NAMES["BARO"])
+        if opts.aid is None or {"gps", "gps_velocity"} & set(opts.aid):
+            read |= {"GPS", "GPA"}  # copied raw even when damaged or unused: nothing lost
+        if "baro" in self.aids:
+            read |= set(_OLD_INSTANCE_NAMES["BARO"])
         self._raw_names = (
             set()
             if opts.raw == "none"
@@ -292,9 +311,12 @@ class DataflashImporter(LogImporter):
         attitude_name = self.attitude_name
         time_of = self._time_of
         unreadable = self._unreadable
+        want_gnss = bool({"gps", "gps_velocity"} & set(self.aids))
+        want_baro = "baro" in self.aids
         log_ns = 0
         pending: Any = None  # a GPS record waiting for the GPA that follows it
-        accuracy: tuple[float, float] = (float("nan"), float("nan"))  # last (VAcc, HAcc)
+        nan = float("nan")
+        accuracy: tuple[float, float, float] = (nan, nan, nan)  # last (VAcc, HAcc, SAcc)
         start = 0
         with quiet_library(self._chatter):
             reader.rewind()
@@ -316,8 +338,7 @@ class DataflashImporter(LogImporter):
                 if pending is not None and not (
                     name == "GPA" and _instance(m, name) == o.gps_instance
                 ):  # no GPA of its own: the fix goes with the last accuracy known
-                    fix = self._fix(pending, *accuracy)
-                    if fix is not None:
+                    for fix in self._gnss(pending, accuracy):
                         yield log_ns, fix
                     pending = None
                 timing = time_of.get(name)
@@ -343,19 +364,19 @@ class DataflashImporter(LogImporter):
                         sample = mapper.accel(stamp_ns, m.AccX, m.AccY, m.AccZ)
                         if sample is not None:
                             yield log_ns, sample
-                elif o.aid == "gps" and name == "GPS":
+                elif want_gnss and name == "GPS":
                     if _instance(m, name) == o.gps_instance:
                         pending = (stamp_ns, m)
-                elif o.aid == "gps" and name == "GPA":
+                elif want_gnss and name == "GPA":
                     if _instance(m, name) == o.gps_instance:
-                        accuracy = (float(m.VAcc), float(m.HAcc))
+                        s_acc = float(m.SAcc) if self._gpa_sacc else nan
+                        accuracy = (float(m.VAcc), float(m.HAcc), s_acc)
                         if pending is not None:
-                            fix = self._fix(pending, *accuracy)
-                            if fix is not None:
+                            for fix in self._gnss(pending, accuracy):
                                 yield log_ns, fix
                             pending = None
                 elif (
-                    o.aid == "baro"
+                    want_baro
                     and name in _OLD_INSTANCE_NAMES["BARO"]
                     and _instance(m, name) == o.baro_instance
                 ):
@@ -363,8 +384,7 @@ class DataflashImporter(LogImporter):
                     if aid is not None:
                         yield log_ns, aid
             if pending is not None:
-                fix = self._fix(pending, *accuracy)
-                if fix is not None:
+                for fix in self._gnss(pending, accuracy):
                     yield log_ns, fix
             # from the end of the last whole record: a cut record, or bad bytes up to the end
             left = 0 if self.text else reader.data_len - start
@@ -375,14 +395,27 @@ class DataflashImporter(LogImporter):
                     f"{start} cut off): truncated; everything before it is used"
                 )
 
-    def _fix(self, pending: tuple[int, Any], v_acc_m: float, h_acc_m: float) -> PositionFix | None:
+    def _gnss(
+        self, pending: tuple[int, Any], accuracy: tuple[float, float, float]
+    ) -> list[PositionFix | VelocityFix]:
+        """The aids of one GPS record: its position and its vertical velocity, as asked for."""
         stamp_ns, m = pending
         if int(m.Status) < 3:
             self.reject("no_3d_fix")
-            return None
-        return self.mapper.gnss(
-            stamp_ns, float(m.Lat), float(m.Lng), float(m.Alt), v_acc_m, h_acc_m
-        )
+            return []
+        v_acc_m, h_acc_m, s_acc_mps = accuracy
+        out: list[PositionFix | VelocityFix] = []
+        if "gps" in self.aids:
+            fix = self.mapper.gnss(
+                stamp_ns, float(m.Lat), float(m.Lng), float(m.Alt), v_acc_m, h_acc_m
+            )
+            if fix is not None:
+                out.append(fix)
+        if "gps_velocity" in self.aids:
+            velocity = self.mapper.velocity(stamp_ns, float(m.VZ), s_acc_mps)  # VZ: NED down
+            if velocity is not None:
+                out.append(velocity)
+        return out
 
     def _corrupt(self, skipped: int, offset: int) -> None:
         self.counters["corrupt_bytes"] += skipped

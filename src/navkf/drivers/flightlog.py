@@ -4,7 +4,8 @@ Both logs hold the same things — a 3-axis accelerometer (body frame, specific
 force), an attitude estimate, GNSS fixes and a barometric altitude — so both
 importers take the same mapping options (:class:`FlightLogOptions`, the
 MAVLink driver's vocabulary: ``axis``, ``attitude``, ``position_std_m``,
-``line_origin``, ``line_bearing_deg``; plus ``aid`` and ``baro_std_m``) and
+``line_origin``, ``line_bearing_deg``; plus ``aid``, ``baro_std_m`` and
+``velocity_std_mps``) and
 map through one :class:`LineMapper`, which holds the latest attitude and the
 line's origin and calls :mod:`navkf.drivers.axis` for every number. Only the
 reading of each file format differs (:mod:`navkf.drivers.ulog`,
@@ -31,13 +32,69 @@ from navkf.drivers.axis import (
     line_position_m,
 )
 from navkf.drivers.importer import RawTopic
-from navkf.samples import AccelSample, PositionFix
+from navkf.samples import AID_KINDS, AccelSample, PositionFix, VelocityFix
 from navkf.validation import check_fields
 
 if TYPE_CHECKING:
     from navkf.drivers.importer import LogImporter
 
-__all__ = ["FlightLogOptions", "LineMapper", "json_raw_topic"]
+__all__ = [
+    "DEFAULT_VERTICAL_AIDS",
+    "FlightLogOptions",
+    "LineMapper",
+    "aid_kinds",
+    "json_raw_topic",
+    "resolve_aids",
+]
+
+DEFAULT_VERTICAL_AIDS: tuple[str, ...] = ("gps",)
+"""The aids mapped on a vertical axis when ``aid`` is unset, of those the log has.
+
+Issue 19 asks for every kind the log has (:data:`~navkf.samples.AID_KINDS`)
+once the estimator fuses each with its own model; until the pipeline takes
+``VelocityFix`` and ``PositionFix.kind = "baro"`` (the estimator's part of
+issue 19) the default stays GNSS altitude alone, as before: a log replays
+exactly as it did. ``aid = ["gps", "baro", "gps_velocity"]`` maps them all.
+"""
+VERTICAL_ONLY = ("baro", "gps_velocity")
+"""Aid kinds that measure the vertical only (an altitude, a vertical velocity)."""
+
+
+def aid_kinds(value: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...] | None:
+    """The ``aid`` option as a tuple of kinds (``None``: the default), or ``ValueError``.
+
+    One kind or a list of them, each exactly one of :data:`~navkf.samples.AID_KINDS`.
+    """
+    if value is None:
+        return None
+    kinds = (value,) if isinstance(value, str) else tuple(value)
+    allowed = ", ".join(repr(k) for k in AID_KINDS)
+    bad = [k for k in kinds if k not in AID_KINDS]
+    if not kinds or bad:
+        what = "an empty list" if not kinds else ", ".join(repr(k) for k in bad)
+        raise ValueError(
+            f"aid must be one of {allowed}, or a list of them; {what} is not an aid kind"
+        )
+    if len(set(kinds)) != len(kinds):
+        raise ValueError(f"aid lists a kind twice: {list(kinds)!r}")
+    return kinds
+
+
+def resolve_aids(
+    options: FlightLogOptions, available: set[str]
+) -> tuple[tuple[str, ...], list[str]]:
+    """``(the aid kinds to map, notes)`` for a log holding the ``available`` kinds.
+
+    Default (``aid`` unset): :data:`DEFAULT_VERTICAL_AIDS` for a vertical axis,
+    GNSS alone for a horizontal one. A kind asked for but absent is a note.
+    """
+    vertical = options.axis in ("up", "down")
+    if options.aid is None:
+        wanted = DEFAULT_VERTICAL_AIDS if vertical else ("gps",)
+        return tuple(k for k in wanted if k in available), []
+    kinds = aid_kinds(options.aid) or ()
+    notes = [f"aid {k!r} asked for, but the log has none" for k in kinds if k not in available]
+    return tuple(k for k in kinds if k in available), notes
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,13 +102,16 @@ class FlightLogOptions:
     """Mapping options common to the flight-log importers (a ``[sources.<name>]`` table).
 
     ``line_origin`` unset: the first valid GNSS fix (north/east/body axes only).
+    ``aid``: one of ``"gps"``, ``"baro"``, ``"gps_velocity"`` or a list of
+    them; unset: :data:`DEFAULT_VERTICAL_AIDS` (vertical axes; GNSS only otherwise).
     """
 
     axis: Axis = "up"
     attitude: Literal["auto", "level"] = "auto"
-    aid: Literal["gps", "baro"] = "gps"
+    aid: str | tuple[str, ...] | None = None
     position_std_m: float = 2.5
     baro_std_m: float = 2.0
+    velocity_std_mps: float = 0.5
     line_origin: tuple[float, float] | None = None
     line_bearing_deg: float = 0.0
     raw: Literal["read", "all", "none"] = "read"
@@ -63,6 +123,17 @@ class FlightLogOptions:
             problems.append(f"axis must be one of {', '.join(AXES)}, got {self.axis!r}")
         if not (math.isfinite(self.baro_std_m) and 1e-3 <= self.baro_std_m <= 1e4):
             problems.append(f"baro_std_m must be in 0.001 .. 1e+04 m, got {self.baro_std_m!r}")
+        if not (math.isfinite(self.velocity_std_mps) and 1e-3 <= self.velocity_std_mps <= 1e3):
+            problems.append(
+                f"velocity_std_mps must be in 0.001 .. 1e+03 m/s, got {self.velocity_std_mps!r}"
+            )
+        kinds: tuple[str, ...] | None = None
+        try:
+            kinds = aid_kinds(self.aid)
+        except ValueError as exc:
+            problems.append(str(exc))
+        else:
+            object.__setattr__(self, "aid", kinds)  # one form: a tuple of kinds, or None
         if not (math.isfinite(self.line_bearing_deg) and -360 <= self.line_bearing_deg <= 360):
             problems.append(
                 f"line_bearing_deg must be in -360 .. 360 deg, got {self.line_bearing_deg!r}"
@@ -74,9 +145,11 @@ class FlightLogOptions:
                     f"line_origin must be [lat, lon] in degrees (|lat| <= 90, |lon| <= 180), "
                     f"got {list(self.line_origin)!r}"
                 )
-        if self.aid == "baro" and self.axis not in ("up", "down"):
+        vertical_only = [k for k in kinds or () if k in VERTICAL_ONLY]
+        if vertical_only and self.axis not in ("up", "down"):
             problems.append(
-                f"aid = 'baro' is an altitude: axis must be up or down, not {self.axis!r}"
+                f"aid {', '.join(repr(k) for k in vertical_only)} measures the vertical: "
+                f"axis must be up or down, not {self.axis!r}"
             )
         if problems:
             raise ValueError("; ".join(problems))
@@ -141,8 +214,13 @@ class LineMapper:
         )
 
     # -- samples ----------------------------------------------------------------------------
-    def accel(self, stamp_ns: int, fx: float, fy: float, fz: float) -> AccelSample | None:
-        """The sample of one body specific-force reading (m/s², FRD), or None (counted)."""
+    def accel(
+        self, stamp_ns: int, fx: float, fy: float, fz: float, span_s: float = 0.0
+    ) -> AccelSample | None:
+        """The sample of one body specific-force reading (m/s², FRD), or None (counted).
+
+        ``span_s``: how long the reading averages (0: the whole interval since the last).
+        """
         if self.c_bn is None:
             self.importer.reject("no_attitude_yet")
             return None
@@ -151,7 +229,7 @@ class LineMapper:
             self.importer.reject("nonfinite_accel")
             return None
         self.importer.counters["mapped"] += 1
-        return AccelSample(stamp_ns, a, self.importer.source)
+        return AccelSample(stamp_ns, a, self.importer.source, span_s)
 
     def gnss(
         self,
@@ -180,6 +258,7 @@ class LineMapper:
             lat_deg, lon_deg, alt_m, self.aid_axis, self.origin or (0.0, 0.0), self.bearing
         )
         self.importer.counters["mapped"] += 1
+        self.importer.counters["aid.gps"] += 1
         return PositionFix(stamp_ns, position, std, self.importer.source)
 
     def baro(self, stamp_ns: int, alt_m: float) -> PositionFix | None:
@@ -188,5 +267,24 @@ class LineMapper:
             self.importer.reject("nonfinite_baro")
             return None
         self.importer.counters["mapped"] += 1
+        self.importer.counters["aid.baro"] += 1
         position = alt_m if self.axis == "up" else -alt_m
-        return PositionFix(stamp_ns, position, self.options.baro_std_m, self.importer.source)
+        return PositionFix(
+            stamp_ns, position, self.options.baro_std_m, self.importer.source, "baro"
+        )
+
+    def velocity(self, stamp_ns: int, v_down_mps: float, std_mps: float) -> VelocityFix | None:
+        """The aid of one GNSS vertical velocity (NED down-positive, as both logs hold it).
+
+        Up-positive along ``up``; σ ≤ 0 or NaN: ``velocity_std_mps``. None (counted) if NaN.
+        """
+        if not math.isfinite(v_down_mps):
+            self.importer.reject("nonfinite_velocity")
+            return None
+        if not (math.isfinite(std_mps) and std_mps > 0.0):
+            std_mps = self.options.velocity_std_mps
+            self.importer.counters["velocity_std_default"] += 1
+        self.importer.counters["mapped"] += 1
+        self.importer.counters["aid.gps_velocity"] += 1
+        velocity = -v_down_mps if self.axis == "up" else v_down_mps
+        return VelocityFix(stamp_ns, velocity, std_mps, self.importer.source)

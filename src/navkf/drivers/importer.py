@@ -35,7 +35,7 @@ from typing import Any, ClassVar, NamedTuple
 from navkf.closing import Closing
 from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, LogFormatError
-from navkf.samples import AccelSample, PositionFix
+from navkf.samples import AccelSample, PositionFix, VelocityFix
 
 __all__ = [
     "DRIVER_IMPORTERS",
@@ -94,7 +94,7 @@ class RawRecord(NamedTuple):
     data: bytes
 
 
-ImportRecord = tuple[int, AccelSample | PositionFix | RawRecord]
+ImportRecord = tuple[int, AccelSample | PositionFix | VelocityFix | RawRecord]
 """``(log_time_ns, item)``: a mapped input sample or a raw message."""
 
 

@@ -39,10 +39,11 @@ import orjson
 from numpy.typing import NDArray
 from pyulog import ULog  # type: ignore[import-untyped]
 
-from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic
+from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic, quiet_library
 from navkf.errors import ConfigError, LogFormatError
 from navkf.options import build
+from navkf.samples import PositionFix, VelocityFix
 
 __all__ = ["UlogImporter", "UlogOptions"]
 
@@ -55,9 +56,31 @@ _READ_TOPICS = (
     "vehicle_gps_position",
     "sensor_gps",
     "vehicle_air_data",
+    "sensor_baro",
 )
 _RELATIVE_INVALID = 0x7FFFFFFF  # PX4 RELATIVE_TIMESTAMP_INVALID
 _LOGGING_TOPIC = "/ulog/logging"
+_SPAN_SHORT = 0.8
+"""A sample averages part of its interval when its integral is below this share of it."""
+_ISA_P0_PA = 101_325.0
+
+
+def pressure_altitude_m(pressure: list[float]) -> list[float]:
+    """The standard atmosphere's altitude of each static pressure (Pa; hPa before PX4 1.13).
+
+    PX4 logged ``sensor_baro.pressure`` in millibar before v1.13 and in pascal
+    since: a median under 2000 is millibar.
+    """
+    if not pressure:
+        return []
+    p = np.asarray(pressure, dtype=np.float64)
+    if float(np.nanmedian(p)) < 2000.0:
+        p = p * 100.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        alt: list[float] = (44_330.77 * (1.0 - (p / _ISA_P0_PA) ** 0.190_263)).tolist()
+    return alt
+
+
 _MAX_SAID = 3
 """pyulog's distinct complaints passed on (a damaged file repeats itself)."""
 _MAX_LISTED = 12
@@ -80,6 +103,7 @@ class UlogOptions(FlightLogOptions):
     gps: Literal["auto", "vehicle_gps_position", "sensor_gps"] = "auto"
     gps_instance: int = 0
     baro_std_m: float = 3.5  # PX4 EKF2_BARO_NOISE default
+    velocity_std_mps: float = 0.3  # PX4 EKF2_GPS_V_NOISE default
 
     def __post_init__(self) -> None:
         FlightLogOptions.__post_init__(self)
@@ -99,7 +123,7 @@ class _Stream:
         self.name: str = data.name
         self.multi_id: int = data.multi_id
         self.columns: dict[str, NDArray[Any]] = data.data
-        self.kind = kind  # "accel", "attitude", "gps", "baro" or "" (raw only)
+        self.kind = kind  # "accel", "attitude", "gnss", "baro" or "" (raw only)
         self.topic = topic  # raw channel, None when not copied
         self.log_time_us: NDArray[np.uint64] = self.columns["timestamp"]
 
@@ -237,23 +261,43 @@ class UlogImporter(LogImporter):
                 path=str(self.path),
             )
         attitude = None if o.attitude == "level" else self._dataset("vehicle_attitude")
-        aid = None
-        if o.aid == "gps":
-            if o.gps in ("auto", "vehicle_gps_position"):
-                aid = self._dataset("vehicle_gps_position", o.gps_instance)
-            if aid is None and o.gps in ("auto", "sensor_gps"):
-                aid = self._dataset("sensor_gps", o.gps_instance)
-            if aid is None:
-                self.events.append("no GNSS fixes (vehicle_gps_position, sensor_gps) in the log")
-        else:
-            aid = self._dataset("vehicle_air_data")
-            if aid is None:
-                self.events.append("no barometric altitude (vehicle_air_data) in the log")
+        gnss = None
+        if o.gps in ("auto", "vehicle_gps_position"):
+            gnss = self._dataset("vehicle_gps_position", o.gps_instance)
+        if gnss is None and o.gps in ("auto", "sensor_gps"):
+            gnss = self._dataset("sensor_gps", o.gps_instance)
+        baro = self._dataset("vehicle_air_data")
+        if baro is not None and "baro_alt_meter" not in baro.data:
+            baro = None
+        if baro is None:
+            baro = self._dataset("sensor_baro")
+        available = set()
+        if gnss is not None:
+            available.add("gps")
+            if "vel_d_m_s" in gnss.data:
+                available.add("gps_velocity")
+        if baro is not None:
+            available.add("baro")
+        self.aids, notes = resolve_aids(o, available)
+        self.events += notes
+        if gnss is None and (o.aid is None or "gps" in o.aid):
+            self.events.append("no GNSS fixes (vehicle_gps_position, sensor_gps) in the log")
+        if baro is None and o.aid is not None and "baro" in o.aid:
+            self.events.append("no barometric altitude (vehicle_air_data, sensor_baro) in the log")
+        if not {"gps", "gps_velocity"} & set(self.aids):
+            gnss = None
+        if "baro" not in self.aids:
+            baro = None
         self.mapper = LineMapper(o, self, attitude is not None)
-        # tie order at equal log times: attitude, then the aid, then the accelerometer
+        # tie order at equal log times: attitude, then the aids, then the accelerometer
         chosen: list[tuple[Any, str]] = [
             (d, kind)
-            for d, kind in ((attitude, "attitude"), (aid, o.aid), (accel, "accel"))
+            for d, kind in (
+                (attitude, "attitude"),
+                (gnss, "gnss"),
+                (baro, "baro"),
+                (accel, "accel"),
+            )
             if d is not None
         ]
         streams = [
@@ -269,11 +313,16 @@ class UlogImporter(LogImporter):
                 if o.raw == "all" or d.name in _REFERENCE_TOPICS:
                     streams.append(_Stream(d, "", _raw_name(d.name, d.multi_id)))
                     used.add(key)
-        self.mapping = {
+        names = {
             s.kind: f"{s.name}" + (f"[{s.multi_id}]" if s.multi_id else "")
             for s in streams
             if s.kind
         }
+        self.mapping = {k: v for k, v in names.items() if k != "gnss"}
+        if "gps" in self.aids:
+            self.mapping["gps"] = names["gnss"]
+        if "gps_velocity" in self.aids:
+            self.mapping["gps_velocity"] = f"{names['gnss']}.vel_d_m_s (+s_variance_m_s)"
         return streams
 
     @property
@@ -315,7 +364,12 @@ class UlogImporter(LogImporter):
             if raw is not None:
                 yield log_ns, RawRecord(stream.topic or "", raw[r])
             sample = makers[i](r)
-            if sample is not None:
+            if sample is None:
+                continue
+            if type(sample) is list:  # a GNSS row: its position and its velocity
+                for item in sample:
+                    yield log_ns, item
+            else:
                 yield log_ns, sample
         yield from logging[li:]
 
@@ -353,17 +407,18 @@ class UlogImporter(LogImporter):
             if s.name == "sensor_combined":
                 fx, fy, fz = (s.col(f"accelerometer_m_s2[{k}]") or [] for k in range(3))
                 rel = s.col("accelerometer_timestamp_relative") or [0] * len(t)
+                span = self._spans(s, rel)
 
                 def combined(r: int) -> Any:
                     if rel[r] == _RELATIVE_INVALID:
                         self.reject("accel_stamp_invalid")
                         return None
-                    return mapper.accel((t[r] + rel[r]) * 1000, fx[r], fy[r], fz[r])
+                    return mapper.accel((t[r] + rel[r]) * 1000, fx[r], fy[r], fz[r], span[r])
 
                 return combined
             ax, ay, az = (s.col(k) or [] for k in ("x", "y", "z"))
             return lambda r: mapper.accel(stamp_ns(r), ax[r], ay[r], az[r])
-        if s.kind == "gps":
+        if s.kind == "gnss":
             if s.col("latitude_deg") is not None:
                 lat, lon, alt = (
                     s.col(k) or [] for k in ("latitude_deg", "longitude_deg", "altitude_msl_m")
@@ -375,18 +430,55 @@ class UlogImporter(LogImporter):
             epv = s.col("epv") or [math.nan] * len(t)
             eph = s.col("eph") or [math.nan] * len(t)
             fix = s.col("fix_type")
+            want_position = "gps" in self.aids
+            want_velocity = "gps_velocity" in self.aids
+            nan = math.nan
+            vel_d = s.col("vel_d_m_s") or [nan] * len(t)
+            vel_std = s.col("s_variance_m_s") or [nan] * len(t)  # a σ despite its name, m/s
+            vel_ok = s.col("vel_ned_valid") or [True] * len(t)
 
             def gps(r: int) -> Any:
                 if fix is not None and fix[r] < 3:
                     self.reject("no_3d_fix")
                     return None
-                return mapper.gnss(stamp_ns(r), lat[r], lon[r], alt[r], epv[r], eph[r])
+                out: list[PositionFix | VelocityFix] = []
+                if want_position:
+                    position = mapper.gnss(stamp_ns(r), lat[r], lon[r], alt[r], epv[r], eph[r])
+                    if position is not None:
+                        out.append(position)
+                if want_velocity:
+                    if not vel_ok[r]:
+                        self.reject("velocity_invalid")
+                    else:
+                        velocity = mapper.velocity(stamp_ns(r), vel_d[r], vel_std[r])
+                        if velocity is not None:
+                            out.append(velocity)
+                return out
 
             return gps
         if s.kind == "baro":
-            baro_alt = s.col("baro_alt_meter") or []
+            if s.name == "sensor_baro":  # pressure only: the standard atmosphere's altitude
+                baro_alt = pressure_altitude_m(s.col("pressure") or [])
+            else:
+                baro_alt = s.col("baro_alt_meter") or []
             return lambda r: mapper.baro(stamp_ns(r), baro_alt[r])
         return lambda r: None
+
+    def _spans(self, s: _Stream, rel: list[Any]) -> list[float]:
+        """``span_s`` of each ``sensor_combined`` row: ``accelerometer_integral_dt`` (µs → s)
+        where it is shorter than the interval since the previous sample (a decimated log
+        keeps one short average of every few), else 0 (the whole interval)."""
+        integral = s.columns.get("accelerometer_integral_dt")
+        n = len(rel)
+        if integral is None or n < 2:
+            return [0.0] * n
+        stamps_us = s.log_time_us.astype(np.float64) + np.asarray(rel, dtype=np.float64)
+        interval_s = np.diff(stamps_us, prepend=stamps_us[0] - (stamps_us[1] - stamps_us[0]))
+        interval_s *= 1e-6
+        span_s = integral.astype(np.float64) * 1e-6
+        covered = (span_s > 0) & (span_s < _SPAN_SHORT * interval_s)
+        out: list[float] = np.where(covered, span_s, 0.0).tolist()
+        return out
 
     # -- reports ----------------------------------------------------------------------------
     def describe(self) -> list[str]:

@@ -26,6 +26,7 @@ from mcap.reader import make_reader
 from navkf import wire
 from navkf.errors import DecodeError
 from navkf.logs.reader import LogReader
+from navkf.samples import AID_KINDS, PositionFix, VelocityFix
 
 __all__ = [
     "WALL_CLOCK_NS",
@@ -103,6 +104,8 @@ class LogInfo:
     decoded: bool = False
     """Every navkf message was decoded (``decode_failures`` is then complete)."""
     decode_failures: list[DecodeFailure] = field(default_factory=list)
+    aids: dict[str, int] = field(default_factory=dict)
+    """Aid messages by kind (``gps``, ``baro``, ``gps_velocity``), counted when decoded."""
 
     @property
     def duration_s(self) -> float:
@@ -150,6 +153,9 @@ class LogInfo:
                     f"  {rate}  {t.schema_name or '(no schema)'} [{t.schema_encoding or '-'}"
                     f"/{t.message_encoding}]{span}"
                 )
+        if self.aids:
+            kinds = ", ".join(f"{k} {n}" for k, n in self.aids.items())
+            lines.append(f"aids:        {kinds}")
         for name, values in self.metadata.items():
             text = ", ".join(f"{k}={self._meta_value(k, v, verbose)}" for k, v in values.items())
             lines.append(f"metadata {name}: {text}")
@@ -196,6 +202,7 @@ def log_info(path: str | os.PathLike[str], *, decode: bool = True) -> LogInfo:
     last: dict[int, int] = {}
     failures: dict[tuple[str, str], list[Any]] = {}  # (topic, reason) → [n, first_ns, example]
     known = wire.TOPICS if decode else {}
+    aids: dict[str, int] = {}
     wire_decode = wire.decode
     with LogReader(path) as reader:
         for message in reader.iter_messages():
@@ -205,7 +212,11 @@ def log_info(path: str | os.PathLike[str], *, decode: bool = True) -> LogInfo:
             last[cid] = message.log_time_ns
             if message.topic in known:
                 try:
-                    wire_decode(message.topic, message.data)
+                    sample = wire_decode(message.topic, message.data)
+                    if type(sample) is PositionFix:
+                        aids[sample.kind] = aids.get(sample.kind, 0) + 1
+                    elif type(sample) is VelocityFix:
+                        aids["gps_velocity"] = aids.get("gps_velocity", 0) + 1
                 except DecodeError as exc:
                     seen = failures.get((message.topic, exc.reason))
                     if seen is None:
@@ -268,6 +279,7 @@ def log_info(path: str | os.PathLike[str], *, decode: bool = True) -> LogInfo:
             problem_counts=problem_counts,
             decoded=decode,
             decode_failures=decode_failures,
+            aids={k: aids[k] for k in AID_KINDS if k in aids},
         )
 
 

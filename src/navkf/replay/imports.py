@@ -40,9 +40,9 @@ from navkf.drivers.importer import (
 from navkf.errors import ConfigError, LogFormatError
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
-from navkf.samples import AccelSample
+from navkf.samples import AID_KINDS, AccelSample, PositionFix
 from navkf.tomlfile import read_toml
-from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC
+from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC, VELOCITY_TOPIC
 from navkf.wire import STAMP_MAX_NS
 
 __all__ = [
@@ -73,6 +73,8 @@ class ConvertSummary:
     importer: str
     config_origin: str
     inputs: dict[str, int] = field(default_factory=dict)
+    aids: dict[str, int] = field(default_factory=dict)
+    """Aids written, by kind (:data:`~navkf.samples.AID_KINDS`)."""
     raw: dict[str, int] = field(default_factory=dict)
     log_span_s: float = 0.0
     mapping: list[str] = field(default_factory=list)
@@ -93,6 +95,9 @@ class ConvertSummary:
             f"  read by {self.importer}, mapping from {self.config_origin}",
         ]
         lines += [f"  {line}" for line in self.mapping]
+        if self.aids:
+            kinds = ", ".join(f"{k} {self.aids[k]}" for k in AID_KINDS if k in self.aids)
+            lines.append(f"  aids: {kinds}")
         if self.rejected_by_reason:
             why = ", ".join(f"{r} {n}" for r, n in sorted(self.rejected_by_reason.items()))
             lines.append(f"  rejected: {why}")
@@ -189,6 +194,7 @@ def convert_log(
     importer, origin = _open(source_path, config_path)
     summary = ConvertSummary(source_path, out_path, type(importer).__name__, origin)
     inputs: Counter[str] = Counter()
+    aids: Counter[str] = Counter()
     raw: Counter[str] = Counter()
     first_ns: int | None = None
     last_ns = 0
@@ -215,7 +221,14 @@ def convert_log(
                     continue
                 assert not isinstance(item, RawRecord)
                 writer.write(item, log_time_ns)
-                inputs[ACCEL_TOPIC if type(item) is AccelSample else POSITION_TOPIC] += 1
+                if type(item) is AccelSample:
+                    inputs[ACCEL_TOPIC] += 1
+                elif type(item) is PositionFix:
+                    inputs[POSITION_TOPIC] += 1
+                    aids[item.kind] += 1
+                else:
+                    inputs[VELOCITY_TOPIC] += 1
+                    aids["gps_velocity"] += 1
                 if first_ns is None:
                     first_ns = log_time_ns
                 last_ns = log_time_ns
@@ -239,6 +252,7 @@ def convert_log(
         out_path.unlink(missing_ok=True)
         raise
     summary.inputs = dict(inputs)
+    summary.aids = {k: aids[k] for k in AID_KINDS if aids[k]}
     summary.raw = dict(raw)
     summary.log_span_s = 0.0 if first_ns is None else (last_ns - first_ns) * 1e-9
     return summary

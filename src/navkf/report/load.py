@@ -22,7 +22,7 @@ from navkf.replay.engine import ReplayError, replay_samples
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import SMOOTHED_NAME, EstimateSeries, LogSeries
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, VelocityFix
 from navkf.topics import SMOOTHED_TOPIC
 
 __all__ = ["LoadedLog", "load_log"]
@@ -69,7 +69,7 @@ def load_log(
         has_estimates = any(type(s) is Estimate for _, s in records)
         setup = setup or resolve_filter(config_path, log.metadata)
         inputs: list[tuple[int, InputSample]] = [
-            (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix)
+            (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix | VelocityFix)
         ]
         if not inputs:  # e.g. truncated inside the first chunk: empty plots would say nothing
             raise ReplayError(f"{source}: no readable inputs: {log.refusal_report({})}")
