@@ -82,10 +82,10 @@ def test_a_flipped_bit_in_a_header_is_reported_and_the_rest_kept(
     lost = {t for t in before if after.get(t) != before[t]}
     # only what the damaged type feeds changes; every other raw topic is kept whole
     expected_lost = {
-        "df_status": {"/navkf/position", "/dataflash/GPS"},
+        "df_status": {"/navkf/position", "/navkf/velocity", "/dataflash/GPS"},
         "df_comma": {"/dataflash/ATT"},  # the attitude then comes from AHR2
         "df_accx": {"/navkf/accel", "/dataflash/IMU"},
-        "ulog_gps": {"/navkf/position", "/ulog/vehicle_gps_position"},
+        "ulog_gps": {"/navkf/position", "/navkf/velocity", "/ulog/vehicle_gps_position"},
         "ulog_accel": {"/navkf/accel", "/ulog/sensor_combined"},
     }[case]
     assert lost == expected_lost, (before, after)

@@ -144,6 +144,9 @@ def test_the_writer_is_read_back_by_pymavlink(tmp_path: Path) -> None:
 
 
 def _replayed(path: Path, **options: object) -> tuple[DataflashImporter, list[tuple[int, object]]]:
+    """The importer's records; the aid is the scenario's GNSS unless ``aid`` says otherwise
+    (the default maps the BARO records too: tests/drivers/test_flightlog_aids.py)."""
+    options.setdefault("aid", "gps")
     imp = DataflashImporter(path, **options)
     records = list(imp.records())
     return imp, records

@@ -96,7 +96,7 @@ def _samples(path: Path) -> tuple[DataflashImporter, list[AccelSample], list[Pos
     imp = DataflashImporter(path)
     items = [item for _, item in imp.records()]
     accel = [s for s in items if type(s) is AccelSample]
-    fixes = [s for s in items if type(s) is PositionFix]
+    fixes = [s for s in items if type(s) is PositionFix and s.kind == "gps"]
     return imp, accel, fixes
 
 

@@ -57,7 +57,8 @@ class Flight:
 
 
 def fly(path: Path, options: dict[str, object] | None = None, *, flip: bool = False) -> Flight:
-    imp = open_importer(path, options)
+    # the GNSS Doppler is the reference these checks score against: held out, never fused
+    imp = open_importer(path, {"aid": "gps", **(options or {})})
     inputs = [(t, s) for t, s in imp.records() if type(s) is not RawRecord]
     if flip:  # the sign bug the checks must catch
         inputs = [
@@ -158,12 +159,13 @@ def test_mapping_counts_and_raw_topics(shared_data: Path) -> None:
         "/ulog/sensor_combined": n["sensor_combined"],
         "/ulog/vehicle_attitude": n["vehicle_attitude"],
         "/ulog/vehicle_gps_position": n["vehicle_gps_position"],
+        "/ulog/vehicle_air_data": n["vehicle_air_data"],  # the baro: an aid by default
         "/ulog/vehicle_local_position": n["vehicle_local_position"],
         "/ulog/logging": len(ulog.logged_messages),
     }
     assert {t.topic for t in imp.raw_topics} == set(raw)
     accel = [s for _, s in records if type(s) is AccelSample]
-    fixes = [s for _, s in records if type(s) is PositionFix]
+    fixes = [s for _, s in records if type(s) is PositionFix and s.kind == "gps"]
     g = ulog.get_dataset("vehicle_gps_position").data
     # samples before the first attitude are rejected, not rotated by a guess; 2-D fixes too
     assert imp.rejected_by_reason == {
@@ -190,11 +192,15 @@ def test_old_px4_gps_units_and_down_axis(shared_data: Path) -> None:
     """PX4 before 1.14 logs lat/lon in 1e-7° and alt in mm; ``down`` negates."""
     ulog = ULog(str(shared_data / SMALL))
     g = ulog.get_dataset("vehicle_gps_position").data
-    up = [s for _, s in UlogImporter(shared_data / SMALL).records() if type(s) is PositionFix]
+    up = [
+        s
+        for _, s in UlogImporter(shared_data / SMALL).records()
+        if type(s) is PositionFix and s.kind == "gps"
+    ]
     down = [
         s
         for _, s in UlogImporter(shared_data / SMALL, axis="down").records()
-        if type(s) is PositionFix
+        if type(s) is PositionFix and s.kind == "gps"
     ]
     assert [s.position_m for s in up] == pytest.approx(list(g["alt"] * 1e-3))
     assert [s.position_m for s in down] == pytest.approx(list(-g["alt"] * 1e-3))

@@ -47,15 +47,9 @@ __all__ = [
     "resolve_aids",
 ]
 
-DEFAULT_VERTICAL_AIDS: tuple[str, ...] = ("gps",)
-"""The aids mapped on a vertical axis when ``aid`` is unset, of those the log has.
-
-Issue 19 asks for every kind the log has (:data:`~navkf.samples.AID_KINDS`)
-once the estimator fuses each with its own model; until the pipeline takes
-``VelocityFix`` and ``PositionFix.kind = "baro"`` (the estimator's part of
-issue 19) the default stays GNSS altitude alone, as before: a log replays
-exactly as it did. ``aid = ["gps", "baro", "gps_velocity"]`` maps them all.
-"""
+DEFAULT_VERTICAL_AIDS: tuple[str, ...] = AID_KINDS
+"""The aids mapped on a vertical axis when ``aid`` is unset: every kind the log has
+(issue 19). A horizontal axis maps GNSS alone."""
 VERTICAL_ONLY = ("baro", "gps_velocity")
 """Aid kinds that measure the vertical only (an altitude, a vertical velocity)."""
 

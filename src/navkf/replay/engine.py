@@ -31,7 +31,7 @@ from navkf.pacing import Pacer
 from navkf.pipeline import PipelineConfig
 from navkf.replay.replayer import Progress, Replayer, run_log
 from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status
+from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, VelocityFix
 
 __all__ = [
     "ReplayError",
@@ -53,7 +53,7 @@ def replay_samples(
 ) -> Iterator[tuple[int, Sample]]:
     """In memory: ``(log_time_ns, sample)`` of each record followed by its outputs.
 
-    Inputs (accel, position) go through one :class:`Replayer`; each is yielded,
+    Inputs (accel, position, velocity) go through one :class:`Replayer`; each is yielded,
     then the estimate and status it produced (same log time). Other samples
     (truth...) pass through unchanged; recorded estimates and statuses are
     dropped (they would be mistaken for the new ones). Ends with the closing
@@ -62,7 +62,11 @@ def replay_samples(
     replayer = Replayer(config)
     log_time = 0
     for log_time, sample in records:
-        if type(sample) is AccelSample or type(sample) is PositionFix:
+        if (
+            type(sample) is AccelSample
+            or type(sample) is PositionFix
+            or type(sample) is VelocityFix
+        ):
             yield log_time, sample
             estimate, status = replayer.feed(sample)
             if estimate is not None:

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 from navkf.estimator.config import AidOutcome
 from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import InputSample, PositionFix
+from navkf.samples import InputSample, PositionFix, VelocityFix
 
 __all__ = ["FUSED", "aid_outcomes"]
 
@@ -38,18 +38,24 @@ def aid_outcomes(
         pipeline.feed(sample)
         for outcome in pipeline.deferred_outcomes:  # released in stamp order
             _, index = waiting.pop(0)
-            outcomes[index] = outcome.value
-        if type(sample) is PositionFix:
+            if index >= 0:
+                outcomes[index] = outcome.value
+        if type(sample) is PositionFix or type(sample) is VelocityFix:
             first = pipeline.last_outcome
             assert isinstance(first, AidOutcome)
+            # a velocity aid is buffered like a position one, but has no place in the list
+            index = len(outcomes) if type(sample) is PositionFix else -1
             if first is AidOutcome.BUFFERED:
-                bisect.insort(waiting, (sample.stamp_ns, len(outcomes)))
-            outcomes.append(first.value)
+                bisect.insort(waiting, (sample.stamp_ns, index))
+            if index >= 0:
+                outcomes.append(first.value)
         if navigator is not None and len(waiting) > navigator.pending_aids:
             # a re-initialisation dropped the buffered aids ahead of its new time base
             for _, index in waiting[navigator.pending_aids :]:
-                outcomes[index] = AidOutcome.REJECTED_EARLY.value
+                if index >= 0:
+                    outcomes[index] = AidOutcome.REJECTED_EARLY.value
             del waiting[navigator.pending_aids :]
     for _, index in waiting:
-        outcomes[index] = AidOutcome.REJECTED_EARLY.value
+        if index >= 0:
+            outcomes[index] = AidOutcome.REJECTED_EARLY.value
     return outcomes
