@@ -34,6 +34,7 @@ from typing import Literal, get_args
 __all__ = [
     "AXES",
     "G_MPS2",
+    "ISA_P0_PA",
     "LEVEL",
     "Axis",
     "Dcm",
@@ -47,6 +48,7 @@ __all__ = [
     "kinematic_accel_mps2",
     "line_position_m",
     "ned_along_axis",
+    "pressure_altitude_m",
     "quaternion_from_euler",
 ]
 
@@ -65,6 +67,17 @@ LEVEL: Dcm = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 # WGS-84
 _A_M = 6378137.0
 _E2 = 6.69437999014e-3
+
+
+ISA_P0_PA = 101_325.0
+"""Sea-level pressure of the standard atmosphere [Pa]."""
+
+
+def pressure_altitude_m(pressure_pa: float) -> float:
+    """The standard atmosphere's altitude of a static pressure (the troposphere formula) [m]."""
+    if not pressure_pa > 0.0:  # also NaN
+        return math.nan
+    return 44_330.77 * (1.0 - float((pressure_pa / ISA_P0_PA) ** 0.190_263))
 
 
 def dcm_from_quaternion(w: float, x: float, y: float, z: float) -> Dcm:

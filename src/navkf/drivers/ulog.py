@@ -39,6 +39,7 @@ import orjson
 from numpy.typing import NDArray
 from pyulog import ULog  # type: ignore[import-untyped]
 
+from navkf.drivers.axis import ISA_P0_PA
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic, quiet_library
 from navkf.errors import ConfigError, LogFormatError
@@ -62,7 +63,6 @@ _RELATIVE_INVALID = 0x7FFFFFFF  # PX4 RELATIVE_TIMESTAMP_INVALID
 _LOGGING_TOPIC = "/ulog/logging"
 _SPAN_SHORT = 0.8
 """A sample averages part of its interval when its integral is below this share of it."""
-_ISA_P0_PA = 101_325.0
 
 
 def pressure_altitude_m(pressure: list[float]) -> list[float]:
@@ -77,7 +77,7 @@ def pressure_altitude_m(pressure: list[float]) -> list[float]:
     if float(np.nanmedian(p)) < 2000.0:
         p = p * 100.0
     with np.errstate(invalid="ignore", divide="ignore"):
-        alt: list[float] = (44_330.77 * (1.0 - (p / _ISA_P0_PA) ** 0.190_263)).tolist()
+        alt: list[float] = (44_330.77 * (1.0 - (p / ISA_P0_PA) ** 0.190_263)).tolist()
     return alt
 
 

@@ -7,14 +7,18 @@ float32 fields carry ~1e-7 relative rounding, hence the tolerances.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from navkf.drivers.axis import geodetic_to_ned_m
+from navkf.drivers.importer import open_importer
+from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import FUSED_GRACE_S, MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.samples import AccelSample, PositionFix
+from navkf.samples import AccelSample, PositionFix, VelocityFix
 from tests.drivers.mavlink.packets import G, Sender, decode
 
 T0 = 1_700_000_000 * 10**9  # arrival time of the first message (wall-clock ns)
@@ -401,3 +405,110 @@ def test_a_better_accelerometer_taking_over_never_steps_back_in_time() -> None:
     stamps = [x.stamp_ns for x in out]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps) == 2
     assert rejected(m, "SCALED_IMU2") == {"time_backwards": 1}
+
+
+# -- the aid option: baro and GNSS vertical velocity (issue 19) -----------------------------
+def _pack(msg: Any) -> bytes:
+    return Sender().pack(msg)
+
+
+def test_default_aid_is_the_position_alone_as_before() -> None:
+    s = Sender()
+    out = feed(
+        mapper(),
+        [
+            s.highres_imu(1_000, (0.0, 0.0, -G)),  # fields 0b111111: no pressure_alt bit
+            _pack(dialect.MAVLink_scaled_pressure_message(2, 1013.25, 0.0, 2000)),
+            s.gps_input(3_000, LAT, LON, 321.5, v_acc=0.8),
+        ],
+    )
+    assert [type(x).__name__ for x in out] == ["AccelSample", "PositionFix"]
+    assert out[1].kind == "gps"
+
+
+def test_gps_input_and_hil_gps_vd_are_the_up_velocity() -> None:
+    vel = dialect.MAVLink_gps_input_message(
+        3_000_000,
+        0,
+        0,
+        0,
+        0,
+        3,
+        round(LAT * 1e7),
+        round(LON * 1e7),
+        321.5,
+        1.0,
+        1.0,
+        0.5,
+        -0.25,
+        1.75,
+        0.4,
+        0.0,
+        0.8,
+        10,
+        0,
+    )  # fmt: skip  vd = +1.75 m/s: descending; speed_accuracy 0.4 m/s
+    no_acc = dialect.MAVLink_gps_input_message(
+        4_000_000, 0, dialect.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY, 0, 0, 3,
+        round(LAT * 1e7), round(LON * 1e7), 321.5, 1.0, 1.0, 0.0, 0.0, -2.0, 0.4, 0.0, 0.8, 10, 0,
+    )  # fmt: skip
+    no_vert = dialect.MAVLink_gps_input_message(
+        5_000_000, 0, dialect.GPS_INPUT_IGNORE_FLAG_VEL_VERT, 0, 0, 3,
+        round(LAT * 1e7), round(LON * 1e7), 321.5, 1.0, 1.0, 0.0, 0.0, 9.0, 0.4, 0.0, 0.8, 10, 0,
+    )  # fmt: skip
+    hil = dialect.MAVLink_hil_gps_message(
+        6_000_000, 3, round(LAT * 1e7), round(LON * 1e7), 321_500, 100, 100, 0, 0, 0, -150, 0, 10
+    )  # vd = -150 cm/s: climbing
+    m = mapper(position="GPS_INPUT", aid=["gps", "gps_velocity"], velocity_std_mps=0.6)
+    out = feed(m, [_pack(x) for x in (vel, no_acc, no_vert, hil)])
+    velocities = [(x.velocity_mps, x.std_mps) for x in out if type(x) is VelocityFix]
+    assert velocities == [
+        (pytest.approx(-1.75), pytest.approx(0.4)),
+        (pytest.approx(2.0), 0.6),  # accuracy flagged as ignored: velocity_std_mps
+        (pytest.approx(1.5), 0.6),  # HIL_GPS has no accuracy
+    ]
+    assert sum(type(x) is PositionFix for x in out) == 3  # the position goes on as before
+    down = mapper(position="GPS_INPUT", aid="gps_velocity", axis="down")
+    (only,) = feed(down, [_pack(vel)])
+    assert type(only) is VelocityFix and only.velocity_mps == pytest.approx(1.75)
+
+
+def test_baro_from_scaled_pressure_and_highres_imu_pressure_alt() -> None:
+    m = mapper(aid=["gps", "baro"], baro_std_m=1.5)
+    # ISA: 898.746 hPa is 1000 m; 1013.25 hPa is 0 m
+    out = feed(
+        m,
+        [_pack(dialect.MAVLink_scaled_pressure_message(t, p, 0.0, 2000))
+         for t, p in ((10, 898.746), (20, 1013.25))],
+    )  # fmt: skip
+    assert [(x.position_m, x.std_m, x.kind) for x in out] == [
+        (pytest.approx(1000.0, abs=1.0), 1.5, "baro"),
+        (pytest.approx(0.0, abs=0.1), 1.5, "baro"),
+    ]
+    imu = dialect.MAVLink_highres_imu_message(
+        30_000, 0.0, 0.0, -G, 0, 0, 0, 0, 0, 0, 1013.0, 0, 123.5, 20.0, 0b111 | 0x800, 0
+    )
+    m = mapper(aid="baro")
+    accel, baro = feed(m, [_pack(imu)])
+    assert type(accel) is AccelSample and (baro.position_m, baro.kind) == (123.5, "baro")
+    assert any("baro aid from HIGHRES_IMU" in e for e in m.events)
+    # SCALED_PRESSURE after HIGHRES_IMU: one baro kind is used, the other unselected
+    assert feed(m, [_pack(dialect.MAVLink_scaled_pressure_message(40, 900.0, 0.0, 2000))]) == []
+    with pytest.raises(ValueError, match="aid 'baro' measures the vertical"):
+        MavlinkOptions(aid="baro", axis="north")
+
+
+def test_a_real_tlogs_baro_follows_its_gnss_altitude(shared_data: Path) -> None:
+    """ArduPlane SITL (uavlogviewer_vtol.tlog): SCALED_PRESSURE against GPS_RAW_INT."""
+    imp = open_importer(shared_data / "uavlogviewer_vtol.tlog", {"aid": ["gps", "baro"]})
+    items = [x for _, x in imp.records() if type(x) is PositionFix]
+    gps = [x for x in items if x.kind == "gps"]
+    baro = [x for x in items if x.kind == "baro"]
+    assert 780 <= len(gps) <= 815 and 775 <= len(baro) <= 810
+    t_gps = np.asarray([x.stamp_ns for x in gps]) * 1e-9
+    p_gps = np.asarray([x.position_m for x in gps])
+    t_baro = np.asarray([x.stamp_ns for x in baro]) * 1e-9
+    residual = np.asarray([x.position_m for x in baro]) - np.interp(t_baro, t_gps, p_gps)
+    residual -= residual.mean()
+    assert float(np.ptp(p_gps)) > 20.0  # it flies: the check is not one of two constants
+    assert float(np.sqrt(np.mean(residual**2))) < 3.0

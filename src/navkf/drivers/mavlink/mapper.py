@@ -54,6 +54,7 @@ from navkf.drivers.axis import (
     kinematic_accel_mps2,
     line_position_m,
     ned_along_axis,
+    pressure_altitude_m,
 )
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.options import (
@@ -64,7 +65,7 @@ from navkf.drivers.mavlink.options import (
     MavlinkOptions,
 )
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US, RESYNC_AFTER, TimeMapper
-from navkf.samples import AccelSample, PositionFix
+from navkf.samples import AccelSample, PositionFix, VelocityFix
 
 __all__ = [
     "FUSED_GRACE_S",
@@ -74,7 +75,7 @@ __all__ = [
     "MavlinkMapper",
 ]
 
-Mapped = AccelSample | PositionFix
+Mapped = AccelSample | PositionFix | VelocityFix
 
 MAX_SPECIFIC_FORCE_MPS2 = 1e4
 """≈ 1000 g: beyond any IMU's range (±16 g typical, 400 g for high-g parts)."""
@@ -96,8 +97,11 @@ _NED_FRAMES = frozenset(
 _FRD_FRAMES = frozenset({dialect.MAV_FRAME_LOCAL_FRD})
 _FLU_FRAMES = frozenset({dialect.MAV_FRAME_LOCAL_FLU})
 _IMU_ACCEL_BITS = 0b111  # HIGHRES_IMU.fields_updated: xacc, yacc, zacc
+_IMU_PRESSURE_ALT_BIT = 0x800  # HIGHRES_IMU_UPDATED_PRESSURE_ALT
+BARO_KINDS = ("HIGHRES_IMU", "SCALED_PRESSURE")
+"""Baro altitude messages (aid ``baro``): the first one heard is used."""
 
-_Handler = Callable[[Any, "Counter[str]", int, int], "Mapped | None"]
+_Handler = Callable[[Any, "Counter[str]", int, int], "Mapped | list[Mapped] | None"]
 
 
 def _finite(*values: float) -> bool:
@@ -138,6 +142,11 @@ class MavlinkMapper:
         self._first_arrival_ns: int | None = None
         self._raw_position_seen = False
         self._noted: set[str] = set()
+        self._aids = options.aid
+        self._gps = "gps" in options.aid
+        self._baro = "baro" in options.aid
+        self._velocity = "gps_velocity" in options.aid
+        self.baro_kind: str | None = None
         self._axis = options.axis
         self._bearing = options.line_bearing_deg
         self._raw_scale = options.accel_scale_mps2_per_lsb
@@ -157,6 +166,10 @@ class MavlinkMapper:
             m.MAVLink_odometry_message: self._odometry,
             m.MAVLink_vision_position_estimate_message: self._vision_position_estimate,
         }
+        if self._baro:
+            self._handlers[m.MAVLink_scaled_pressure_message] = self._scaled_pressure
+        if self._velocity:
+            self._handlers[m.MAVLink_hil_gps_message] = self._hil_gps
         if options.is_body_axis:
             self._note(
                 "no_position",
@@ -201,9 +214,13 @@ class MavlinkMapper:
             return []
         if sample is None:
             return []
+        if type(sample) is list:  # one message, two aids (or an accelerometer and a baro)
+            counts["mapped"] += len(sample)
+            self.counters["mapped"] += len(sample)
+            return sample
         counts["mapped"] += 1
         self.counters["mapped"] += 1
-        return [sample]
+        return [sample]  # type: ignore[list-item]
 
     def reject(self, name: str, reason: str, *, total: bool = True) -> None:
         """Count a message of type ``name`` rejected before mapping (by signing, say).
@@ -351,16 +368,99 @@ class MavlinkMapper:
 
     def _highres_imu(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
-    ) -> Mapped | None:
+    ) -> Mapped | list[Mapped] | None:
         updated = msg.fields_updated
+        usec = msg.time_usec
+        baro = None
+        if self._baro and msg.id == 0 and (not updated or updated & _IMU_PRESSURE_ALT_BIT):
+            baro = self._baro_fix(
+                "HIGHRES_IMU", counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US,
+                msg.pressure_alt,
+            )  # fmt: skip
         if msg.id != 0 or (updated and not updated & _IMU_ACCEL_BITS):
             counts["unselected"] += 1  # another IMU instance, or no new accelerometer reading
-            return None
-        usec = msg.time_usec
-        return self._accel(
+            return baro
+        accel = self._accel(
             "HIGHRES_IMU", counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US,
             msg.xacc, msg.yacc, msg.zacc,
         )  # fmt: skip
+        if baro is None:
+            return accel
+        return [baro] if accel is None else [accel, baro]
+
+    # -- baro and GNSS velocity (the aid option) ----------------------------------------
+    def _baro_fix(
+        self,
+        kind: str,
+        counts: Counter[str],
+        comp: int,
+        arrival_ns: int,
+        sensor_ns: int,
+        epoch: bool,
+        alt_m: float,
+    ) -> PositionFix | None:
+        """A baro altitude as the ``baro`` aid (σ ``baro_std_m``); the first kind heard is used."""
+        if self.baro_kind is None:
+            self.baro_kind = kind
+            self._component["baro"] = comp
+            self._note(f"baro:{kind}", f"baro aid from {kind}")
+        elif self.baro_kind != kind or not self._same_component("baro", comp, counts):
+            counts["unselected"] += 1
+            return None
+        if not _finite(alt_m):
+            self._reject(counts, "non_finite")
+            return None
+        if abs(alt_m) > 1e5:
+            self._reject(counts, "absurd_value")
+            return None
+        stamp = self._stamp(comp, "baro", sensor_ns, epoch, arrival_ns)
+        if isinstance(stamp, str):
+            self._reject(counts, stamp)
+            return None
+        position = alt_m if self._axis == "up" else -alt_m
+        return PositionFix(stamp, position, self.options.baro_std_m, self.source, "baro")
+
+    def _scaled_pressure(
+        self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
+    ) -> Mapped | None:
+        alt = pressure_altitude_m(msg.press_abs * 100.0)  # hPa
+        return self._baro_fix(
+            "SCALED_PRESSURE", counts, comp, arrival_ns, msg.time_boot_ms * 1_000_000, False, alt
+        )
+
+    def _velocity_fix(
+        self,
+        counts: Counter[str],
+        comp: int,
+        arrival_ns: int,
+        sensor_ns: int,
+        epoch: bool,
+        v_down_mps: float,
+        std_mps: float,
+    ) -> VelocityFix | None:
+        """A GNSS NED down velocity as the ``gps_velocity`` aid, up-positive along ``up``."""
+        if not _finite(v_down_mps):
+            self._reject(counts, "non_finite")
+            return None
+        if abs(v_down_mps) > 1e3:
+            self._reject(counts, "absurd_value")
+            return None
+        std = std_mps if math.isfinite(std_mps) and std_mps > 0 else self.options.velocity_std_mps
+        stamp = self._stamp(comp, "velocity", sensor_ns, epoch, arrival_ns)
+        if isinstance(stamp, str):
+            self._reject(counts, stamp)
+            return None
+        velocity = -v_down_mps if self._axis == "up" else v_down_mps
+        return VelocityFix(stamp, velocity, max(std, 1e-3), self.source)
+
+    def _hil_gps(self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int) -> Mapped | None:
+        if msg.fix_type < 3:
+            self._reject(counts, "no_fix")
+            return None
+        usec = msg.time_usec
+        return self._velocity_fix(
+            counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US, msg.vd * 0.01, math.nan
+        )  # vd in cm/s, no accuracy field
 
     def _scaled_imu(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
@@ -435,7 +535,7 @@ class MavlinkMapper:
 
     # -- positions ----------------------------------------------------------------------
     def _select_position(self, kind: str, counts: Counter[str], arrival_ns: int, comp: int) -> bool:
-        if self.options.is_body_axis:
+        if self.options.is_body_axis or not self._gps:
             counts["unselected"] += 1
             return False
         fused = kind in FUSED_POSITION_KINDS
@@ -550,7 +650,28 @@ class MavlinkMapper:
 
     def _gps_input(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
-    ) -> Mapped | None:
+    ) -> Mapped | list[Mapped] | None:
+        velocity = None
+        ignore = msg.ignore_flags
+        if (
+            self._velocity
+            and msg.fix_type >= 3
+            and not ignore & dialect.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+        ):
+            no_speed_accuracy = ignore & dialect.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+            usec = msg.time_usec
+            velocity = self._velocity_fix(
+                counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US, msg.vd,
+                math.nan if no_speed_accuracy else msg.speed_accuracy,
+            )  # fmt: skip
+        position = self._gps_input_position(msg, counts, comp, arrival_ns) if self._gps else None
+        if velocity is None:
+            return position
+        return [velocity] if position is None else [position, velocity]
+
+    def _gps_input_position(
+        self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
+    ) -> PositionFix | None:
         if not self._select_position("GPS_INPUT", counts, arrival_ns, comp):
             return None
         ignore = msg.ignore_flags

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 from navkf.drivers.axis import AXES, G_MPS2, Axis
+from navkf.drivers.flightlog import VERTICAL_ONLY, aid_kinds
 from navkf.drivers.mavlink import MESSAGE_IDS
 from navkf.validation import check_fields
 
@@ -72,6 +73,11 @@ class MavlinkOptions:
     device such as ``/dev/ttyACM0`` or ``COM3``, or a ``.tlog`` path).
     ``max_time_drift_s``: how far a message's mapped sensor time may be from
     its arrival time before the arrival time is used and counted.
+    ``aid``: the aid kinds mapped (``"gps"``, ``"baro"``, ``"gps_velocity"``, one
+    or a list; default ``["gps"]``, the position aid ``position`` selects, as
+    before): ``baro`` from ``SCALED_PRESSURE`` / ``HIGHRES_IMU.pressure_alt``
+    (σ ``baro_std_m``), ``gps_velocity`` from ``GPS_INPUT`` / ``HIL_GPS`` ``vd``
+    (σ ``speed_accuracy``, else ``velocity_std_mps``).
     """
 
     url: str = "udpin:127.0.0.1:14550"
@@ -88,6 +94,9 @@ class MavlinkOptions:
     allow_unsigned: tuple[str, ...] = ()
     accel_scale_mps2_per_lsb: float = MG_MPS2
     max_time_drift_s: float = 5.0
+    aid: str | tuple[str, ...] = ("gps",)
+    baro_std_m: float = 2.0
+    velocity_std_mps: float = 0.5
 
     def __post_init__(self) -> None:
         check_fields(self)  # numeric keys: navkf.validation.RANGES
@@ -116,6 +125,18 @@ class MavlinkOptions:
                 f"allow_unsigned: unknown MAVLink message name(s) {', '.join(map(repr, unknown))} "
                 "(names as in the ardupilotmega/common dialect, e.g. 'HEARTBEAT', 'RADIO_STATUS')"
             )
+        kinds = aid_kinds(self.aid) or ()
+        object.__setattr__(self, "aid", kinds)  # one form: a tuple of kinds
+        vertical_only = [k for k in kinds if k in VERTICAL_ONLY]
+        if vertical_only and self.axis not in ("up", "down"):
+            raise ValueError(
+                f"aid {', '.join(repr(k) for k in vertical_only)} measures the vertical: "
+                f"axis must be up or down, not {self.axis!r}"
+            )
+        for name in ("baro_std_m", "velocity_std_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 1e-3 <= value <= 1e4):
+                raise ValueError(f"{name} must be in 0.001 .. 1e+04, got {value!r}")
         if self.allow_unsigned and not self.signing_key:
             raise ValueError(
                 "allow_unsigned needs signing_key: without signing every packet is accepted"
