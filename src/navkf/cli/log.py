@@ -63,11 +63,13 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Pat
                     "importer": conversion.importer,
                     "config_origin": conversion.config_origin,
                     "inputs": conversion.inputs,
+                    "aids": conversion.aids,
                     "raw": conversion.raw,
                     "mapping": conversion.mapping,
                     "counters": conversion.counters,
                     "rejected_by_reason": conversion.rejected_by_reason,
                     "events": conversion.events,
+                    "damage": conversion.damage,
                 }
             click.echo(json.dumps(out, indent=2))
             return
