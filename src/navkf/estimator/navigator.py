@@ -176,6 +176,8 @@ class StreamRunner:
         self.at_rest = False
         """The last at-rest window's verdict (see ``ZeroVelocityConfig``)."""
         self._coverage_noted = False
+        self._span_sum = 0.0  # Σ span_s and Σ Δt of the samples before the coverage note
+        self._dt_sum = 0.0
         self.step_q_vv = 0.0
         """Velocity variance added to the last filter step for the time no sample saw
         [(m/s)²] (0 unless the accelerometer is decimated; see :meth:`on_accel`)."""
@@ -253,6 +255,25 @@ class StreamRunner:
         self.at_rest = self._quiet_windows >= _REST_WINDOWS
         self._rest_due = self.at_rest
 
+    def _note_coverage(self, stamp_ns: int, span_s: float, dt: float) -> None:
+        """Once, after a few samples: how much of the time the samples cover (typical values)."""
+        n = self._noise_n
+        self._span_sum += span_s
+        self._dt_sum += dt
+        if n < 16.0:
+            return
+        self._coverage_noted = True
+        coverage = self._span_sum / self._dt_sum
+        if coverage < _COVERAGE_NOTE:
+            k = self._noise_n
+            self._event(
+                stamp_ns,
+                f"accelerometer samples cover {coverage:.0%} of the time: each averages "
+                f"{self._span_sum / k * 1e3:.1f} ms of a {self._dt_sum / k * 1e3:.0f} ms "
+                f"interval; the motion between them (σ {math.sqrt(self._noise_var):.2g} "
+                f"m/s²) is added as process noise",
+            )
+
     def _unobserved(
         self, stamp_ns: int, gap: int, accel_mps2: float, span_s: float
     ) -> tuple[float, float]:
@@ -265,16 +286,10 @@ class StreamRunner:
             self._noise_var += (0.5 * d * d - self._noise_var) / n
         dt = gap / 1e9
         coverage = span_s / dt
+        if not self._coverage_noted:
+            self._note_coverage(stamp_ns, span_s, dt)
         if coverage >= 1.0:
             return accel_mps2, 0.0
-        if not self._coverage_noted and coverage < _COVERAGE_NOTE and self._noise_n >= 8.0:
-            self._coverage_noted = True
-            self._event(
-                stamp_ns,
-                f"accelerometer samples cover {coverage:.0%} of the time: each averages "
-                f"{span_s * 1e3:.1f} ms of a {dt * 1e3:.0f} ms interval; the motion between "
-                f"them (σ {math.sqrt(self._noise_var):.2g} m/s²) is added as process noise",
-            )
         motion = self._motion_var
         noise = (1.0 - coverage) * self._noise_var
         if noise <= 0.0:
