@@ -3,6 +3,9 @@
 * Output: ``-o/--out`` everywhere, metavar ``FILE`` or ``DIR``.
 * Inputs: must exist (``click.Path(exists=True)``): a missing input is a usage
   error, exit code 2, like every other usage error.
+* Writable: an output whose folder cannot be written (read-only, no permission) is
+  refused before any work, one line, exit code 1 (:func:`check_writable`): the
+  same as any other disk error.
 * Overwrite: ``--force`` everywhere something is written. Without it a file
   output that exists, or a folder output that exists and is not empty, is a
   usage error (exit 2). With it, only the files the command writes are
@@ -13,12 +16,14 @@
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import click
 
+from navkf.errors import NavkfError
 from navkf.logs.info import plural
 from navkf.validation import problem
 
@@ -28,6 +33,7 @@ __all__ = [
     "aid_rate_option",
     "check_out_dir",
     "check_out_file",
+    "check_writable",
     "duration_option",
     "force_option",
     "in_range",
@@ -94,6 +100,7 @@ def check_out_file(path: Path, force: bool) -> None:
     if not path.parent.is_dir():
         why = "is not a directory" if path.parent.exists() else "does not exist"
         raise click.UsageError(f"directory {path.parent} {why}")
+    check_writable(path.parent, path)
 
 
 def check_out_dir(path: Path, force: bool) -> None:
@@ -102,6 +109,23 @@ def check_out_dir(path: Path, force: bool) -> None:
         raise click.UsageError(f"{path} exists and is not a directory")
     if path.is_dir() and not force and any(path.iterdir()):
         raise click.UsageError(f"{path} is not empty (use --force to overwrite what is in it)")
+    folder = path
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent  # the folder the output's missing folders are created in
+    check_writable(folder, path)
+
+
+def check_writable(folder: Path, output: Path) -> None:
+    """Refuse (:class:`NavkfError`, exit 1) an ``output`` whose ``folder`` cannot be written.
+
+    Tried, not asked: a temporary file is created and removed, because ``os.access``
+    says yes to root on a read-only mount or an immutable folder.
+    """
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".navkf-probe-"):
+            pass
+    except OSError as exc:
+        raise NavkfError(f"cannot write {output}: {folder}: {exc.strerror or exc}") from exc
 
 
 def in_range(low: float, high: float, unit: str) -> Callable[..., float | None]:
