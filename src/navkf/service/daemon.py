@@ -92,8 +92,9 @@ def log_path(directory: Path, vehicle: str, now_ns: int | None = None) -> Path:
 class Service:
     """Sources → bus → pipeline → Zenoh + MCAP, for one vehicle.
 
-    ``start()`` opens everything (raising :class:`NavkfError` before any
-    source runs if Zenoh or the log cannot be opened); ``run()`` is the
+    ``start()`` opens everything: Zenoh, the sources, then the log (raising
+    :class:`NavkfError`, with every source stopped and no log file left, if one
+    of them cannot be opened); ``run()`` is the
     estimation loop and returns after ``request_stop()``, ``duration_s``, or
     when every source has ended; it always shuts down cleanly.
     """
@@ -133,7 +134,7 @@ class Service:
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
-        """Open Zenoh and the log, then start the sources."""
+        """Open Zenoh, then the sources, then the log (a step that fails leaves no file)."""
         try:
             session = open_session(self.config.zenoh)
             try:
@@ -147,10 +148,13 @@ class Service:
             if not self._stop.is_set():
                 if self.config.foxglove.enabled:  # before the log: a port in use leaves no file
                     self.live = self._open_live_view()
-                if self.config.log.enabled:
-                    self.sink = self._open_log()
+                # the sources before the log: one that cannot open (a port in use, no such
+                # CAN interface) leaves no empty log. What they read meanwhile waits on the
+                # bus and is logged when the loop takes it, as every input is.
                 for driver in self.drivers:
                     driver.start(self.bus)
+                if self.config.log.enabled:
+                    self.sink = self._open_log()
         except BaseException:
             self._shutdown()
             raise
