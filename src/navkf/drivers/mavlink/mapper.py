@@ -15,8 +15,12 @@ each come from one component (the first one mapped), with stamps increasing
 across kinds, so a takeover never steps back in time.
 
 Attitude (``attitude``): ``auto`` rotates with the latest ``ATTITUDE_QUATERNION``
-(or, if none has been heard, ``ATTITUDE``); until one is heard, and always with
-``level``, the vehicle is taken as level (one event says so).
+while one is fresh (heard within :data:`ATTITUDE_STALE_S`), else with the latest
+``ATTITUDE``: a sender that stops its quaternions falls back to its Euler angles, and
+back again when they return, each switch an event (the first
+:data:`ATTITUDE_SWITCH_EVENTS`, then counted in ``attitude_switches`` only). Until
+one is heard, and always with ``level``, the vehicle is taken as level (one event
+says so).
 
 Position (``position``): by ``axis``, ``up``/``down`` from an altitude or NED
 ``z``, ``north``/``east`` from latitude/longitude projected onto the line
@@ -85,7 +89,11 @@ FUSED_GRACE_S = 2.0
 MIN_STD_M = 1e-3
 MAX_STD_M = 1e4
 ATTITUDE_STALE_S = 1.0
-"""An attitude older than this when an accelerometer sample is mapped is counted as stale."""
+"""An attitude older than this when an accelerometer sample is mapped is counted as stale;
+an ``ATTITUDE_QUATERNION`` older than this (arrival time) gives way to ``ATTITUDE``."""
+ATTITUDE_SWITCH_EVENTS = 10
+"""Switches between attitude messages said as events; later ones are only counted
+(a sender flapping between them must not grow the events without bound)."""
 _MAX_ANGLE_RAD = 2 * math.pi + 0.01
 
 _ACCEL_RANK = {kind: rank for rank, kind in enumerate(ACCEL_KINDS)}
@@ -132,6 +140,7 @@ class MavlinkMapper:
         self.attitude_kind: str | None = "level" if options.attitude == "level" else None
         self._c_bn: Dcm = LEVEL
         self._attitude_ns: int | None = None
+        self._quaternion_arrival_ns: int | None = None  # when the last one used arrived
         self._last_ns: dict[tuple[int, str], int] = {}
         self._backwards: dict[tuple[int, str], tuple[int, int]] = {}  # run, last stamp
         self._component: dict[str, int] = {}  # role (accel, position) → the component used
@@ -390,11 +399,41 @@ class MavlinkMapper:
             self._reject(counts, stamp)
             return
         if self.attitude_kind != kind:
-            self.attitude_kind = kind
-            self._note(f"attitude:{kind}", f"attitude from {kind}")
+            self._switch_attitude(kind, arrival_ns)
+        if kind == "ATTITUDE_QUATERNION":
+            self._quaternion_arrival_ns = arrival_ns
         self._c_bn = c_bn
         self._attitude_ns = stamp
         counts["used"] += 1
+
+    def _quaternion_fresh(self, arrival_ns: int) -> bool:
+        """An ``ATTITUDE_QUATERNION`` arrived within :data:`ATTITUDE_STALE_S` of ``arrival_ns``."""
+        last = self._quaternion_arrival_ns
+        return last is not None and arrival_ns - last <= ATTITUDE_STALE_S * 1e9
+
+    def _switch_attitude(self, kind: str, arrival_ns: int) -> None:
+        """The attitude now comes from ``kind``: the first time and every fallback, an event."""
+        previous = self.attitude_kind
+        self.attitude_kind = kind
+        first_quaternion = kind == "ATTITUDE_QUATERNION" and self._quaternion_arrival_ns is None
+        if previous is None or previous == "level" or first_quaternion:
+            self._note(f"attitude:{kind}", f"attitude from {kind}")
+            return
+        self.counters["attitude_switches"] += 1
+        n = self.counters["attitude_switches"]
+        if n > ATTITUDE_SWITCH_EVENTS:
+            return
+        if kind == "ATTITUDE":
+            last = self._quaternion_arrival_ns or arrival_ns
+            why = f"no ATTITUDE_QUATERNION for {(arrival_ns - last) / 1e9:.1f} s"
+        else:
+            why = "heard again"
+        more = (
+            "; further switches are counted in attitude_switches only"
+            if n == ATTITUDE_SWITCH_EVENTS
+            else ""
+        )
+        self.events.append(f"{self.source}: attitude from {kind} ({why}{more})")
 
     def _attitude_quaternion(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
@@ -419,7 +458,7 @@ class MavlinkMapper:
     def _attitude(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
     ) -> Mapped | None:
-        if self.options.attitude == "level" or self.attitude_kind == "ATTITUDE_QUATERNION":
+        if self.options.attitude == "level" or self._quaternion_fresh(arrival_ns):
             counts["unselected"] += 1
             return None
         angles = (msg.roll, msg.pitch, msg.yaw)
