@@ -327,6 +327,35 @@ class Client(Closing):
                     return message.sample
             time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
 
+    def query(self, key: str, *, timeout_s: float = 2.0) -> list[Message]:
+        """Every answer to a get of ``key`` (wildcards allowed: ``navkf/*/status``), decoded.
+
+        Retries, as :meth:`latest` does, until an answer comes or ``timeout_s`` passes
+        (``[]``); :class:`TransportError` if the get fails or an answer does not decode.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return []
+            with zenoh_errors(f"get {key}"):
+                replies = list(self.session.get(key, timeout=max(remaining, 0.01)))
+            out: list[Message] = []
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    out.append(
+                        decode_message(
+                            str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()
+                        )
+                    )
+                except DecodeError as exc:
+                    raise TransportError(f"get {key}: reply does not decode: {exc}") from exc
+            if out:
+                return out
+            time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
+
     def watch(
         self, vehicle: str | None = None, callback: Callable[[str, bool], Any] | None = None
     ) -> Watch:

@@ -293,7 +293,11 @@ def test_sigterm_leaves_a_finished_mcap_that_replays_bit_for_bit(live_run: LiveR
     assert mismatch is None, mismatch.describe()
     # what subscribers saw over Zenoh is exactly what was logged
     by_seq = {e.seq: e for e in logged}
-    assert all(by_seq[m.sample.seq] == m.sample for m in live_run.estimates)
+    # (in wire form: an initializing estimate's NaN position is never == itself; the
+    # sources start before the log, so a subscriber may well see those first estimates)
+    assert all(
+        wire.encode(by_seq[m.sample.seq]) == wire.encode(m.sample) for m in live_run.estimates
+    )
     # the config the log was made with travels in it
     config_toml = tomllib.loads(_meta(paths[0])["config_toml"])
     assert config_toml["vehicle"]["name"] == VEHICLE

@@ -8,12 +8,17 @@ import sys
 import time
 from collections import deque
 from datetime import UTC, datetime
+from typing import TYPE_CHECKING
 
 import click
 
 from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import NavkfError
 from navkf.samples import Estimate, Status
+from navkf.service.cause import cause_of
+
+if TYPE_CHECKING:
+    from navkf.client import Client
 
 __all__ = ["DEFAULT_TIMEOUT_S", "RateMeter", "echo", "format_line", "json_line"]
 
@@ -103,6 +108,25 @@ def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None =
     return line
 
 
+def _silence(nk: Client, key: str, timeout_s: float, where: str) -> str:
+    """Why nothing came: what the services' status says when they answer, else where we asked.
+
+    Estimates stop while the service goes on (no accelerometer, a lost link): its status
+    still flows and says why, so echo says that rather than asking if it is reachable.
+    """
+    silent = f"nothing on {key!r} for {timeout_s:g} s"
+    if key.endswith("/estimate"):
+        answers = nk.query(key.removesuffix("estimate") + "status", timeout_s=1.0)
+        said = [
+            f"{m.vehicle} status {m.sample.status}: {cause_of(m.sample)}"
+            for m in answers
+            if isinstance(m.sample, Status)
+        ]
+        if said:
+            return f"{silent}; `navkf run` at {where} answers: " + "; ".join(said)
+    return f"{silent} (is `navkf run` reachable at {where}?)"
+
+
 @click.command("echo")
 @click.option("--vehicle", help="Vehicle name (default: every vehicle, navkf/*/estimate).")
 @click.option("--key", "key_expr", help="Zenoh key expression, e.g. 'navkf/*/status'.")
@@ -178,10 +202,7 @@ def echo(
                             err=True,
                         )
                     if timeout_s and now - last > timeout_s:
-                        raise NavkfError(
-                            f"nothing on {key!r} for {timeout_s:g} s (is `navkf run` "
-                            f"reachable at {where}?)"
-                        )
+                        raise NavkfError(_silence(nk, key, timeout_s, where))
                     continue
                 last = now
                 rate = meter.add(now)

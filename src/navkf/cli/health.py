@@ -4,9 +4,11 @@ For container ``HEALTHCHECK``s and monitoring: the answer comes from the
 service itself over Zenoh (its liveliness token, then a ``get`` of its
 status), never from a process list. Healthy (exit 0): the token exists and
 the status answered is not ``invalid``. Anything else is exit 1 with one
-line saying what was missing. A filter that is ``degraded`` or
-``dead_reckoning`` is healthy here: the service works, its inputs are poor, and
-restarting it would not help (the line says the status, for alerts).
+line saying what was missing, or why the status is invalid (the service's
+standing cause: ``no accelerometer for 26 s; source fc: link lost``). A
+filter that is ``degraded`` or ``dead_reckoning`` is healthy here: the service
+works, its inputs are poor, and restarting it would not help (the line says the
+status and its cause, for alerts).
 
 With ``--config FILE.toml`` (the service's own file) the vehicle, the TLS
 files and where to ask come from it: the service's ``listen`` endpoints (the
@@ -25,6 +27,7 @@ from navkf.cli.options import input_file
 from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import ConfigError, NavkfError
 from navkf.samples import Status
+from navkf.service.cause import cause_of
 
 __all__ = ["health"]
 
@@ -113,7 +116,9 @@ def health(
         f"navkf health: {name} status {status.status}, {estimates} estimates, "
         f"answered in {took_ms:.0f} ms"
     )
+    why = cause_of(status)
     if status.status == "invalid":
-        events = "; ".join(status.events) or "no event given"
-        raise NavkfError(f"health: {name} status invalid ({events})")
+        raise NavkfError(f"health: {name} status invalid: {why}")
+    if status.status != "ok":
+        line += f"; {why}"
     click.echo(line)

@@ -36,6 +36,7 @@ did, so the process always exits:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import threading
 import time
@@ -51,6 +52,7 @@ from navkf.logs import LogWriter
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.service import systemd
+from navkf.service.cause import StatusCause
 from navkf.service.clock import SensorClock, SourceMeter
 from navkf.service.config import ServiceConfig
 from navkf.service.foxglove import LiveView
@@ -122,6 +124,8 @@ class Service:
         self.clock = SensorClock()
         self.meters: dict[str, SourceMeter] = {}
         self._events: list[str] = []
+        self.cause = StatusCause(config.pipeline.navigator)
+        """Why the status word is what it is: an event on each change, the standing cause."""
         self._stop = threading.Event()
         self._last_log_ns = 0
         self._started = False
@@ -463,7 +467,7 @@ class Service:
                 self._finished_reported.add(driver.source)
                 self._events.append(f"source {driver.source} ended")
         events, self._events = [*base.events, *self._events], []
-        return Status(
+        status = Status(
             base.stamp_ns,
             "invalid" if self.failure is not None else base.status,
             counters,
@@ -473,12 +477,25 @@ class Service:
             sources,
             events,
         )
+        # the word's cause, from the pipeline's ages and the sources' states just composed
+        self.cause.filter_events(base.events, mono)
+        failure = None if self.failure is None else f"estimation stopped: {_describe(self.failure)}"
+        changes = self.cause.update(status, mono, failure=failure)
+        return dataclasses.replace(status, events=[*events, *changes]) if changes else status
 
     def _publish_status(self, mono_ns: int) -> None:
         status = self.status(mono_ns)
         payload = wire.encode(status)
         if self.transport is not None:
-            self.transport.publish_status(payload)
+            # a get (`navkf health`, `navkf echo` when estimates stop) also hears why, however
+            # long ago the word changed: the standing cause as the answer's last event
+            standing = self.cause.standing
+            answer = (
+                None
+                if standing is None
+                else wire.encode(dataclasses.replace(status, events=[*status.events, standing]))
+            )
+            self.transport.publish_status(payload, answer)
         if self.sink is not None or self.live is not None:
             self._record((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
         if self.on_status is not None:

@@ -108,8 +108,9 @@ class ServiceTransport:
         except zenoh.ZError:
             self.counters["zenoh_put_errors"] += 1
 
-    def publish_status(self, payload: bytes) -> None:
-        self._latest[self._status_key] = payload
+    def publish_status(self, payload: bytes, answer: bytes | None = None) -> None:
+        """Put ``payload``; a get of the status is answered with ``answer`` (default the same)."""
+        self._latest[self._status_key] = payload if answer is None else answer
         try:
             self._status_pub.put(payload)
             self.counters["zenoh_status_put"] += 1
