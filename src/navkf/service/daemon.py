@@ -47,7 +47,7 @@ from typing import Any
 from navkf import wire
 from navkf.bus import SampleBus
 from navkf.drivers import Driver, make_driver
-from navkf.errors import ConfigError, LogError, NavkfError
+from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
@@ -57,7 +57,7 @@ from navkf.service.clock import SensorClock, SourceMeter
 from navkf.service.config import ServiceConfig
 from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
-from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
+from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
 from navkf.tomlfile import dump_toml
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 from navkf.zenoh_config import open_session
@@ -140,7 +140,11 @@ class Service:
     def start(self) -> None:
         """Open Zenoh, then the sources, then the log (a step that fails leaves no file)."""
         try:
-            session = open_session(self.config.zenoh)
+            try:
+                session = open_session(self.config.zenoh)
+            except TransportError as exc:
+                self._refuse_duplicate_on_port(exc)
+                raise
             try:
                 self._refuse_duplicate(session)
                 self.transport = ServiceTransport(session, self.config.vehicle)
@@ -188,6 +192,27 @@ class Service:
                 f"vehicle {vehicle!r} is already running: another daemon holds the liveliness "
                 f"token {found}; stop it or give this one another [vehicle] name"
             )
+
+    def _refuse_duplicate_on_port(self, exc: TransportError) -> None:
+        """A listen port in use: if this vehicle's daemon holds it, the duplicate's exit 2.
+
+        Two daemons of one vehicle with the same ``listen`` collide on the port before
+        they can see each other's token; asking whoever holds the port makes that the
+        same refusal as :meth:`_refuse_duplicate` (else: the port error, exit 1).
+        """
+        zenoh = self.config.zenoh
+        if "Address already in use" not in str(exc) or (
+            zenoh.config_file is not None and "listen" not in zenoh.explicit
+        ):
+            return
+        found = alive_behind(zenoh.listen, self.config.vehicle, zenoh.tls, DUPLICATE_CHECK_S)
+        if found is not None:
+            endpoint, token = found
+            raise ConfigError(
+                f"vehicle {self.config.vehicle!r} is already running: another daemon holds "
+                f"the liveliness token {token} and listens on {endpoint}, this one's listen "
+                "endpoint; stop it or give this one another [vehicle] name"
+            ) from exc
 
     def _open_live_view(self) -> LiveView:
         """The log's topics (truth if ``log.truth``), served whether or not a log is written."""

@@ -14,10 +14,11 @@ from typing import Any
 
 import zenoh
 
+from navkf.errors import TransportError
 from navkf.topics import alive_key, estimate_key, link_key, status_key
-from navkf.zenoh_config import zenoh_errors
+from navkf.zenoh_config import TlsFiles, ZenohSettings, open_session, zenoh_errors
 
-__all__ = ["ServiceTransport", "alive_elsewhere"]
+__all__ = ["ServiceTransport", "alive_behind", "alive_elsewhere"]
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 PROBE_PERIOD_S = 1.0
@@ -34,6 +35,39 @@ def alive_elsewhere(session: zenoh.Session, vehicle: str, timeout_s: float) -> s
         for reply in session.liveliness().get(alive_key(vehicle), timeout=timeout_s):
             if reply.ok is not None:
                 return str(reply.ok.key_expr)
+    return None
+
+
+def alive_behind(
+    endpoints: tuple[str, ...], vehicle: str, tls: TlsFiles | None, timeout_s: float
+) -> tuple[str, str] | None:
+    """``(endpoint, token)`` of a daemon of ``vehicle`` listening on one of ``endpoints``.
+
+    For a listen endpoint this daemon could not bind: connect to it as a client would
+    and ask for the vehicle's liveliness token. ``None`` when nobody answers there or
+    the holder is not that vehicle's daemon (another program, another vehicle).
+    """
+    for endpoint in endpoints:
+        settings = ZenohSettings(
+            listen=(),
+            connect=(endpoint,),
+            explicit=frozenset({"connect"}),
+            tls=tls,
+            connect_timeout_s=timeout_s,
+        )
+        try:
+            session = open_session(settings)
+        except TransportError:
+            continue
+        try:
+            found = alive_elsewhere(session, vehicle, timeout_s)
+        except TransportError:
+            found = None
+        finally:
+            with contextlib.suppress(Exception):
+                session.close()  # type: ignore[no-untyped-call]
+        if found is not None:
+            return endpoint, found
     return None
 
 
