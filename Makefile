@@ -9,7 +9,7 @@ NATIVE := $(VENV)/.native
 NATIVE_SRC := setup.py $(shell find src/navkf -name '*.py')
 PURE   := build/pure
 
-.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv
+.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv wheel
 
 venv: $(NATIVE)
 
@@ -31,6 +31,11 @@ $(NATIVE): $(STAMP) $(NATIVE_SRC)
 
 demo: $(NATIVE)
 	$(BIN)/navkf demo --force
+
+# The sdist and, built from it, the wheel (the hot path compiled where a C compiler
+# exists, else pure) in dist/: what docs/install.md installs where navkf runs.
+wheel: $(STAMP)
+	$(BIN)/python -m build --no-isolation --outdir dist .
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks setup.py
@@ -67,5 +72,5 @@ bench-latency: $(NATIVE)
 	$(BIN)/python benchmarks/bench_latency.py --duration 600
 
 clean:
-	rm -rf $(VENV) build *.egg-info .mypy_cache .pytest_cache .ruff_cache
+	rm -rf $(VENV) build dist *.egg-info .mypy_cache .pytest_cache .ruff_cache
 	find src -name '*.so' -delete

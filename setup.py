@@ -31,8 +31,15 @@ def _warn(message: str) -> None:
     print(f"navkf build: {message}; installing the pure-Python estimator", file=sys.stderr)
 
 
+# The commands that build extension modules: mypyc type-checks the whole hot path when
+# it is asked for them, so it is not asked for metadata or an sdist (each setup.py run).
+_BUILDS = {"build", "build_ext", "bdist_wheel", "editable_wheel", "develop", "install"}
+
+
 def _ext_modules() -> list[Any]:
     if os.environ.get("NAVKF_PURE"):
+        return []
+    if not _BUILDS & set(sys.argv[1:]):
         return []
     try:
         from mypyc.build import mypycify
