@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import click
@@ -63,7 +64,8 @@ def demo(
     """Run the seed's scenario through all four approaches.
 
     Writes the seed's figures (PNG) and an RMS table (rms.md, rms.csv) to OUT
-    and prints the table. An OUT that is not empty needs --force.
+    and prints the table. An OUT that is not empty needs --force. Stopped
+    (Ctrl-C) while writing, it removes the files it had added.
     """
     from navkf.demo import format_table, run_demo, write_figures, write_table
 
@@ -81,13 +83,26 @@ def demo(
         )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from exc
+    created = not out_dir.exists()
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         message = f"cannot create {out_dir}: {exc.strerror}"
         raise click.BadParameter(message, param_hint="--out") from exc
-    figures = write_figures(result, out_dir)
-    tables = write_table(result, out_dir)
+    before = set(out_dir.iterdir())
+    try:
+        figures = write_figures(result, out_dir)
+        tables = write_table(result, out_dir)
+    except BaseException:
+        # Ctrl-C or a failure halfway: take back what this run added, so that a re-run
+        # does not meet a half-written folder it needs --force for
+        for path in set(out_dir.iterdir()) - before:
+            if path.is_file():
+                path.unlink(missing_ok=True)
+        if created:
+            with contextlib.suppress(OSError):
+                out_dir.rmdir()
+        raise
     click.echo(
         f"navkf demo: {profile} profile, {duration_s:g} s, seed {seed}, "
         f"aid {aid_rate_hz:g} Hz, {discretization}"

@@ -211,13 +211,17 @@ def replay(
             copy_truth=not no_truth,
             label=source,
         )
-    click.echo(summary.describe())
+    smoothed = None
     if smooth:
         try:
-            click.echo(smooth_log(target, setup).describe())
+            smoothed = smooth_log(target, setup).describe()
         except BaseException:  # Ctrl-C, a failure: no output without what was asked for
             target.unlink(missing_ok=True)
             raise
+    # only now "wrote OUT": with --smooth, a Ctrl-C while smoothing removes OUT again
+    click.echo(summary.describe())
+    if smoothed is not None:
+        click.echo(smoothed)
     if summary.speed is not None:
         click.echo(
             f"  pacing: first to last input {summary.paced_s:.3f} s of wall time for "
