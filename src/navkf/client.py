@@ -70,6 +70,48 @@ __all__ = [
 ]
 
 
+WAIT_SLICE_S = 0.1
+"""Longest a blocking wait of the client sleeps at once (how soon it notices a Ctrl-C)."""
+
+
+def _open_interruptibly(settings: ZenohSettings) -> zenoh.Session:
+    """:func:`open_session` in a worker thread, waited for in slices of :data:`WAIT_SLICE_S`.
+
+    ``zenoh.open`` retries an endpoint inside Rust for up to ``connect_timeout_s``,
+    where Python's signal handler cannot run: a user's Ctrl-C (``navkf health``,
+    ``navkf echo``) would wait that long. Interrupted, the open is left to finish in
+    its thread, which closes the session it may still get.
+    """
+    outcome: list[zenoh.Session | BaseException] = []
+    done = threading.Event()
+    abandoned = threading.Event()
+
+    def work() -> None:
+        try:
+            session = open_session(settings)
+        except BaseException as exc:
+            outcome.append(exc)
+        else:
+            if abandoned.is_set():
+                with contextlib.suppress(Exception):
+                    session.close()  # type: ignore[no-untyped-call]
+            outcome.append(session)
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="navkf-zenoh-open", daemon=True).start()
+    try:
+        while not done.wait(WAIT_SLICE_S):
+            pass
+    except BaseException:
+        abandoned.set()
+        raise
+    result = outcome[0]
+    if isinstance(result, BaseException):
+        raise result
+    return result
+
+
 @dataclass(frozen=True, slots=True)
 class Message:
     """One received estimate or status.
@@ -234,9 +276,20 @@ class Watch(Closing):
             self._callback(vehicle, is_alive)
 
     def wait(self, vehicle: str, alive: bool = True, timeout_s: float | None = None) -> bool:
-        """Wait until ``vehicle`` is (``alive``) or is not alive; ``False`` on timeout."""
+        """Wait until ``vehicle`` is (``alive``) or is not alive; ``False`` on timeout.
+
+        In slices of :data:`WAIT_SLICE_S`: a Ctrl-C the kernel hands to one of zenoh's
+        threads only runs Python's handler once the main thread wakes up, so a single
+        long wait would hold a user's Ctrl-C for the whole timeout.
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
         with self._changed:
-            return self._changed.wait_for(lambda: (vehicle in self.alive) == alive, timeout_s)
+            while (vehicle in self.alive) != alive:
+                remaining = WAIT_SLICE_S if deadline is None else deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._changed.wait(min(remaining, WAIT_SLICE_S))
+            return True
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):
@@ -280,7 +333,7 @@ class Client(Closing):
         # the same checks as `navkf run`'s [zenoh]: a bad endpoint is one clear line
         check_settings(settings, where="")
         self.endpoints = endpoints
-        self.session = open_session(settings)
+        self.session = _open_interruptibly(settings)
         self._owned: list[Subscription | Watch] = []
 
     def subscribe(

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from navkf.sim.stream import write_sim_log
-from tests.conftest import kill_process, navkf_argv, terminal_sigint
+from tests.conftest import free_port, kill_process, navkf_argv, terminal_sigint
 
 pytestmark = pytest.mark.slow
 
@@ -83,3 +83,33 @@ def test_ctrl_c_in_demo_keeps_what_the_folder_held(tmp_path: Path) -> None:
     rc, _, stderr = _interrupt_when(args, lambda: any(out.glob("*.png")), tmp_path)
     assert rc == 130, stderr
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_ctrl_c_stops_health_while_it_waits_for_the_service(tmp_path: Path) -> None:
+    """Nobody at the endpoint: health would wait its whole --timeout (30 s) for a session.
+
+    Zenoh retries the connection inside Rust, where Python's Ctrl-C handler cannot run
+    (the signal lands on one of zenoh's threads): it used to be held until the timeout.
+    The bound below is a sixth of that wait, not a performance figure.
+    """
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        navkf_argv("health", "--connect", endpoint, "--timeout", "30"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        preexec_fn=terminal_sigint,
+    )
+    try:
+        time.sleep(2.0)  # past the imports: inside the session's open
+        assert proc.poll() is None
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        took_s = time.monotonic() - sent
+    finally:
+        kill_process(proc)  # type: ignore[arg-type]
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == ["navkf: aborted"], err
+    assert took_s < 5.0, took_s  # was ≈ 28 s: the rest of --timeout
