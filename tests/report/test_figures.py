@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from navkf.estimator.config import NavigatorConfig
+from navkf.logs import LogReader
 from navkf.logs.source import LogSource
 from navkf.metrics import RMS_CSV_COLUMNS, RmsRow, rms, write_rms_tables
 from navkf.pipeline import PipelineConfig
-from navkf.replay import replay_samples
+from navkf.replay import replay_log, replay_samples
 from navkf.report import write_report
 from navkf.report.accuracy import common_start, run_approaches
 from navkf.report.figures import _moving_rms, counter_rates, running_mean
@@ -211,3 +212,26 @@ def test_a_report_over_an_earlier_one_leaves_none_of_its_files(tmp_path: Path) -
     left = {p.name for p in out.iterdir()}
     assert left == names | {"notes.txt"}
     assert len(first.figures) == len(second.figures) + 1
+
+
+@pytest.mark.parametrize("duration_s", [33.0, 37.5])
+def test_the_last_rate_interval_is_not_a_short_tail(tmp_path: Path, duration_s: float) -> None:
+    """A 1 Hz aid over 5 s intervals: every interval ≥ 5 s, each rate 1 within one aid.
+
+    The statuses are a real replay's (`navkf replay` of a simulated log whose length is
+    not a multiple of 5 s; its final status counts the last aid). With a 2.5 s tail the
+    last rate read 1.2 aids per second (3 aids), with a 3 s one 1.33.
+    """
+    log, out = tmp_path / "sim.mcap", tmp_path / "replayed.mcap"
+    write_sim_log(log, duration_s, SimConfig(seed=3))
+    replay_log(log, out)
+    with LogReader(out) as reader:
+        statuses = [s for _, s in reader.iter_samples() if isinstance(s, Status)]
+    edges, rates = counter_rates(statuses, ["aid_accepted"], min_interval_s=5.0)
+    widths = np.diff(edges)
+    assert edges[-1] == pytest.approx(duration_s)
+    assert widths.min() >= 5.0 - 1e-6, widths
+    # whole aids in each interval: off by at most one from the 1 Hz truth, and the tail's
+    # extra aid spread over at least 5 s
+    assert np.all(np.abs(rates["aid_accepted"][1:] - 1.0) <= 1.0 / widths[1:] + 1e-9), rates
+    assert rates["aid_accepted"][-1] < 1.15, rates

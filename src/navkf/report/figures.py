@@ -119,8 +119,10 @@ def counter_rates(
     Counters are cumulative; a counter that goes down (a restarted daemon in
     the same log) counts from zero again. Interval ends are statuses at least
     ``min_interval_s`` (and half the median status period) apart; a last
-    status closer than half that to the previous end replaces it, so no rate
-    is taken over a sliver of time.
+    status closer than that to the previous end replaces it (the last interval
+    grows, up to twice as long), so no rate is taken over a shorter stretch:
+    counts of a 1 Hz aid are whole numbers, and 3 aids in a 2.5 s tail would
+    read as 1.2 per second.
     """
     ordered = sorted(statuses, key=lambda s: s.stamp_ns)
     stamps = np.asarray([s.stamp_ns for s in ordered], dtype=np.int64)
@@ -133,7 +135,7 @@ def counter_rates(
             kept.append(i)
     last = len(ordered) - 1
     if ordered and kept[-1] != last:
-        if ordered[last].stamp_ns - ordered[kept[-1]].stamp_ns < 0.5 * min_gap and len(kept) > 1:
+        if ordered[last].stamp_ns - ordered[kept[-1]].stamp_ns < min_gap and len(kept) > 1:
             kept[-1] = last
         else:
             kept.append(last)
