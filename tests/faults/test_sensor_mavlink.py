@@ -152,7 +152,9 @@ def test_injected_sensor_faults_are_counted_and_the_filter_recovers(tmp_path: Pa
     gps = src["messages"]["GPS_RAW_INT"]
     # -- counters = what was injected ---------------------------------------------------------
     assert imu["received"] == counts["imu"] and gps["received"] == counts["gps"], src["messages"]
-    assert reasons.get("time_backwards") == len(DUPLICATE_TS) + len(SWAP_TS), reasons
+    # a duplicated packet repeats its stamp; a swapped pair's second one goes back
+    assert reasons.get("time_repeated") == len(DUPLICATE_TS), reasons
+    assert reasons.get("time_backwards") == len(SWAP_TS), reasons
     # two single jumps, and a reboot costs RESYNC_AFTER - 1 = 9 messages of the stream
     assert reasons.get("time_jump") == 2 + 9, reasons
     assert src["time_drift"] == 2 + 10 and src["reboots"] == 1 and src.get("time_resyncs", 0) == 0

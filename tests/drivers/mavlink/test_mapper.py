@@ -374,7 +374,20 @@ def test_time_going_backwards_within_a_type_is_rejected() -> None:
         [s.highres_imu(t, (0, 0, -G)) for t in (10_000, 20_000, 15_000, 20_000, 30_000)],
     )
     assert [x.stamp_ns - T0 for x in out] == [0, 10_000_000, 20_000_000]
-    assert rejected(m, "HIGHRES_IMU") == {"time_backwards": 2}
+    # 15 000 went back; the second 20 000 is the last stamp again: a repeat, counted apart
+    assert rejected(m, "HIGHRES_IMU") == {"time_backwards": 1, "time_repeated": 1}
+
+
+def test_a_repeated_time_boot_ms_is_a_repeat_not_time_going_back() -> None:
+    s = Sender()
+    m = mapper()
+    out = feed(
+        m,
+        [s.scaled_imu(t, (0, 0, -1000)) for t in (1000, 1010, 1010, 1010, 1020, 1015)],
+    )
+    assert [x.stamp_ns - T0 for x in out] == [0, 10_000_000, 20_000_000]
+    assert rejected(m, "SCALED_IMU") == {"time_repeated": 2, "time_backwards": 1}
+    assert m.rejected_by_reason == {"time_repeated": 2, "time_backwards": 1}
 
 
 def test_one_component_per_role_a_second_imu_is_not_mixed_in() -> None:

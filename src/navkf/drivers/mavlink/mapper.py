@@ -37,8 +37,9 @@ Rejections, counted per message type and reason: ``non_finite``,
 ``absurd_value`` (|specific force| > :data:`MAX_SPECIFIC_FORCE_MPS2`,
 |position| > :data:`MAX_ABS_POSITION_M`, latitude/longitude out of range,
 angles beyond ±2π), ``bad_quaternion``, ``no_fix``, ``inaccurate``,
-``bad_covariance``, ``unsupported_frame``, ``time_backwards`` (a stamp not
-after the previous one of the same type and component), ``time_jump`` (sensor
+``bad_covariance``, ``unsupported_frame``, ``time_backwards`` (a stamp before
+the previous one of the same type and component), ``time_repeated`` (the same stamp
+again: a duplicated or resent message), ``time_jump`` (sensor
 and arrival time disagree: :mod:`navkf.drivers.mavlink.timeline`), ``other_system``.
 Messages that are well formed but not the selected kind count as ``unselected``.
 """
@@ -284,7 +285,8 @@ class MavlinkMapper:
     def _stamp(
         self, comp: int, name: str, sensor_ns: int, epoch: bool, arrival_ns: int
     ) -> int | str:
-        """The message's stamp, or why it has none: ``time_jump``, ``time_backwards``."""
+        """The message's stamp, or why it has none: ``time_jump``, ``time_backwards``,
+        ``time_repeated``."""
         stamp = self.time.stamp_ns(self.system_id or 0, comp, sensor_ns, arrival_ns, epoch=epoch)
         if stamp is None:
             return "time_jump"
@@ -297,7 +299,9 @@ class MavlinkMapper:
             run = run + 1 if stamp > previous else 1
             if run < RESYNC_AFTER:
                 self._backwards[key] = (run, stamp)
-                return "time_backwards"
+                # the same stamp again is a repeated (resent, duplicated) message, not time
+                # going back: counted apart so that a clock fault is not hidden among repeats
+                return "time_repeated" if stamp == last else "time_backwards"
             self.time.counters["time_resyncs"] += 1
         self._backwards.pop(key, None)
         self._last_ns[key] = stamp
