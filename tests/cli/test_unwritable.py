@@ -62,7 +62,12 @@ def test_an_output_root_cannot_write_is_one_line_exit_1(sim_log: Path, args: lis
     line = _one_error_line(result)
     # names what could not be written, and why (the OS's words)
     assert f"cannot write {out}" in line, line
-    assert line.endswith(("Permission denied", "Operation not permitted")), line
+    assert line.endswith(
+        (
+            "Permission denied (-o/--out names somewhere else)",
+            "Operation not permitted (-o/--out names somewhere else)",
+        )
+    ), line
     assert result.stdout == ""  # refused before any work: nothing was computed or printed
     assert not out.exists()
 
@@ -101,7 +106,12 @@ def test_report_beside_a_log_in_a_read_only_folder_is_one_line(
     assert result.returncode == 1, result.stderr
     line = _one_error_line(result)
     assert f"cannot write {immutable_dir / 'navkf-demo_report'}" in line, line
-    assert line.endswith("Operation not permitted"), line
+    assert line.endswith("Operation not permitted (-o/--out names somewhere else)"), line
+    # replay's default output is beside its input too: the same refusal
+    replayed = run_navkf("replay", log, timeout_s=120)
+    assert replayed.returncode == 1, replayed.stderr
+    line = _one_error_line(replayed)
+    assert f"cannot write {immutable_dir / 'navkf-demo.replay.mcap'}" in line, line
     # and with somewhere writable given, the same log reports
     done = run_navkf("report", log, "-o", immutable_dir.parent / "out", timeout_s=120)
     assert done.returncode == 0, done.stderr

@@ -125,7 +125,10 @@ def check_writable(folder: Path, output: Path) -> None:
         with tempfile.TemporaryFile(dir=folder, prefix=".navkf-probe-"):
             pass
     except OSError as exc:
-        raise NavkfError(f"cannot write {output}: {folder}: {exc.strerror or exc}") from exc
+        raise NavkfError(
+            f"cannot write {output}: {folder}: {exc.strerror or exc} "
+            "(-o/--out names somewhere else)"
+        ) from exc
 
 
 def in_range(low: float, high: float, unit: str) -> Callable[..., float | None]:
