@@ -9,7 +9,6 @@ as subprocesses. The rules themselves, on hand-made statuses: test_cause.py.
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import signal
@@ -113,8 +112,12 @@ dir = "{log_dir}"
         _send_then_stop(uport)
         stopped = time.monotonic()
         time.sleep(5.0)  # past the link timeout (3 s)
+        # the accelerometer's age the answers can give: from when each was asked (less a
+        # status period, 1 s, and the accelerometer's last 10 ms) to when each returned
+        health_from_s = time.monotonic() - stopped - 1.2
         health = _navkf("health", "--connect", endpoint, "--vehicle", VEHICLE)
         health_age_s = time.monotonic() - stopped
+        echo_from_s = time.monotonic() - stopped + 2.0 - 1.2  # echo asks after its 2 s
         echo = _navkf("echo", "--connect", endpoint, "--vehicle", VEHICLE, "--timeout", "2")
         echo_age_s = time.monotonic() - stopped
         daemon.send_signal(signal.SIGTERM)
@@ -136,7 +139,8 @@ dir = "{log_dir}"
     assert "; source fc: link lost, no packet for 3 s (since " in line, line
     age = float(AGE.search(line).group(1))  # type: ignore[union-attr]
     # the daemon's last status is at most a period (1 s) old; the accelerometer's age then
-    assert health_age_s - 1.6 <= age <= health_age_s + 0.2, (age, health_age_s)
+    # (printed to a tenth below 10 s, to the second above: ±0.5 s)
+    assert health_from_s - 0.5 <= age <= health_age_s + 0.5, (health_from_s, age, health_age_s)
 
     # echo: estimates stopped, the status flows: it says what the status says
     assert echo.returncode == 1
@@ -148,7 +152,7 @@ dir = "{log_dir}"
     ), line
     assert "source fc: link lost" in line
     age = float(AGE.search(line).group(1))  # type: ignore[union-attr]
-    assert echo_age_s - 2.6 <= age <= echo_age_s + 0.2, (age, echo_age_s)
+    assert echo_from_s - 0.5 <= age <= echo_age_s + 0.5, (echo_from_s, age, echo_age_s)
 
     # the log: one event on every change of word, none otherwise, each with its cause
     (log,) = sorted(log_dir.glob("*.mcap"))
@@ -175,8 +179,9 @@ dir = "{log_dir}"
     last = changes[-1]
     assert last.startswith("status invalid (was ") and "no accelerometer for " in last, last
     gone_age = float(AGE.search(last).group(1))  # type: ignore[union-attr]
-    assert 0.2 < gone_age <= 1.2  # said at the first status after the stop
-    assert math.isfinite(gone_age)
+    # said at the first status after the stop: past accel_timeout_s (0.2 s, printed to a
+    # tenth) and within a status period of it (1 s; some slack for a loaded machine)
+    assert 0.2 <= gone_age <= 1.5
 
 
 def _since(text: str) -> str:
