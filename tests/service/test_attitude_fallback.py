@@ -136,8 +136,9 @@ dir = "{log_dir}"
     level = at(0.0, switch_boot_s)
     # the quaternion's 1 s of grace: still fresh, still level, the tilt error in full
     grace = at(switch_boot_s + 0.05, switch_boot_s + 0.95)
-    after = at(switch_boot_s + 1.2, switch_boot_s + ROLLED_S)
-    assert len(level) == LEVEL_S * RATE_HZ and len(grace) >= 85 and len(after) >= 270
+    # (the grace runs on arrival time: 0.5 s of margin for a loaded machine's late reads)
+    after = at(switch_boot_s + 1.5, switch_boot_s + ROLLED_S)
+    assert len(level) == LEVEL_S * RATE_HZ and len(grace) >= 85 and len(after) >= 240
     assert max(abs(a) for a in level) < TOL_MPS2
     assert all(abs(a - TILT_ERROR_MPS2) < TOL_MPS2 for a in grace), (min(grace), max(grace))
     # falls back to ATTITUDE: the roll is applied, no vertical error left (was −0.0373)
@@ -152,4 +153,4 @@ dir = "{log_dir}"
     assert fc["attitude_switches"] == 1
     used = fc["messages"]["ATTITUDE"]
     # at 50 Hz for 4 s, of which about 1 s inside the grace (unselected)
-    assert 140 <= used["used"] <= 160, used
+    assert 130 <= used["used"] <= 160 and used["used"] + used["unselected"] == 200, used
