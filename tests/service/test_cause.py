@@ -56,10 +56,14 @@ def test_degraded_names_the_filters_last_event_within_the_hold() -> None:
     ok = _status("ok", 0.01, 0.5)
     assert tracker.update(ok, 0) == ["status ok: accelerometer and position aid fresh"]
     assert tracker.update(ok, 1_000_000_000) == []  # no change, no event
-    tracker.filter_events(["aid rejected: NIS 40.1 > 16"], 2_000_000_000)
+    # the filter's own note of the word change is not a cause: the rejection before it is
+    tracker.filter_events(
+        ["t=12.300s aid rejected: NIS 40.1 > gate 16", "t=12.300s status ok -> degraded"],
+        2_000_000_000,
+    )
     degraded = _status("degraded", 0.01, 0.5)
     assert tracker.update(degraded, 2_000_000_000) == [
-        "status degraded (was ok): aid rejected: NIS 40.1 > 16"
+        "status degraded (was ok): t=12.300s aid rejected: NIS 40.1 > gate 16"
     ]
     # past degraded_hold_s (5 s) the event no longer explains it: the rule's own words
     tracker.update(degraded, 7_500_000_000)

@@ -12,6 +12,7 @@ change.
 
 from __future__ import annotations
 
+import re
 import time
 from typing import Any
 
@@ -25,6 +26,7 @@ _BUS_PROBLEMS = {
     "bus_off": "CAN bus off",
     "error_passive": "CAN bus error-passive",
 }
+_WORD_CHANGE = re.compile(r"\bstatus \S+ -> \S+$")
 SILENT_S = 3.0
 """A source with no input for this long is said to be silent (a 1 Hz aid is not)."""
 
@@ -119,9 +121,12 @@ class StatusCause:
         self._recent: tuple[int, str] | None = None  # (monotonic ns, the filter's last event)
 
     def filter_events(self, events: list[str], mono_ns: int) -> None:
-        """The filter's events of this status period (the last one explains ``degraded``)."""
-        if events:
-            self._recent = (mono_ns, events[-1])
+        """The filter's events of this status period: the last that is not the filter's own
+        note of a word change (``t=12.300s status ok -> degraded``) explains ``degraded``."""
+        for event in reversed(events):
+            if not _WORD_CHANGE.search(event):
+                self._recent = (mono_ns, event)
+                return
 
     def update(self, status: Status, mono_ns: int, *, failure: str | None = None) -> list[str]:
         """The events this status adds: one when its word differs from the previous one."""
