@@ -70,6 +70,48 @@ __all__ = [
 ]
 
 
+WAIT_SLICE_S = 0.1
+"""Longest a blocking wait of the client sleeps at once (how soon it notices a Ctrl-C)."""
+
+
+def _open_interruptibly(settings: ZenohSettings) -> zenoh.Session:
+    """:func:`open_session` in a worker thread, waited for in slices of :data:`WAIT_SLICE_S`.
+
+    ``zenoh.open`` retries an endpoint inside Rust for up to ``connect_timeout_s``,
+    where Python's signal handler cannot run: a user's Ctrl-C (``navkf health``,
+    ``navkf echo``) would wait that long. Interrupted, the open is left to finish in
+    its thread, which closes the session it may still get.
+    """
+    outcome: list[zenoh.Session | BaseException] = []
+    done = threading.Event()
+    abandoned = threading.Event()
+
+    def work() -> None:
+        try:
+            session = open_session(settings)
+        except BaseException as exc:
+            outcome.append(exc)
+        else:
+            if abandoned.is_set():
+                with contextlib.suppress(Exception):
+                    session.close()  # type: ignore[no-untyped-call]
+            outcome.append(session)
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="navkf-zenoh-open", daemon=True).start()
+    try:
+        while not done.wait(WAIT_SLICE_S):
+            pass
+    except BaseException:
+        abandoned.set()
+        raise
+    result = outcome[0]
+    if isinstance(result, BaseException):
+        raise result
+    return result
+
+
 @dataclass(frozen=True, slots=True)
 class Message:
     """One received estimate or status.
@@ -234,9 +276,20 @@ class Watch(Closing):
             self._callback(vehicle, is_alive)
 
     def wait(self, vehicle: str, alive: bool = True, timeout_s: float | None = None) -> bool:
-        """Wait until ``vehicle`` is (``alive``) or is not alive; ``False`` on timeout."""
+        """Wait until ``vehicle`` is (``alive``) or is not alive; ``False`` on timeout.
+
+        In slices of :data:`WAIT_SLICE_S`: a Ctrl-C the kernel hands to one of zenoh's
+        threads only runs Python's handler once the main thread wakes up, so a single
+        long wait would hold a user's Ctrl-C for the whole timeout.
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
         with self._changed:
-            return self._changed.wait_for(lambda: (vehicle in self.alive) == alive, timeout_s)
+            while (vehicle in self.alive) != alive:
+                remaining = WAIT_SLICE_S if deadline is None else deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._changed.wait(min(remaining, WAIT_SLICE_S))
+            return True
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):
@@ -280,7 +333,7 @@ class Client(Closing):
         # the same checks as `navkf run`'s [zenoh]: a bad endpoint is one clear line
         check_settings(settings, where="")
         self.endpoints = endpoints
-        self.session = open_session(settings)
+        self.session = _open_interruptibly(settings)
         self._owned: list[Subscription | Watch] = []
 
     def subscribe(
@@ -325,6 +378,35 @@ class Client(Closing):
                         # the docs promise TransportError for everything a get can hit
                         raise TransportError(f"get {key}: reply does not decode: {exc}") from exc
                     return message.sample
+            time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
+
+    def query(self, key: str, *, timeout_s: float = 2.0) -> list[Message]:
+        """Every answer to a get of ``key`` (wildcards allowed: ``navkf/*/status``), decoded.
+
+        Retries, as :meth:`latest` does, until an answer comes or ``timeout_s`` passes
+        (``[]``); :class:`TransportError` if the get fails or an answer does not decode.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return []
+            with zenoh_errors(f"get {key}"):
+                replies = list(self.session.get(key, timeout=max(remaining, 0.01)))
+            out: list[Message] = []
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    out.append(
+                        decode_message(
+                            str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()
+                        )
+                    )
+                except DecodeError as exc:
+                    raise TransportError(f"get {key}: reply does not decode: {exc}") from exc
+            if out:
+                return out
             time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
 
     def watch(

@@ -36,6 +36,7 @@ did, so the process always exits:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import threading
 import time
@@ -46,16 +47,17 @@ from typing import Any
 from navkf import wire
 from navkf.bus import SampleBus
 from navkf.drivers import Driver, make_driver
-from navkf.errors import ConfigError, LogError, NavkfError
+from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.service import systemd
+from navkf.service.cause import StatusCause
 from navkf.service.clock import SensorClock, SourceMeter
 from navkf.service.config import ServiceConfig
 from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
-from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
+from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
 from navkf.tomlfile import dump_toml
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 from navkf.zenoh_config import open_session
@@ -92,8 +94,9 @@ def log_path(directory: Path, vehicle: str, now_ns: int | None = None) -> Path:
 class Service:
     """Sources → bus → pipeline → Zenoh + MCAP, for one vehicle.
 
-    ``start()`` opens everything (raising :class:`NavkfError` before any
-    source runs if Zenoh or the log cannot be opened); ``run()`` is the
+    ``start()`` opens everything: Zenoh, the sources, then the log (raising
+    :class:`NavkfError`, with every source stopped and no log file left, if one
+    of them cannot be opened); ``run()`` is the
     estimation loop and returns after ``request_stop()``, ``duration_s``, or
     when every source has ended; it always shuts down cleanly.
     """
@@ -121,6 +124,8 @@ class Service:
         self.clock = SensorClock()
         self.meters: dict[str, SourceMeter] = {}
         self._events: list[str] = []
+        self.cause = StatusCause(config.pipeline.navigator)
+        """Why the status word is what it is: an event on each change, the standing cause."""
         self._stop = threading.Event()
         self._last_log_ns = 0
         self._started = False
@@ -133,9 +138,13 @@ class Service:
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
-        """Open Zenoh and the log, then start the sources."""
+        """Open Zenoh, then the sources, then the log (a step that fails leaves no file)."""
         try:
-            session = open_session(self.config.zenoh)
+            try:
+                session = open_session(self.config.zenoh)
+            except TransportError as exc:
+                self._refuse_duplicate_on_port(exc)
+                raise
             try:
                 self._refuse_duplicate(session)
                 self.transport = ServiceTransport(session, self.config.vehicle)
@@ -147,10 +156,13 @@ class Service:
             if not self._stop.is_set():
                 if self.config.foxglove.enabled:  # before the log: a port in use leaves no file
                     self.live = self._open_live_view()
-                if self.config.log.enabled:
-                    self.sink = self._open_log()
+                # the sources before the log: one that cannot open (a port in use, no such
+                # CAN interface) leaves no empty log. What they read meanwhile waits on the
+                # bus and is logged when the loop takes it, as every input is.
                 for driver in self.drivers:
                     driver.start(self.bus)
+                if self.config.log.enabled:
+                    self.sink = self._open_log()
         except BaseException:
             self._shutdown()
             raise
@@ -180,6 +192,27 @@ class Service:
                 f"vehicle {vehicle!r} is already running: another daemon holds the liveliness "
                 f"token {found}; stop it or give this one another [vehicle] name"
             )
+
+    def _refuse_duplicate_on_port(self, exc: TransportError) -> None:
+        """A listen port in use: if this vehicle's daemon holds it, the duplicate's exit 2.
+
+        Two daemons of one vehicle with the same ``listen`` collide on the port before
+        they can see each other's token; asking whoever holds the port makes that the
+        same refusal as :meth:`_refuse_duplicate` (else: the port error, exit 1).
+        """
+        zenoh = self.config.zenoh
+        if "Address already in use" not in str(exc) or (
+            zenoh.config_file is not None and "listen" not in zenoh.explicit
+        ):
+            return
+        found = alive_behind(zenoh.listen, self.config.vehicle, zenoh.tls, DUPLICATE_CHECK_S)
+        if found is not None:
+            endpoint, token = found
+            raise ConfigError(
+                f"vehicle {self.config.vehicle!r} is already running: another daemon holds "
+                f"the liveliness token {token} and listens on {endpoint}, this one's listen "
+                "endpoint; stop it or give this one another [vehicle] name"
+            ) from exc
 
     def _open_live_view(self) -> LiveView:
         """The log's topics (truth if ``log.truth``), served whether or not a log is written."""
@@ -459,7 +492,7 @@ class Service:
                 self._finished_reported.add(driver.source)
                 self._events.append(f"source {driver.source} ended")
         events, self._events = [*base.events, *self._events], []
-        return Status(
+        status = Status(
             base.stamp_ns,
             "invalid" if self.failure is not None else base.status,
             counters,
@@ -469,12 +502,25 @@ class Service:
             sources,
             events,
         )
+        # the word's cause, from the pipeline's ages and the sources' states just composed
+        self.cause.filter_events(base.events, mono)
+        failure = None if self.failure is None else f"estimation stopped: {_describe(self.failure)}"
+        changes = self.cause.update(status, mono, failure=failure)
+        return dataclasses.replace(status, events=[*events, *changes]) if changes else status
 
     def _publish_status(self, mono_ns: int) -> None:
         status = self.status(mono_ns)
         payload = wire.encode(status)
         if self.transport is not None:
-            self.transport.publish_status(payload)
+            # a get (`navkf health`, `navkf echo` when estimates stop) also hears why, however
+            # long ago the word changed: the standing cause as the answer's last event
+            standing = self.cause.standing
+            answer = (
+                None
+                if standing is None
+                else wire.encode(dataclasses.replace(status, events=[*status.events, standing]))
+            )
+            self.transport.publish_status(payload, answer)
         if self.sink is not None or self.live is not None:
             self._record((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
         if self.on_status is not None:
