@@ -48,6 +48,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.pacing",
             "navkf.tomlfile",
             "navkf.zenoh_config",
+            "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP
             "navkf.sim.stream",
             "navkf.metrics",  # RMS and its table files, shared by demo and report
             "navkf.plotting",  # figure helpers (writes PNGs), shared by demo and report

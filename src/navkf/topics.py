@@ -7,6 +7,10 @@ module is the one place their names are spelled. Zenoh keys of vehicle ``V``::
     navkf/V/status     put at 1 Hz;               get → the latest status
     navkf/V/alive      liveliness token while the daemon runs
     navkf/V/link       the daemon's own 1 Hz probe of its routers (nobody serves it)
+
+With ``[ros2] enabled`` the daemon is also a ROS 2 node (rmw_zenoh's keys, built
+by :mod:`navkf.ros2.graph` from the names below, relative to the node); a bag
+written by ``--ros2`` uses the same names under the node ``/navkf``.
 """
 
 from __future__ import annotations
@@ -19,6 +23,13 @@ __all__ = [
     "INPUT_TOPICS",
     "KEY_ROOT",
     "POSITION_TOPIC",
+    "ROS2_ACCEL_BIAS",
+    "ROS2_BAG_NAMESPACE",
+    "ROS2_BAG_NODE",
+    "ROS2_IMU",
+    "ROS2_ODOMETRY",
+    "ROS2_POSITION",
+    "ROS2_STATUS",
     "SMOOTHED_TOPIC",
     "STATUS_TOPIC",
     "TOPIC_OF_KIND",
@@ -42,6 +53,21 @@ SMOOTHED_TOPIC: Final = "/navkf/smoothed"
 """RTS-smoothed estimates (``navkf replay --smooth``): the estimate schema, never live."""
 INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC))
 """What the estimator consumes."""
+
+# -- ROS 2 topics (private to the node: ~ = /<namespace>/<node>) -------------------------------
+ROS2_ODOMETRY: Final = "~/odometry"
+"""nav_msgs/msg/Odometry: every estimate."""
+ROS2_ACCEL_BIAS: Final = "~/accel_bias"
+"""geometry_msgs/msg/Vector3Stamped: every estimate's accelerometer bias."""
+ROS2_STATUS: Final = "~/status"
+"""diagnostic_msgs/msg/DiagnosticArray: every status (1 Hz)."""
+ROS2_IMU: Final = "~/imu"
+"""sensor_msgs/msg/Imu: the accelerometer input (bags only)."""
+ROS2_POSITION: Final = "~/position"
+"""geometry_msgs/msg/PointStamped: the position aid (bags only)."""
+ROS2_BAG_NAMESPACE: Final = "/"
+ROS2_BAG_NODE: Final = "navkf"
+"""A bag's topics are the node ``/navkf``'s: ``/navkf/odometry``..."""
 
 # -- Zenoh keys ------------------------------------------------------------------------------
 KEY_ROOT = "navkf"

@@ -95,6 +95,12 @@ class _LiveLine:
     help="Where the Foxglove WebSocket server listens (implies --foxglove).",
 )
 @click.option(
+    "--ros2",
+    is_flag=True,
+    help="Also be a ROS 2 node on rmw_zenoh's keys: ~/odometry, ~/accel_bias, ~/status "
+    "([ros2] table; docs/ros2.md).",
+)
+@click.option(
     "--duration",
     "duration_s",
     type=float,
@@ -132,6 +138,7 @@ def run(
     connect: tuple[str, ...],
     foxglove: bool,
     foxglove_listen: str | None,
+    ros2: bool,
     duration_s: float | None,
     sim_profile: str | None,
     sim_seed: int | None,
@@ -146,6 +153,8 @@ def run(
     navkf/<vehicle>/estimate and a status on navkf/<vehicle>/status at 1 Hz,
     and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
     SIGTERM. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
+    With --ros2 it is also a ROS 2 node that rmw_zenoh_cpp machines on the same
+    Zenoh network see (`ros2 topic echo /<vehicle>/navkf/odometry`).
     """
     from navkf.service.config import Overrides, load_config
     from navkf.tomlfile import dump_toml
@@ -172,6 +181,7 @@ def run(
         duration_s=duration_s,
         foxglove=foxglove,
         foxglove_listen=foxglove_listen,
+        ros2=ros2,
     )
     config = load_config(config_path, overrides)
     if check:

@@ -30,6 +30,7 @@ from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
 from navkf.options import build
 from navkf.pipeline import PipelineConfig
+from navkf.ros2.graph import name_problem, namespace_problem
 from navkf.tomlfile import read_toml
 from navkf.validation import RANGES
 from navkf.zenoh_config import TlsFiles, ZenohSettings, settings_problems
@@ -38,13 +39,16 @@ __all__ = [
     "FoxgloveSettings",
     "LogSettings",
     "Overrides",
+    "Ros2Settings",
     "ServiceConfig",
     "SourceSpec",
     "default_log_dir",
     "load_config",
 ]
 
-SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove")
+SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove", "ros2")
+ROS2_DOMAIN_MAX = 232
+"""The largest ROS 2 domain id (the range ROS 2 documents for ``ROS_DOMAIN_ID``)."""
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 _ZENOH_EXPLICIT = ("mode", "listen", "connect")
 
@@ -97,6 +101,22 @@ class FoxgloveSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class Ros2Settings:
+    """The ``[ros2]`` table: the daemon as a ROS 2 node on rmw_zenoh's keys (off by default).
+
+    ``namespace`` is the effective one: absolute (``/`` or ``/a/b``), the
+    config's ``""`` already replaced by ``/<vehicle name>``.
+    """
+
+    enabled: bool = False
+    domain_id: int = 0
+    namespace: str = "/demo"
+    node_name: str = "navkf"
+    frame_id: str = "map"
+    child_frame_id: str = "base_link"
+
+
+@dataclass(frozen=True, slots=True)
 class ServiceConfig:
     """Everything ``navkf run`` needs, validated. ``table`` is the effective TOML."""
 
@@ -110,6 +130,7 @@ class ServiceConfig:
     source_path: Path | None = None
     table: dict[str, Any] = field(default_factory=dict)
     foxglove: FoxgloveSettings = FoxgloveSettings()
+    ros2: Ros2Settings = Ros2Settings()
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +148,7 @@ class Overrides:
     duration_s: float | None = None
     foxglove: bool = False
     foxglove_listen: str | None = None
+    ros2: bool = False
 
 
 # -- the sections as dataclasses, so `build` checks keys and types ------------------------------
@@ -172,6 +194,50 @@ class _BusTable:
 class _FoxgloveTable:
     enabled: bool = False
     listen: str = "127.0.0.1:8765"
+
+
+@dataclass(frozen=True, slots=True)
+class _Ros2Table:
+    enabled: bool = False
+    domain_id: int = 0
+    namespace: str = ""
+    node_name: str = "navkf"
+    frame_id: str = "map"
+    child_frame_id: str = "base_link"
+
+
+def _ros2_settings(table: _Ros2Table, vehicle: str, problems: list[str]) -> Ros2Settings | None:
+    """The ``[ros2]`` names checked as ROS 2 checks them; ``""`` namespace = ``/<vehicle>``."""
+    before = len(problems)
+    if not 0 <= table.domain_id <= ROS2_DOMAIN_MAX:
+        problems.append(f"ros2.domain_id: {table.domain_id} is not in 0..{ROS2_DOMAIN_MAX}")
+    namespace = table.namespace or f"/{vehicle}"
+    why = namespace_problem(namespace)
+    if why is not None and (table.enabled or table.namespace):  # the derived one only matters on
+        hint = (
+            f' (the default is "/<vehicle name>": vehicle {vehicle!r} is no ROS 2 name, '
+            "so set [ros2] namespace)"
+            if not table.namespace
+            else ""
+        )
+        problems.append(f"ros2.namespace: {why}{hint}")
+    why = name_problem(table.node_name)
+    if why is not None:
+        problems.append(f"ros2.node_name: {why}")
+    for key in ("frame_id", "child_frame_id"):
+        value = getattr(table, key)
+        if not value or any(c.isspace() for c in value):
+            problems.append(f"ros2.{key}: {value!r}: a frame id is a non-empty word")
+    if len(problems) > before:
+        return None
+    return Ros2Settings(
+        table.enabled,
+        table.domain_id,
+        namespace,
+        table.node_name,
+        table.frame_id,
+        table.child_frame_id,
+    )
 
 
 def _foxglove_listen(value: str, where: str, problems: list[str]) -> tuple[str, int] | None:
@@ -248,6 +314,8 @@ def _apply_overrides(table: dict[str, Any], ov: Overrides, problems: list[str]) 
         table.setdefault("foxglove", {})["enabled"] = True
     if ov.foxglove_listen is not None:
         table.setdefault("foxglove", {})["listen"] = ov.foxglove_listen
+    if ov.ros2:
+        table.setdefault("ros2", {})["enabled"] = True
     if ov.sim:
         sims = [
             t
@@ -379,6 +447,11 @@ def load_config(
     if ft is not None and (address := _foxglove_listen(ft.listen, "foxglove.listen", problems)):
         foxglove = FoxgloveSettings(ft.enabled, *address)
 
+    rt = build(_Ros2Table, table.get("ros2", {}), "ros2", problems)
+    ros2: Ros2Settings | None = None
+    if rt is not None and vehicle is not None:
+        ros2 = _ros2_settings(rt, vehicle.name, problems)
+
     duration_s = ov.duration_s
     if duration_s is not None:
         why = RANGES["duration_s"].problem(duration_s)
@@ -390,7 +463,7 @@ def load_config(
     if problems:
         raise ConfigError([prefix + p for p in problems])
     assert vehicle is not None and filter_built is not None and zenoh is not None
-    assert log is not None and bus is not None and foxglove is not None
+    assert log is not None and bus is not None and foxglove is not None and ros2 is not None
     pipeline, sheet = filter_built
     effective: dict[str, Any] = {
         "vehicle": {"name": vehicle.name},
@@ -423,6 +496,14 @@ def load_config(
         },
         "bus": {"size": bus.size},
         "foxglove": {"enabled": foxglove.enabled, "listen": foxglove.listen},
+        "ros2": {
+            "enabled": ros2.enabled,
+            "domain_id": ros2.domain_id,
+            "namespace": ros2.namespace,
+            "node_name": ros2.node_name,
+            "frame_id": ros2.frame_id,
+            "child_frame_id": ros2.child_frame_id,
+        },
     }
     return ServiceConfig(
         vehicle=vehicle.name,
@@ -435,4 +516,5 @@ def load_config(
         source_path=Path(path) if path is not None else None,
         table=effective,
         foxglove=foxglove,
+        ros2=ros2,
     )

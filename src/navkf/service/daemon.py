@@ -6,6 +6,8 @@ Threads and queues::
       (one per source,      (bounded,          │ Pipeline.feed → Estimate
        never block)          drops counted)    ├─▶ Zenoh put  navkf/V/estimate (every step)
                                                ├─▶ Zenoh put  navkf/V/status   (1 Hz)
+                                               ├─▶ ROS 2 (rmw_zenoh) ~/odometry, ~/accel_bias,
+                                               │   ~/status ([ros2] enabled: service/ros2.py)
                                                ├─▶ LogSink queue ──▶ MCAP writer thread
                                                │   (bounded, drops counted)
                                                └─▶ LiveView queue ──▶ Foxglove WebSocket
@@ -55,6 +57,7 @@ from navkf.service.clock import SensorClock, SourceMeter
 from navkf.service.config import ServiceConfig
 from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
+from navkf.service.ros2 import Ros2Face, Ros2Names
 from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
 from navkf.tomlfile import dump_toml
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
@@ -108,6 +111,8 @@ class Service:
         self._driver_kinds = {spec.name: spec.driver for spec in config.sources}
         self.pipeline = Pipeline(config.pipeline)
         self.transport: ServiceTransport | None = None
+        self.ros2: Ros2Face | None = None
+        """The ROS 2 node on the same session (``[ros2] enabled``)."""
         self.sink: LogSink | None = None
         self.live: LiveView | None = None
         """The Foxglove live view (``[foxglove] enabled``): what the log logs, as it happens."""
@@ -139,6 +144,8 @@ class Service:
             try:
                 self._refuse_duplicate(session)
                 self.transport = ServiceTransport(session, self.config.vehicle)
+                if self.config.ros2.enabled:
+                    self.ros2 = self._open_ros2(session)
             except BaseException:
                 with contextlib.suppress(Exception):  # the error that brought us here wins
                     session.close()  # type: ignore[no-untyped-call]
@@ -170,6 +177,24 @@ class Service:
             where,
             f", foxglove {self.live.url}" if self.live else "",
         )
+
+    def _open_ros2(self, session: Any) -> Ros2Face:
+        settings = self.config.ros2
+        names = Ros2Names(
+            settings.domain_id,
+            settings.namespace,
+            settings.node_name,
+            settings.frame_id,
+            settings.child_frame_id,
+        )
+        face = Ros2Face(session, names, hardware_id=self.config.vehicle)
+        log.info(
+            "navkf run: ROS 2 node %s on domain %d (rmw_zenoh keys): %s",
+            names.node_fqn,
+            names.domain_id,
+            ", ".join(e.topic for e in face.endpoints),
+        )
+        return face
 
     def _refuse_duplicate(self, session: Any) -> None:
         """Another daemon publishing this vehicle's keys would interleave with ours: refuse."""
@@ -338,6 +363,12 @@ class Service:
         if self.live is not None:  # after the last status: the viewer sees it too
             live, self.live = self.live, None
             live.close()
+        if self.ros2 is not None:  # its tokens go before the session closes
+            ros2, self.ros2 = self.ros2, None
+            try:
+                ros2.close()
+            except Exception as exc:
+                log.warning("closing the ROS 2 node: %s", _describe(exc))
         if self.transport is not None:
             transport, self.transport = self.transport, None
             try:
@@ -417,6 +448,8 @@ class Service:
         payload = wire.encode(estimate)
         if self.transport is not None:
             self.transport.publish_estimate(payload)
+        if self.ros2 is not None:
+            self.ros2.publish_estimate(estimate)
         self.latest = estimate
         if self.sink is not None or self.live is not None:
             self._record((ESTIMATE_TOPIC, payload, self._log_time(), estimate.stamp_ns))
@@ -442,6 +475,8 @@ class Service:
         if self.transport is not None:
             self._events.extend(self.transport.check_routers())  # outages show in the status
             counters.update(self.transport.counters)
+        if self.ros2 is not None:
+            counters.update(self.ros2.counters)
         if self.sink is not None:
             counters.update(self.sink.counters())
         if self.live is not None:
@@ -475,6 +510,8 @@ class Service:
         payload = wire.encode(status)
         if self.transport is not None:
             self.transport.publish_status(payload)
+        if self.ros2 is not None:
+            self.ros2.publish_status(status)
         if self.sink is not None or self.live is not None:
             self._record((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
         if self.on_status is not None:
