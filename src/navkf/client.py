@@ -16,6 +16,14 @@ A small layer over zenoh-python that speaks navkf's keys and JSON::
         nk.subscribe(key="navkf/*/status", callback=lambda m: print(m.key, m.sample.status))
         print(nk.vehicles())                         # live vehicles, from liveliness
 
+The daemon's ROS 2 face (``[ros2] enabled``), or any rmw_zenoh publisher, without ROS::
+
+    with Client() as nk:
+        print([(e.kind, e.node, e.topic) for e in nk.ros2_graph()])   # @ros2_lv tokens
+        with nk.subscribe_ros2("/demo/navkf/odometry") as sub:       # rosbags messages
+            for msg in sub:
+                print(msg.attachment.sequence_number, msg.message.pose.pose.position.x)
+
 Through a router with mutual TLS (docs/deployment.md)::
 
     tls = TlsFiles(Path("ca.pem"), Path("ground.pem"), Path("ground.key"))
@@ -41,13 +49,16 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 
 from navkf import wire
 from navkf.closing import Closing
 from navkf.errors import DecodeError, TransportError
+from navkf.ros2 import graph
+from navkf.ros2 import messages as ros2_messages
+from navkf.ros2.graph import Attachment, Entity
 from navkf.samples import Estimate, Status
 from navkf.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
 from navkf.zenoh_config import (
@@ -63,6 +74,8 @@ __all__ = [
     "DEFAULT_ENDPOINT",
     "Client",
     "Message",
+    "Ros2Message",
+    "Ros2Subscription",
     "Subscription",
     "TlsFiles",
     "Watch",
@@ -101,6 +114,7 @@ def decode_message(key: str, payload: bytes, received_ns: int) -> Message:
 
 
 _CLOSED = object()
+M = TypeVar("M")
 
 
 def _vehicle_of(key: str) -> str:
@@ -109,21 +123,19 @@ def _vehicle_of(key: str) -> str:
     return parts[1] if len(parts) >= 3 else key
 
 
-class Subscription(Closing):
-    """Messages on one key expression: iterate (blocking) or ``get(timeout_s)``.
+class _Feed(Closing, Generic[M]):
+    """Received messages: iterate (blocking) or ``get(timeout_s)``, or hand each to a callback.
 
     Without a callback, messages queue up to ``maxsize``; when full the *oldest*
-    is dropped (``dropped`` += 1) so a slow reader sees the newest data. Payloads
-    that do not decode are counted in ``decode_errors`` and skipped. ``missed``
-    counts estimates that never arrived (gaps in ``seq``, per key): the service
-    publishes without blocking, so a congested link drops rather than stalls.
+    is dropped (``dropped`` += 1) so a slow reader sees the newest data.
+    Payloads that do not decode are counted in ``decode_errors`` and skipped.
     """
 
     def __init__(
         self,
         session: zenoh.Session,
         key_expr: str,
-        callback: Callable[[Message], Any] | None = None,
+        callback: Callable[[M], Any] | None = None,
         *,
         maxsize: int = 1024,
     ) -> None:
@@ -134,28 +146,23 @@ class Subscription(Closing):
         self.decode_errors = 0
         self.last_error = ""
         self._callback = callback
-        self._last_seq: dict[str, int] = {}
         self._queue: queue.Queue[object] = queue.Queue(maxsize)
         self._closed = False
         with zenoh_errors(f"cannot subscribe to {key_expr!r}"):
             self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
 
+    def _decode(self, sample: zenoh.Sample, received_ns: int) -> M:
+        raise NotImplementedError
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()
-        key = str(sample.key_expr)
         try:
-            message = decode_message(key, sample.payload.to_bytes(), now)
+            message = self._decode(sample, now)
         except DecodeError as exc:
             self.decode_errors += 1
             self.last_error = str(exc)
             return
         self.received += 1
-        if isinstance(message.sample, Estimate):
-            seq = message.sample.seq
-            last = self._last_seq.get(key)
-            if last is not None and seq > last + 1:
-                self.missed += seq - last - 1
-            self._last_seq[key] = seq  # a smaller seq: the service restarted
         if self._callback is not None:
             self._callback(message)
             return
@@ -174,7 +181,7 @@ class Subscription(Closing):
                 except queue.Empty:
                     pass
 
-    def get(self, timeout_s: float | None = None) -> Message | None:
+    def get(self, timeout_s: float | None = None) -> M | None:
         """The next message, or ``None`` on timeout or once closed."""
         if self._callback is not None:
             raise TransportError("this subscription delivers to its callback; it has no queue")
@@ -185,10 +192,9 @@ class Subscription(Closing):
         if item is _CLOSED:
             self._queue.put_nowait(_CLOSED)
             return None
-        assert isinstance(item, Message)
-        return item
+        return item  # type: ignore[return-value]  # only M and _CLOSED are ever queued
 
-    def __iter__(self) -> Iterator[Message]:
+    def __iter__(self) -> Iterator[M]:
         while not self._closed:
             message = self.get(0.1)
             if message is not None:
@@ -202,6 +208,120 @@ class Subscription(Closing):
             self._subscriber.undeclare()  # type: ignore[no-untyped-call]
         # even into a full queue: a reader blocked in get() must wake up
         self._put_newest(_CLOSED)
+
+
+class Subscription(_Feed[Message]):
+    """navkf messages on one key expression (see :class:`_Feed` for the queue).
+
+    ``missed`` counts estimates that never arrived (gaps in ``seq``, per key):
+    the service publishes without blocking, so a congested link drops rather
+    than stalls.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        callback: Callable[[Message], Any] | None = None,
+        *,
+        maxsize: int = 1024,
+    ) -> None:
+        self._last_seq: dict[str, int] = {}
+        super().__init__(session, key_expr, callback, maxsize=maxsize)
+
+    def _decode(self, sample: zenoh.Sample, received_ns: int) -> Message:
+        key = str(sample.key_expr)
+        message = decode_message(key, sample.payload.to_bytes(), received_ns)
+        if isinstance(message.sample, Estimate):
+            seq = message.sample.seq
+            last = self._last_seq.get(key)
+            if last is not None and seq > last + 1:
+                self.missed += seq - last - 1
+            self._last_seq[key] = seq  # a smaller seq: the service restarted
+        return message
+
+
+@dataclass(frozen=True, slots=True)
+class Ros2Message:
+    """One message received on an rmw_zenoh data key.
+
+    ``message`` is the decoded ``rosbags`` message object (``message.pose.pose.position.x``
+    for an Odometry); ``attachment`` holds its sequence number, source timestamp and the
+    publisher's GID; ``received_ns`` is ``time.time_ns()`` on arrival.
+    """
+
+    key: str
+    topic: str
+    msgtype: str
+    message: Any
+    payload: bytes
+    attachment: Attachment | None
+    received_ns: int
+
+
+def decode_ros2(
+    key: str, payload: bytes, attachment: bytes | None, received_ns: int
+) -> Ros2Message:
+    """Decode a message on ``<domain>/<topic>/<DDS type>/<RIHS01 hash>``; :class:`DecodeError`
+    if the key is not one, the type is not known, its hash differs from the known
+    definition's, or the payload does not decode."""
+    parts = key.split("/")
+    if len(parts) < 4 or not parts[0].isdigit():
+        raise DecodeError(f"{key}: not an rmw_zenoh data key", reason="bad_key")
+    dds, rihs = parts[-2], parts[-1]
+    msgtype = graph.msgtype_of(dds)
+    if not msgtype:
+        raise DecodeError(f"{key}: {dds!r} is not a DDS type name", reason="bad_key")
+    try:
+        known = ros2_messages.type_hash(msgtype)
+    except Exception as exc:  # rosbags: a type its typestore does not have
+        raise DecodeError(f"{key}: unknown message type {msgtype}", reason="unknown_topic") from exc
+    if rihs != known:
+        raise DecodeError(
+            f"{key}: type hash {rihs} is not {msgtype}'s ({known}): another definition",
+            reason="type_hash",
+        )
+    message = ros2_messages.decode(payload, msgtype)
+    meta = None if attachment is None else graph.parse_attachment(attachment)
+    topic = "/" + "/".join(parts[1:-2])
+    return Ros2Message(key, topic, msgtype, message, payload, meta, received_ns)
+
+
+class Ros2Subscription(_Feed[Ros2Message]):
+    """Messages of a ROS 2 topic on an rmw_zenoh graph (``<domain>/<topic>/*/*``, any type).
+
+    ``missed`` counts messages that never arrived: gaps in the attachments'
+    sequence numbers, per publisher GID.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        topic: str,
+        domain_id: int = 0,
+        callback: Callable[[Ros2Message], Any] | None = None,
+        *,
+        maxsize: int = 1024,
+    ) -> None:
+        self.topic = topic
+        self._last_seq: dict[bytes, int] = {}
+        super().__init__(session, graph.data_key_expr(domain_id, topic), callback, maxsize=maxsize)
+
+    def _decode(self, sample: zenoh.Sample, received_ns: int) -> Ros2Message:
+        raw = sample.attachment
+        message = decode_ros2(
+            str(sample.key_expr),
+            sample.payload.to_bytes(),
+            None if raw is None else raw.to_bytes(),
+            received_ns,
+        )
+        meta = message.attachment
+        if meta is not None:
+            last = self._last_seq.get(meta.gid)
+            if last is not None and meta.sequence_number > last + 1:
+                self.missed += meta.sequence_number - last - 1
+            self._last_seq[meta.gid] = meta.sequence_number
+        return message
 
 
 class Watch(Closing):
@@ -281,7 +401,7 @@ class Client(Closing):
         check_settings(settings, where="")
         self.endpoints = endpoints
         self.session = open_session(settings)
-        self._owned: list[Subscription | Watch] = []
+        self._owned: list[Subscription | Ros2Subscription | Watch] = []
 
     def subscribe(
         self,
@@ -325,6 +445,43 @@ class Client(Closing):
                         # the docs promise TransportError for everything a get can hit
                         raise TransportError(f"get {key}: reply does not decode: {exc}") from exc
                     return message.sample
+            time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
+
+    def subscribe_ros2(
+        self,
+        topic: str,
+        *,
+        domain_id: int = 0,
+        callback: Callable[[Ros2Message], Any] | None = None,
+        maxsize: int = 1024,
+    ) -> Ros2Subscription:
+        """Messages of ROS 2 ``topic`` (fully qualified, e.g. ``/demo/navkf/odometry``).
+
+        Any rmw_zenoh publisher on ``domain_id`` is heard (navkf's or a ROS 2 node's).
+        """
+        sub = Ros2Subscription(self.session, topic, domain_id, callback, maxsize=maxsize)
+        self._owned.append(sub)
+        return sub
+
+    def ros2_graph(self, domain_id: int = 0, timeout_s: float = 1.0) -> list[Entity]:
+        """The ROS 2 entities alive on ``domain_id`` (rmw_zenoh liveliness tokens), sorted.
+
+        Tokens that are not rmw_zenoh's are skipped. Like :meth:`vehicles`, an
+        empty answer right after connecting is asked again until ``timeout_s``.
+        """
+        key = f"{graph.ADMIN_SPACE}/{domain_id}/**"
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.01)
+            with zenoh_errors(f"liveliness get {key}"):
+                replies = list(self.session.liveliness().get(key, timeout=remaining))
+            entities = []
+            for reply in replies:
+                if reply.ok is not None:
+                    with contextlib.suppress(DecodeError):
+                        entities.append(graph.parse_token(str(reply.ok.key_expr)))
+            if entities or time.monotonic() >= deadline:
+                return sorted(entities, key=lambda e: (e.namespace, e.node, e.kind, e.topic))
             time.sleep(min(0.05, max(deadline - time.monotonic(), 0)))
 
     def watch(

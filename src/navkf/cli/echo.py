@@ -3,19 +3,34 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
 from collections import deque
 from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import NavkfError
+from navkf.ros2.graph import namespace_problem
+from navkf.ros2.messages import to_plain
 from navkf.samples import Estimate, Status
 
-__all__ = ["DEFAULT_TIMEOUT_S", "RateMeter", "echo", "format_line", "json_line"]
+if TYPE_CHECKING:
+    from navkf.client import Ros2Message
+
+__all__ = [
+    "DEFAULT_TIMEOUT_S",
+    "RateMeter",
+    "echo",
+    "format_line",
+    "json_line",
+    "ros2_json_line",
+    "ros2_line",
+]
 
 _WALL_EPOCH_NS = 10**18  # stamps past 2001: sensor time is wall-clock time
 
@@ -103,10 +118,67 @@ def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None =
     return line
 
 
+def ros2_line(msg: Ros2Message, rate_hz: float | None = None) -> str:
+    """The compact one-line rendering of a ROS 2 message (navkf's three types; others brief)."""
+    m: Any = msg.message
+    seq = f"#{msg.attachment.sequence_number}" if msg.attachment is not None else "#?"
+    head = f"{msg.topic}  {seq}"
+    stamp = getattr(getattr(m, "header", None), "stamp", None)
+    if stamp is not None:
+        head += f"  {_stamp(stamp.sec * 1_000_000_000 + stamp.nanosec)}"
+    if msg.msgtype == "nav_msgs/msg/Odometry":
+        p, v = m.pose.pose.position, m.twist.twist.linear
+        line = (
+            f"{head}  x {p.x:+9.3f} m ±{math.sqrt(max(m.pose.covariance[0], 0.0)):.3f}"
+            f"  vx {v.x:+7.3f} m/s ±{math.sqrt(max(m.twist.covariance[0], 0.0)):.3f}"
+            f"  [{m.header.frame_id} → {m.child_frame_id}]"
+        )
+    elif msg.msgtype == "geometry_msgs/msg/Vector3Stamped":
+        line = f"{head}  x {m.vector.x:+.5f} y {m.vector.y:+.5f} z {m.vector.z:+.5f}"
+    elif msg.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
+        levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+        parts = [f"{levels.get(st.level, st.level)} {st.name}: {st.message}" for st in m.status]
+        line = f"{head}  " + "  |  ".join(parts)
+    else:
+        line = f"{head}  {msg.msgtype}"
+    if rate_hz is not None:
+        line += f"  {rate_hz:.1f} msg/s"
+    return line
+
+
+def ros2_json_line(msg: Ros2Message) -> str:
+    """One JSON object: topic, type, the attachment's fields and the message as plain values."""
+    meta = msg.attachment
+    return json.dumps(
+        {
+            "topic": msg.topic,
+            "type": msg.msgtype,
+            "sequence_number": None if meta is None else meta.sequence_number,
+            "source_timestamp_ns": None if meta is None else meta.source_timestamp_ns,
+            "publisher_gid": None if meta is None else meta.gid.hex(),
+            "message": to_plain(msg.message),
+        }
+    )
+
+
 @click.command("echo")
 @click.option("--vehicle", help="Vehicle name (default: every vehicle, navkf/*/estimate).")
 @click.option("--key", "key_expr", help="Zenoh key expression, e.g. 'navkf/*/status'.")
 @click.option("--status", "want_status", is_flag=True, help="Status messages instead of estimates.")
+@click.option(
+    "--ros2",
+    "ros2_topic",
+    metavar="TOPIC",
+    help="A ROS 2 topic on an rmw_zenoh graph instead, e.g. /demo/navkf/odometry: CDR decoded "
+    "without ROS (any standard type; navkf's three on one line).",
+)
+@click.option(
+    "--domain-id",
+    type=click.IntRange(0, 232),
+    default=0,
+    show_default=True,
+    help="ROS_DOMAIN_ID of --ros2.",
+)
 @click.option("--count", type=click.IntRange(min=1), help="Exit after this many messages.")
 @click.option(
     "--json",
@@ -129,6 +201,8 @@ def echo(
     vehicle: str | None,
     key_expr: str | None,
     want_status: bool,
+    ros2_topic: str | None,
+    domain_id: int,
     count: int | None,
     as_json: bool,
     timeout_s: float,
@@ -141,15 +215,30 @@ def echo(
     (navkf.wire) plus the vehicle it came from, a last key "vehicle" (the key's
     middle chunk). Ctrl-C exits cleanly. While nothing arrives it says on
     stderr what it waits for and where, and gives up after --timeout.
+
+    With --ros2 TOPIC it prints the messages of a ROS 2 topic published in
+    rmw_zenoh_cpp's form (by `navkf run --ros2` or any ROS 2 node on the same
+    Zenoh network): JSON lines hold the topic, type, the attachment's sequence
+    number, source timestamp and publisher GID, and the message's fields.
     """
-    from navkf.client import Client, key_for
+    from navkf.client import Client, Message, key_for
     from navkf.zenoh_config import key_expr_problem
 
     if vehicle is not None and key_expr is not None:
         raise click.UsageError("give --vehicle or --key, not both")
+    if ros2_topic is not None:
+        if vehicle is not None or key_expr is not None or want_status:
+            raise click.UsageError("--ros2 names the topic: drop --vehicle/--key/--status")
+        why = namespace_problem(ros2_topic)  # a fully qualified topic has a namespace's form
+        if why is not None:
+            raise click.BadParameter(
+                why.replace("namespace", "fully qualified topic"), param_hint="--ros2"
+            )
     if key_expr is not None and not key_expr.strip():
         raise click.BadParameter("must not be empty", param_hint="--key")
     key = key_expr or key_for(vehicle, "status" if want_status else "estimate")
+    if ros2_topic is not None:
+        key = ros2_topic
     why = key_expr_problem(key)
     if why is not None:  # a user's value: exit 2, before any session is opened
         raise click.BadParameter(why, param_hint="--key" if key_expr else "--vehicle")
@@ -159,7 +248,11 @@ def echo(
     try:
         with (
             Client(**zenoh_options.client_kwargs()) as nk,
-            nk.subscribe(key=key) as sub,
+            (
+                nk.subscribe_ros2(ros2_topic, domain_id=domain_id)
+                if ros2_topic is not None
+                else nk.subscribe(key=key)
+            ) as sub,
         ):
             where = zenoh_options.where(nk.endpoints)
             started = last = time.monotonic()
@@ -186,12 +279,17 @@ def echo(
                 last = now
                 rate = meter.add(now)
                 if live:
-                    line = format_line(message.vehicle, message.sample, rate)
+                    if isinstance(message, Message):
+                        line = format_line(message.vehicle, message.sample, rate)
+                    else:
+                        line = ros2_line(message, rate)
                     if sub.missed:
                         line += f"  missed {sub.missed}"
                     out.write("\r\x1b[K" + line)
-                else:
+                elif isinstance(message, Message):
                     out.write(json_line(message.payload, message.vehicle) + "\n")
+                else:
+                    out.write(ros2_json_line(message) + "\n")
                 out.flush()
                 shown += 1
     except KeyboardInterrupt:

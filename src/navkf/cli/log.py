@@ -14,6 +14,7 @@ from navkf.logs.info import WALL_CLOCK_NS, iso_utc, log_info
 from navkf.logs.recover import RecoverReport
 from navkf.logs.recover import recover as recover_log
 from navkf.replay.imports import convert_log, is_mcap, prepared
+from navkf.ros2.bag import convert_to_bag
 
 __all__ = ["describe_recovery", "log"]
 
@@ -90,7 +91,13 @@ def info(file: Path, as_json: bool, check: bool, verbose: bool, config_path: Pat
     metavar="FILE",
     help="TOML whose [sources.<name>] table (with the log's driver) maps its messages.",
 )
-def convert(file: Path, out: Path, force: bool, config_path: Path | None) -> None:
+@click.option(
+    "--ros2",
+    is_flag=True,
+    help="Write a ROS 2 bag instead (rosbag2 MCAP: ros2msg schemas, cdr): the log's inputs, "
+    "estimates and statuses as standard messages; FILE may also be a navkf MCAP log.",
+)
+def convert(file: Path, out: Path, force: bool, config_path: Path | None, ros2: bool) -> None:
     """Convert a foreign log into the sample-bus MCAP that replay and report take.
 
     FILE is chosen by type: MAVLink .tlog, PX4 .ulg, ArduPilot DataFlash .bin,
@@ -100,7 +107,24 @@ def convert(file: Path, out: Path, force: bool, config_path: Path | None) -> Non
     (file, importer, options, mapping). Without --config the defaults map the
     vertical channel; a CAN log needs --config with its DBC mapping unless it
     uses the shipped navkf.dbc.
+
+    With --ros2, OUT is a ROS 2 bag as `ros2 bag record -s mcap` writes one
+    (one .mcap file, its metadata inside): /navkf/imu and /navkf/position
+    (inputs), /navkf/odometry and /navkf/accel_bias (estimates), /navkf/status
+    (diagnostics). A foreign log has inputs only: `navkf replay FILE
+    --ros2-bag OUT.mcap` adds the estimates (docs/ros2.md).
     """
+    if ros2:
+        if out.exists() and out.resolve() == file.resolve():
+            raise click.UsageError(f"{out}: the output must not be the file being converted")
+        check_out_file(out, force)
+        with prepared(file, config_path) as (path, conversion):
+            if conversion is not None:
+                click.echo(conversion.describe(temporary=True))
+            if force:
+                out.unlink(missing_ok=True)
+            click.echo(convert_to_bag(path, out).describe())
+        return
     if is_mcap(file):
         raise click.UsageError(f"{file} is already an MCAP log: replay or report it directly")
     if out.exists() and out.resolve() == file.resolve():

@@ -15,6 +15,7 @@ from navkf.estimator.approaches import APPROACHES
 from navkf.logs.reader import LogReader
 from navkf.logs.source import LogSource
 from navkf.replay.imports import is_mcap, prepared, require_mapped
+from navkf.ros2.bag import convert_to_bag
 from navkf.samples import Estimate
 
 __all__ = ["replay"]
@@ -124,6 +125,14 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
     "filter's steps (same schema as /navkf/estimate).",
 )
 @click.option(
+    "--ros2-bag",
+    "ros2_bag",
+    metavar="FILE",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Also write the replay as a ROS 2 bag (rosbag2 MCAP, cdr): inputs, estimates, "
+    "statuses as standard messages (docs/ros2.md).",
+)
+@click.option(
     "--progress/--no-progress",
     default=None,
     help="Progress bar on stderr (default: only when stderr is a terminal).",
@@ -139,6 +148,7 @@ def replay(
     verify: bool,
     no_truth: bool,
     smooth: bool,
+    ros2_bag: Path | None,
     progress: bool | None,
 ) -> None:
     """Re-run the inputs of a log through the estimator.
@@ -154,6 +164,10 @@ def replay(
     [sources] table with that driver, else the defaults: the vertical
     channel), and the output keeps its raw messages out (convert keeps them).
 
+    With --ros2-bag FILE the output log is also written as a ROS 2 bag, as
+    `ros2 bag record -s mcap` would: /navkf/imu, /navkf/position,
+    /navkf/odometry, /navkf/accel_bias, /navkf/status.
+
     With --verify nothing is written: the estimates SOURCE recorded are
     compared field by field with the replayed ones; the first mismatch is
     printed and the exit code is 1 (0 when identical). --approach with
@@ -166,6 +180,8 @@ def replay(
         raise click.UsageError("--speed and --max exclude each other")
     if smooth and verify:
         raise click.UsageError("--smooth writes a log, --verify writes nothing: pick one")
+    if ros2_bag is not None and verify:
+        raise click.UsageError("--ros2-bag writes a bag, --verify writes nothing: pick one")
     if verify:
         if not is_mcap(source):
             raise click.UsageError(
@@ -190,6 +206,10 @@ def replay(
 
     target = out if out is not None else default_out_path(source)
     check_out_file(target, force)  # the summary below names it: printed once
+    if ros2_bag is not None:
+        check_out_file(ros2_bag, force)
+        if ros2_bag.resolve() in (target.resolve(), source.resolve()):
+            raise click.UsageError(f"{ros2_bag}: the bag must be a file of its own")
     with prepared(source, config_path) as (log_path, conversion):
         if conversion is not None:
             click.echo(conversion.describe(temporary=True))
@@ -218,6 +238,10 @@ def replay(
         except BaseException:  # Ctrl-C, a failure: no output without what was asked for
             target.unlink(missing_ok=True)
             raise
+    if ros2_bag is not None:
+        if force:
+            ros2_bag.unlink(missing_ok=True)
+        click.echo(convert_to_bag(target, ros2_bag).describe())
     if summary.speed is not None:
         click.echo(
             f"  pacing: first to last input {summary.paced_s:.3f} s of wall time for "

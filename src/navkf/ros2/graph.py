@@ -45,6 +45,7 @@ __all__ = [
     "fully_qualified",
     "gid_of",
     "mangle",
+    "msgtype_of",
     "name_problem",
     "namespace_problem",
     "node_token",
@@ -270,11 +271,16 @@ class Entity:
 
     @property
     def msgtype(self) -> str:
-        """``nav_msgs::msg::dds_::Odometry_`` → ``nav_msgs/msg/Odometry`` ("" for a node)."""
-        parts = self.dds_type.split("::")
-        if len(parts) != 4 or parts[2] != "dds_" or not parts[3].endswith("_"):
-            return ""
-        return f"{parts[0]}/{parts[1]}/{parts[3][:-1]}"
+        """``nav_msgs/msg/Odometry`` ("" for a node)."""
+        return msgtype_of(self.dds_type)
+
+
+def msgtype_of(dds_type: str) -> str:
+    """``nav_msgs::msg::dds_::Odometry_`` → ``nav_msgs/msg/Odometry`` ("" if it is not one)."""
+    parts = dds_type.split("::")
+    if len(parts) != 4 or parts[2] != "dds_" or not parts[3].endswith("_") or not parts[3][:-1]:
+        return ""
+    return f"{parts[0]}/{parts[1]}/{parts[3][:-1]}"
 
 
 def parse_token(key: str) -> Entity:

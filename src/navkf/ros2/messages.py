@@ -59,10 +59,27 @@ __all__ = [
     "encode",
     "to_plain",
     "type_hash",
+    "typestore",
 ]
 
-TYPESTORE: Final = get_typestore(Stores.ROS2_KILTED)
-_T: Final = TYPESTORE.types
+
+@cache
+def typestore() -> Any:
+    """``rosbags``' ROS 2 Kilted typestore, built on first use (0.2 s: not at import)."""
+    return get_typestore(Stores.ROS2_KILTED)
+
+
+class _Types:
+    """``_T["nav_msgs/msg/Odometry"]``: the message classes of :func:`typestore`."""
+
+    def __getitem__(self, msgtype: str) -> Any:
+        return typestore().types[msgtype]
+
+    def __contains__(self, msgtype: str) -> bool:
+        return msgtype in typestore().types
+
+
+_T: Final = _Types()
 
 ODOMETRY_TYPE: Final = "nav_msgs/msg/Odometry"
 ACCEL_BIAS_TYPE: Final = "geometry_msgs/msg/Vector3Stamped"
@@ -102,20 +119,20 @@ def dds_type_name(msgtype: str) -> str:
 @cache
 def type_hash(msgtype: str) -> str:
     """The RIHS01 type hash (REP-2016), ``RIHS01_<64 hex digits>``."""
-    value: str = TYPESTORE.hash_rihs01(msgtype)
+    value: str = typestore().hash_rihs01(msgtype)
     return value
 
 
 @cache
 def definition(msgtype: str) -> str:
     """The concatenated ``.msg`` definition rosbag2 stores as a ``ros2msg`` schema."""
-    text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+    text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
     return str(text)
 
 
 def encode(message: Any, msgtype: str) -> bytes:
     """CDR little-endian (encapsulation header ``00 01 00 00`` first)."""
-    return bytes(TYPESTORE.serialize_cdr(message, msgtype))
+    return bytes(typestore().serialize_cdr(message, msgtype))
 
 
 def decode(data: bytes | memoryview, msgtype: str) -> Any:
@@ -123,7 +140,7 @@ def decode(data: bytes | memoryview, msgtype: str) -> Any:
     if msgtype not in _T:
         raise DecodeError(f"unknown ROS 2 message type {msgtype!r}", reason="unknown_topic")
     try:
-        return TYPESTORE.deserialize_cdr(data, msgtype)
+        return typestore().deserialize_cdr(data, msgtype)
     except Exception as exc:  # rosbags raises struct/index/unicode errors on bad input
         raise DecodeError(
             f"{msgtype}: {len(data)} bytes do not decode as CDR: {type(exc).__name__}: {exc}",
