@@ -132,6 +132,8 @@ RANGES: dict[str, Range] = {
     "rotate_s": Range(1.0, 1e7, "s", never=True),
     "queue_size": Range(1, 10_000_000, integer=True),
     "size": Range(1, 10_000_000, integer=True),
+    # -- [ros2] ----------------------------------------------------------------------------------
+    "domain_id": Range(0, 232, integer=True),  # ROS_DOMAIN_ID: the range ROS 2 documents
 }
 
 

@@ -215,7 +215,7 @@ def _numeric_keys() -> dict[str, object]:
     """``{documented key: default}`` of every key of the config with a number default."""
     table = load_config().table
     out: dict[str, object] = {}
-    for section in ("filter", "log", "bus"):
+    for section in ("filter", "log", "bus", "ros2"):
         out |= {f"{section}.{k}": v for k, v in table[section].items()}
     out |= {f"sources.<name>.{k}": v for k, v in table["sources"]["sim"].items()}
     # optional keys, unset by default (absent from the effective table)
@@ -228,7 +228,7 @@ def test_every_key_is_documented() -> None:
     rows = _doc_rows()
     keys = [f"filter.{k}" for k in filter_keys()]
     table = load_config().table
-    for section in ("vehicle", "zenoh", "log", "bus"):
+    for section in ("vehicle", "zenoh", "log", "bus", "ros2"):
         keys += [f"{section}.{k}" for k in table[section]]
     keys += ["zenoh.config_file"]
     keys += [f"sources.<name>.{k}" for k in ("driver", *table["sources"]["sim"])]
@@ -372,3 +372,50 @@ def test_a_log_recorded_with_the_retired_rate_hz_still_replays(tmp_path: Path) -
     # a user's file is not a recording: there it is an unknown key
     with pytest.raises(ConfigError, match=r"filter\.rate_hz: unknown key"):
         resolve_filter(write(tmp_path, "[filter]\nrate_hz = 7.0\n"))
+
+
+def test_ros2_is_off_by_default_and_its_namespace_is_the_vehicle() -> None:
+    config = load_config()
+    assert not config.ros2.enabled
+    assert (config.ros2.domain_id, config.ros2.namespace, config.ros2.node_name) == (
+        0,
+        "/demo",
+        "navkf",
+    )
+    assert (config.ros2.frame_id, config.ros2.child_frame_id) == ("map", "base_link")
+    on = load_config(None, Overrides(vehicle="rover_2", ros2=True))
+    assert on.ros2.enabled
+    assert on.ros2.namespace == "/rover_2"
+    assert on.table["ros2"]["namespace"] == "/rover_2"
+
+
+def test_ros2_keys_are_checked_as_ros_2_names(tmp_path: Path) -> None:
+    path = write(tmp_path, "[ros2]\ndomain_id = 233\ncolour = 1\n")
+    assert sorted(p.split(": ", 1)[1] for p in problems_of(path)) == [
+        "ros2.colour: unknown key (known: child_frame_id, domain_id, enabled, frame_id, "
+        "namespace, node_name)",
+        "ros2.domain_id: must be an integer >= 0 and <= 232, got 233",
+    ]
+    path = write(
+        tmp_path,
+        '[ros2]\nenabled = true\ndomain_id = 232\nnamespace = "robots/"\n'
+        'node_name = "nav-kf"\nframe_id = ""\nchild_frame_id = "base link"\n',
+    )
+    problems = [p.split(": ", 1)[1] for p in problems_of(path)]
+    assert len(problems) == 4, problems  # every one at once
+    assert problems[0].startswith("ros2.namespace: 'robots/' is not a ROS 2 namespace")
+    assert problems[1].startswith("ros2.node_name: 'nav-kf' is not a ROS 2 name")
+    assert problems[2] == "ros2.frame_id: '': a frame id is a non-empty word"
+    assert problems[3] == "ros2.child_frame_id: 'base link': a frame id is a non-empty word"
+
+
+def test_a_vehicle_name_that_is_no_ros_2_name_needs_a_namespace_only_when_enabled(
+    tmp_path: Path,
+) -> None:
+    load_config(None, Overrides(vehicle="rover-7"))  # [ros2] off: nothing to say
+    (problem,) = problems_of(None, Overrides(vehicle="rover-7", ros2=True))
+    assert problem.startswith("ros2.namespace: '/rover-7' is not a ROS 2 namespace")
+    assert "set [ros2] namespace" in problem
+    path = write(tmp_path, '[ros2]\nnamespace = "/fleet/rover7"\n')
+    config = load_config(path, Overrides(vehicle="rover-7", ros2=True))
+    assert config.ros2.namespace == "/fleet/rover7"

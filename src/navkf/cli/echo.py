@@ -15,7 +15,7 @@ import click
 
 from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import NavkfError
-from navkf.ros2.graph import namespace_problem
+from navkf.ros2.graph import data_key_expr, namespace_problem
 from navkf.ros2.messages import to_plain
 from navkf.samples import Estimate, Status
 
@@ -238,10 +238,11 @@ def echo(
         raise click.BadParameter("must not be empty", param_hint="--key")
     key = key_expr or key_for(vehicle, "status" if want_status else "estimate")
     if ros2_topic is not None:
-        key = ros2_topic
+        key = data_key_expr(domain_id, ros2_topic)
     why = key_expr_problem(key)
     if why is not None:  # a user's value: exit 2, before any session is opened
-        raise click.BadParameter(why, param_hint="--key" if key_expr else "--vehicle")
+        hint = "--ros2" if ros2_topic is not None else "--key" if key_expr else "--vehicle"
+        raise click.BadParameter(why, param_hint=hint)
     live = sys.stdout.isatty() and not as_json
     out = sys.stdout
     shown = 0

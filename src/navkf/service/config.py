@@ -47,8 +47,7 @@ __all__ = [
 ]
 
 SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove", "ros2")
-ROS2_DOMAIN_MAX = 232
-"""The largest ROS 2 domain id (the range ROS 2 documents for ``ROS_DOMAIN_ID``)."""
+
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 _ZENOH_EXPLICIT = ("mode", "listen", "connect")
 
@@ -208,9 +207,7 @@ class _Ros2Table:
 
 def _ros2_settings(table: _Ros2Table, vehicle: str, problems: list[str]) -> Ros2Settings | None:
     """The ``[ros2]`` names checked as ROS 2 checks them; ``""`` namespace = ``/<vehicle>``."""
-    before = len(problems)
-    if not 0 <= table.domain_id <= ROS2_DOMAIN_MAX:
-        problems.append(f"ros2.domain_id: {table.domain_id} is not in 0..{ROS2_DOMAIN_MAX}")
+    before = len(problems)  # domain_id: its range is checked by `build` (validation.RANGES)
     namespace = table.namespace or f"/{vehicle}"
     why = namespace_problem(namespace)
     if why is not None and (table.enabled or table.namespace):  # the derived one only matters on
