@@ -12,8 +12,9 @@ daemon declares what an ``rmw_zenoh_cpp`` node with three publishers would
 
 QoS: RELIABLE, VOLATILE, KEEP_LAST 10 (``::,10:,:,:,,``) — a Zenoh reliable
 publisher with congestion control DROP, as rmw_zenoh maps that profile. The
-odometry and bias publishers are ``express`` (no batching), like the native
-estimate key; that changes latency, not what is on the wire.
+odometry publisher is ``express`` (no batching), like the native estimate key;
+that changes latency, not what is on the wire. The bias and status publishers
+are not: they may share a batch (fewer system calls per step).
 
 ``publish_*`` never raise: a failed put is counted (``ros2_put_errors``), a
 message that cannot be built too (``ros2_encode_errors``).
@@ -138,7 +139,7 @@ class Ros2Face:
                 session, names, zid, 1, ROS2_ODOMETRY, ODOMETRY_TYPE, express=True
             )
             self.accel_bias = _Endpoint(
-                session, names, zid, 2, ROS2_ACCEL_BIAS, ACCEL_BIAS_TYPE, express=True
+                session, names, zid, 2, ROS2_ACCEL_BIAS, ACCEL_BIAS_TYPE, express=False
             )
             self.status = _Endpoint(
                 session, names, zid, 3, ROS2_STATUS, DIAGNOSTICS_TYPE, express=False
@@ -159,13 +160,23 @@ class Ros2Face:
             self.counters["ros2_put_errors"] += 1
 
     def publish_estimate(self, estimate: Estimate) -> None:
+        """The odometry, then the bias: the odometry leaves before the bias is even encoded.
+
+        Called after the native estimate is put: enabling [ros2] never delays the native
+        key; the odometry follows it by its encoding and one put (benchmarks/bench_ros2.py).
+        """
+        builder = self._builder
         try:
-            odometry = self._builder.odometry_cdr(estimate)
-            bias = self._builder.accel_bias_cdr(estimate)
+            odometry = builder.odometry_cdr(estimate)
         except (ValueError, TypeError, OverflowError, KeyError):  # e.g. a stamp out of range
             self.counters["ros2_encode_errors"] += 1
             return
         self._put(self.odometry, odometry, "ros2_odometry_put")
+        try:
+            bias = builder.accel_bias_cdr(estimate)
+        except (ValueError, TypeError, OverflowError, KeyError):
+            self.counters["ros2_encode_errors"] += 1
+            return
         self._put(self.accel_bias, bias, "ros2_accel_bias_put")
 
     def publish_status(self, status: Status) -> None:
