@@ -17,7 +17,9 @@ that changes latency, not what is on the wire. The bias and status publishers
 are not: they may share a batch (fewer system calls per step).
 
 ``publish_*`` never raise: a failed put is counted (``ros2_put_errors``), a
-message that cannot be built too (``ros2_encode_errors``).
+message that cannot be built too (``ros2_encode_errors``). A publisher with no
+matching subscriber (Zenoh's matching status) numbers its messages but neither
+encodes nor sends them: an unwatched topic costs nothing.
 """
 
 from __future__ import annotations
@@ -106,13 +108,31 @@ class _Endpoint:
             express=express,
         )
         self.token: Any = None  # declared once every publisher exists (see Ros2Face)
+        # Zenoh says when a subscriber matches (through routers too): until one does, a
+        # message is numbered but neither encoded nor put (rmw_zenoh numbers every publish)
+        self.matched = self.publisher.matching_status
+        self._matching = self.publisher.declare_matching_listener(self._on_matching)
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self.matched = status.matching
+
+    def skip(self) -> bool:
+        """Number one message; ``True`` if nobody would receive it (then it is not sent)."""
+        self.sequence_number += 1  # rmw_zenoh's first message is number 1
+        return not self.matched
 
     def put(self, payload: bytes) -> None:
-        self.sequence_number += 1  # rmw_zenoh's first message is number 1
+        """Put the message :meth:`skip` numbered."""
         self.publisher.put(
             payload,
             attachment=graph.attachment(self.sequence_number, time.time_ns(), self.gid),
         )
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._matching.undeclare()  # type: ignore[no-untyped-call]
+        with contextlib.suppress(zenoh.ZError):
+            self.publisher.undeclare()  # type: ignore[no-untyped-call]
 
 
 class Ros2Face:
@@ -164,22 +184,27 @@ class Ros2Face:
 
         Called after the native estimate is put: enabling [ros2] never delays the native
         key; the odometry follows it by its encoding and one put (benchmarks/bench_ros2.py).
+        A topic nobody subscribes to costs a counter increment.
         """
         builder = self._builder
-        try:
-            odometry = builder.odometry_cdr(estimate)
-        except (ValueError, TypeError, OverflowError, KeyError):  # e.g. a stamp out of range
-            self.counters["ros2_encode_errors"] += 1
-            return
-        self._put(self.odometry, odometry, "ros2_odometry_put")
-        try:
-            bias = builder.accel_bias_cdr(estimate)
-        except (ValueError, TypeError, OverflowError, KeyError):
-            self.counters["ros2_encode_errors"] += 1
-            return
-        self._put(self.accel_bias, bias, "ros2_accel_bias_put")
+        if not self.odometry.skip():
+            try:
+                odometry = builder.odometry_cdr(estimate)
+            except (ValueError, TypeError, OverflowError, KeyError):  # a stamp out of range
+                self.counters["ros2_encode_errors"] += 1
+            else:
+                self._put(self.odometry, odometry, "ros2_odometry_put")
+        if not self.accel_bias.skip():
+            try:
+                bias = builder.accel_bias_cdr(estimate)
+            except (ValueError, TypeError, OverflowError, KeyError):
+                self.counters["ros2_encode_errors"] += 1
+            else:
+                self._put(self.accel_bias, bias, "ros2_accel_bias_put")
 
     def publish_status(self, status: Status) -> None:
+        if self.status.skip():
+            return
         try:
             payload = self._builder.diagnostics_cdr(status, self.names.node_fqn)
         except (ValueError, TypeError, OverflowError, KeyError):
@@ -192,7 +217,8 @@ class Ros2Face:
         if self._closed:
             return
         self._closed = True
-        entities: list[Any] = [*reversed(self._tokens), *(e.publisher for e in self.endpoints)]
-        for entity in entities:
+        for token in reversed(self._tokens):
             with contextlib.suppress(zenoh.ZError):
-                entity.undeclare()
+                token.undeclare()
+        for endpoint in self.endpoints:
+            endpoint.undeclare()
