@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
 import xxhash
@@ -38,6 +39,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from navkf.client import Client
 from tests.conftest import daemon_env, free_port, kill_process, navkf_argv
+from tests.deploy.conftest import Router
 
 VEHICLE = "r2"
 DOMAIN = 7
@@ -426,3 +428,114 @@ def test_echo_refuses_a_topic_that_is_not_fully_qualified() -> None:
     assert done.returncode == 2
     assert "--ros2" in done.stderr and "fully qualified topic" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@slow
+@pytest.mark.parametrize("topology", ["router", "peer"])
+def test_a_late_subscriber_is_served_and_unwatched_topics_cost_nothing(
+    topology: str, tmp_path: Path
+) -> None:
+    """A ROS 2 subscriber that joins while the daemon runs, alone on ``~/odometry``.
+
+    ``router``: rmw_zenoh's topology — a router, the daemon a peer of it, the
+    subscriber the router's client. ``peer``: the subscriber connects to the
+    daemon. Either way it is served from when it joins, without a sequence gap,
+    and Zenoh's matching status holds through the router too: before anyone
+    subscribes nothing is sent, and ``~/accel_bias``, never subscribed, never is.
+    """
+    daemon_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    connect = f'["{router_endpoint}"]' if topology == "router" else "[]"
+    config = tmp_path / "navkf.toml"
+    config.write_text(
+        f"""
+        [vehicle]
+        name = "{VEHICLE}"
+        [zenoh]
+        listen = ["{daemon_endpoint}"]
+        connect = {connect}
+        [log]
+        enabled = false
+        [ros2]
+        enabled = true
+        namespace = "/via/{topology}"
+        """,
+        encoding="utf-8",
+    )
+    router = Router(router_endpoint, None)
+    if topology == "router":
+        router.start()
+    daemon = subprocess.Popen(
+        navkf_argv("run", "--config", config, "--duration", "40"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=daemon_env(),
+    )
+    seqs: list[int] = []
+    statuses: list[dict[str, object]] = []
+    before: dict[str, int] = {}
+    try:
+        mode, endpoint = (
+            ("client", router_endpoint)
+            if topology == "router"
+            else (
+                "peer",
+                daemon_endpoint,
+            )
+        )
+        session = zenoh.open(
+            zenoh.Config.from_json5(
+                json.dumps(
+                    {
+                        "mode": mode,
+                        "listen": {"endpoints": []},
+                        "connect": {"endpoints": [endpoint]},
+                        "scouting": {"multicast": {"enabled": False}},
+                    }
+                )
+            )
+        )
+        try:
+            # the daemon is up (its native status flows) before the ROS subscriber joins
+            status_sub = session.declare_subscriber(
+                f"navkf/{VEHICLE}/status",
+                lambda s: statuses.append(json.loads(s.payload.to_bytes())),
+            )
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and len(statuses) < 2:
+                time.sleep(0.05)
+            assert len(statuses) >= 2, f"no status from the daemon ({topology})"
+            counters = statuses[-1]["counters"]
+            assert isinstance(counters, dict)
+            before = dict(counters)
+            sub = session.declare_subscriber(
+                f"0/via/{topology}/navkf/odometry/{dds_name(TYPES[ODOMETRY])}/*",
+                lambda s: seqs.append(struct.unpack("<q", s.attachment.to_bytes()[:8])[0]),
+            )
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and len(seqs) < 200:
+                time.sleep(0.05)
+            statuses.clear()
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and not statuses:
+                time.sleep(0.05)
+            sub.undeclare()
+            status_sub.undeclare()
+        finally:
+            session.close()  # type: ignore[no-untyped-call]
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        try:
+            daemon.wait(timeout=30)
+        finally:
+            kill_process(daemon)
+            router.stop()
+    assert len(seqs) >= 200
+    assert seqs[0] > 100  # numbered from the daemon's start, heard from the subscriber's
+    assert all(b - a == 1 for a, b in itertools.pairwise(seqs))
+    after = statuses[-1]["counters"]
+    assert isinstance(after, dict)
+    assert after["ros2_odometry_put"] >= before["ros2_odometry_put"] + 200
+    assert after["ros2_put_errors"] == 0
+    assert before["ros2_odometry_put"] == 0  # nobody listened yet: nothing sent
+    assert after["ros2_accel_bias_put"] == 0  # never subscribed: never encoded nor sent

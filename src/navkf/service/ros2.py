@@ -110,7 +110,8 @@ class _Endpoint:
         self.token: Any = None  # declared once every publisher exists (see Ros2Face)
         # Zenoh says when a subscriber matches (through routers too): until one does, a
         # message is numbered but neither encoded nor put (rmw_zenoh numbers every publish)
-        self.matched = self.publisher.matching_status
+        status = self.publisher.matching_status  # a MatchingStatus (the stub says bool)
+        self.matched = bool(getattr(status, "matching", status))
         self._matching = self.publisher.declare_matching_listener(self._on_matching)
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
