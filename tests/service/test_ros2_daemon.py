@@ -276,7 +276,7 @@ def test_odometry_carries_the_navkf_estimate(ros2_run: Ros2Run) -> None:
         msg = TS.deserialize_cdr(h.payload, TYPES[BIAS])
         assert msg.header.frame_id == "imu_link"
         biases[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = msg.vector
-    matched = 0
+    matched = with_bias = 0
     for h in heard:
         assert h.payload[:4] == b"\x00\x01\x00\x00"  # CDR little-endian
         msg = TS.deserialize_cdr(h.payload, TYPES[ODOMETRY])
@@ -291,8 +291,12 @@ def test_odometry_carries_the_navkf_estimate(ros2_run: Ros2Run) -> None:
         assert msg.pose.covariance[0] == est["position_std_m"] ** 2  # type: ignore[operator]
         assert msg.twist.covariance[0] == est["velocity_std_mps"] ** 2  # type: ignore[operator]
         assert msg.pose.covariance[7] > 1e6  # y: not estimated, a large variance
-        assert biases[stamp].x == est["accel_bias_mps2"]
+        bias = biases.get(stamp)
+        if bias is not None:  # the window's last odometry may have come before its bias
+            assert bias.x == est["accel_bias_mps2"]
+            with_bias += 1
     assert matched >= len(heard) - 5
+    assert with_bias >= matched - 2
 
 
 @slow
@@ -532,7 +536,8 @@ def test_a_late_subscriber_is_served_and_unwatched_topics_cost_nothing(
             router.stop()
     assert len(seqs) >= 200
     assert seqs[0] > 100  # numbered from the daemon's start, heard from the subscriber's
-    assert all(b - a == 1 for a, b in itertools.pairwise(seqs))
+    gaps = [(a, b) for a, b in itertools.pairwise(seqs) if b - a != 1]
+    assert not gaps, f"sequence gaps {gaps[:5]} in {len(seqs)} from {seqs[0]}"
     after = statuses[-1]["counters"]
     assert isinstance(after, dict)
     assert after["ros2_odometry_put"] >= before["ros2_odometry_put"] + 200
