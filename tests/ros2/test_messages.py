@@ -157,3 +157,14 @@ def test_to_plain_is_json_ready() -> None:
     assert len(plain["pose"]["covariance"]) == 36
     assert plain["header"]["frame_id"] == "map"
     assert math.isclose(plain["twist"]["covariance"][0], 0.125**2)
+
+
+def test_to_plain_writes_nan_as_null_and_leaves_out_constants() -> None:
+    initializing = ESTIMATE._replace(position_m=math.nan, velocity_std_mps=math.inf)
+    plain = messages.to_plain(builder().odometry(initializing))
+    assert plain["pose"]["pose"]["position"]["x"] is None
+    assert plain["twist"]["covariance"][0] is None
+    assert plain["twist"]["covariance"][7] == messages.UNKNOWN_VARIANCE
+    status = Status(0, "ok", {}, None, None, None, {}, [])
+    (entry,) = messages.to_plain(builder().diagnostics(status, "/n"))["status"]
+    assert set(entry) == {"level", "name", "message", "hardware_id", "values"}  # no OK/WARN...

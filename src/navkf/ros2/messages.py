@@ -32,6 +32,8 @@ The mapping (``docs/ros2.md``):
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from functools import cache
 from typing import Any, Final
 
@@ -149,19 +151,25 @@ def decode(data: bytes | memoryview, msgtype: str) -> Any:
 
 
 def to_plain(message: Any) -> Any:
-    """A ``rosbags`` message as plain JSON-ready values (dicts, lists, numbers, strings)."""
+    """A ``rosbags`` message as plain JSON values: dicts, lists, numbers, strings.
+
+    Non-finite floats become ``None`` (JSON ``null``), as in navkf's own wire form.
+    """
     if isinstance(message, np.ndarray):
-        return message.tolist()
-    fields = getattr(message, "__dataclass_fields__", None)
-    if fields is None:
-        if isinstance(message, list | tuple):
-            return [to_plain(item) for item in message]
-        return message
-    return {
-        name: to_plain(getattr(message, name))
-        for name, spec in fields.items()
-        if name != "__msgtype__" and not str(spec.type).startswith("ClassVar")
-    }
+        return [to_plain(item) for item in message.tolist()]
+    if isinstance(message, float):
+        return message if math.isfinite(message) else None
+    if dataclasses.is_dataclass(message) and not isinstance(message, type):
+        # rosbags declares constants and __msgtype__ as ClassVar strings that dataclasses
+        # lists among the fields: they are the type's, not the message's
+        return {
+            f.name: to_plain(getattr(message, f.name))
+            for f in dataclasses.fields(message)
+            if not str(f.type).startswith("ClassVar")
+        }
+    if isinstance(message, list | tuple):
+        return [to_plain(item) for item in message]
+    return message
 
 
 def _time(stamp_ns: int) -> Any:

@@ -110,9 +110,10 @@ class _Endpoint:
         self.token: Any = None  # declared once every publisher exists (see Ros2Face)
         # Zenoh says when a subscriber matches (through routers too): until one does, a
         # message is numbered but neither encoded nor put (rmw_zenoh numbers every publish)
-        status = self.publisher.matching_status  # a MatchingStatus (the stub says bool)
-        self.matched = bool(getattr(status, "matching", status))
+        self.matched = False
         self._matching = self.publisher.declare_matching_listener(self._on_matching)
+        status = self.publisher.matching_status  # a MatchingStatus (the stub says bool)
+        self.matched = self.matched or bool(getattr(status, "matching", status))
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self.matched = status.matching
