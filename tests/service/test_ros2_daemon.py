@@ -534,13 +534,16 @@ def test_a_late_subscriber_is_served_and_unwatched_topics_cost_nothing(
         finally:
             kill_process(daemon)
             router.stop()
-    assert len(seqs) >= 200
-    assert seqs[0] > 100  # numbered from the daemon's start, heard from the subscriber's
+    assert len(seqs) >= 200, f"{len(seqs)} odometry messages ({topology})"
+    assert seqs[0] > 100, seqs[:3]  # numbered from the daemon's start, heard from the subscriber's
     gaps = [(a, b) for a, b in itertools.pairwise(seqs) if b - a != 1]
     assert not gaps, f"sequence gaps {gaps[:5]} in {len(seqs)} from {seqs[0]}"
     after = statuses[-1]["counters"]
     assert isinstance(after, dict)
-    assert after["ros2_odometry_put"] >= before["ros2_odometry_put"] + 200
-    assert after["ros2_put_errors"] == 0
-    assert before["ros2_odometry_put"] == 0  # nobody listened yet: nothing sent
-    assert after["ros2_accel_bias_put"] == 0  # never subscribed: never encoded nor sent
+    ros2_before = {k: v for k, v in before.items() if k.startswith("ros2_")}
+    ros2_after = {k: v for k, v in after.items() if k.startswith("ros2_")}
+    why = f"{topology}: before {ros2_before}, after {ros2_after}"
+    assert after["ros2_odometry_put"] >= before["ros2_odometry_put"] + 200, why
+    assert after["ros2_put_errors"] == 0, why
+    assert before["ros2_odometry_put"] == 0, why  # nobody listened yet: nothing sent
+    assert after["ros2_accel_bias_put"] == 0, why  # never subscribed: never encoded nor sent
