@@ -47,6 +47,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.logs",
             "navkf.pacing",
             "navkf.tomlfile",
+            "navkf.inputs",  # the one rule for files a user names (regular, capped)
             "navkf.zenoh_config",
             "navkf.sim.stream",
             "navkf.metrics",  # RMS and its table files, shared by demo and report

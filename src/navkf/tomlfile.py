@@ -3,7 +3,11 @@
 :func:`read_toml` is how ``navkf run --config`` and ``navkf replay --config``
 read a file; :func:`dump_toml` writes what ``--check`` prints and what logs
 record as their effective configuration (it round-trips through ``tomllib``,
-``inf``/``nan`` included).
+``inf``/``nan`` included). :func:`parse_toml` is the one way navkf parses TOML
+text, a file's or a log's recorded configuration: tables and arrays nested
+deeper than :data:`MAX_DEPTH` are refused in one line (``tomllib`` recurses
+and would raise ``RecursionError`` on thousands of levels; navkf's own tables
+are at most 4 deep).
 """
 
 from __future__ import annotations
@@ -17,22 +21,45 @@ from pathlib import Path
 from typing import Any
 
 from navkf.errors import ConfigError
+from navkf.inputs import CONFIG, read_text_input
 
-__all__ = ["dump_toml", "read_toml"]
+__all__ = ["MAX_DEPTH", "dump_toml", "parse_toml", "read_toml"]
+
+MAX_DEPTH = 32
+"""Deepest nesting of tables and arrays a TOML document may have."""
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file as a table; :class:`ConfigError` naming the file if unreadable."""
+    """A TOML file as a table; :class:`ConfigError` naming the file if unreadable.
+
+    A regular file of at most 1 MiB (:data:`navkf.inputs.CONFIG`).
+    """
+    return parse_toml(read_text_input(path, CONFIG), str(path))
+
+
+def parse_toml(text: str, where: str) -> dict[str, Any]:
+    """TOML text as a table; :class:`ConfigError` starting with ``where`` if it is not one."""
     try:
-        text = path.read_text("utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text ({exc})") from exc
-    try:
-        return tomllib.loads(text)
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+        raise ConfigError(f"{where}: invalid TOML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{where}: nested deeper than {MAX_DEPTH} levels") from None
+    if _too_deep(table):
+        raise ConfigError(f"{where}: nested deeper than {MAX_DEPTH} levels") from None
+    return table
+
+
+def _too_deep(table: dict[str, Any]) -> bool:
+    """Whether tables/arrays nest deeper than :data:`MAX_DEPTH` (iteratively: no recursion)."""
+    stack: list[tuple[Any, int]] = [(table, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return True
+        children = value.values() if isinstance(value, dict) else value
+        stack.extend((v, depth + 1) for v in children if isinstance(v, dict | list))
+    return False
 
 
 def _toml_value(value: Any) -> str:

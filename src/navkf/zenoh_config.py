@@ -33,6 +33,7 @@ from typing import Literal
 import zenoh
 
 from navkf.errors import ConfigError, TransportError
+from navkf.inputs import TLS, read_input
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -84,9 +85,9 @@ class TlsFiles:
         for name in ("root_ca", "cert", "key"):
             path: Path = getattr(self, name)
             try:
-                head = path.read_bytes()[:4096]
-            except OSError as exc:
-                out.append(f"{where}.{name}: {str(path)!r} cannot be read ({exc.strerror})")
+                head = read_input(path, TLS, where=f"{where}.{name}")[:4096]
+            except ConfigError as exc:
+                out.append(str(exc))
                 continue
             if b"-----BEGIN " not in head:
                 out.append(f"{where}.{name}: {str(path)!r} is not a PEM file")

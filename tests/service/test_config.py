@@ -176,7 +176,7 @@ def test_sim_flags_need_a_sim_source(tmp_path: Path) -> None:
 
 
 def test_unreadable_and_malformed_files(tmp_path: Path) -> None:
-    assert "cannot read" in problems_of(tmp_path / "absent.toml")[0]
+    assert "cannot open config (No such file" in problems_of(tmp_path / "absent.toml")[0]
     assert "invalid TOML" in problems_of(write(tmp_path, "[vehicle\n"))[0]
 
 

@@ -1,7 +1,8 @@
 """Options and rules shared by the subcommands: one spelling, one range, one overwrite rule.
 
 * Output: ``-o/--out`` everywhere, metavar ``FILE`` or ``DIR``.
-* Inputs: must exist (``click.Path(exists=True)``): a missing input is a usage
+* Inputs: must exist and be regular files (:data:`input_file`, the rule of
+  :mod:`navkf.inputs`): a missing input, a FIFO or a device is a usage
   error, exit code 2, like every other usage error.
 * Overwrite: ``--force`` everywhere something is written. Without it a file
   output that exists, or a folder output that exists and is not empty, is a
@@ -13,12 +14,14 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import click
 
+from navkf.inputs import not_regular
 from navkf.logs.info import plural
 from navkf.validation import problem
 
@@ -47,8 +50,20 @@ demo memory (all four approaches are held in memory). Longer live simulations:
 MAX_AID_RATE_HZ = 100.0
 """The accelerometer rate: an aid rate must divide it."""
 
-input_file = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
-"""An input file: missing → usage error, exit 2."""
+
+class _InputFile(click.Path):
+    """An existing, readable, regular file (no FIFO to hang on, no device to read forever)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        path = super().convert(value, param, ctx)
+        why = not_regular(os.fsdecode(path))
+        if why:
+            self.fail(f"{os.fsdecode(path)!r} {why}", param, ctx)
+        return path
+
+
+input_file = _InputFile(exists=True, dir_okay=False, readable=True, path_type=Path)
+"""An input file: missing, not a regular file → usage error, exit 2."""
 
 
 def out_file_option(help_text: str, *, required: bool = False) -> Callable[[F], F]:

@@ -77,7 +77,7 @@ class _LiveLine:
 @click.option("--no-log", is_flag=True, help="Do not write an MCAP log.")
 @click.option(
     "--zenoh-config",
-    type=click.Path(exists=True, dir_okay=False),
+    type=input_file,
     metavar="FILE",
     help="Zenoh JSON5 session config, used as-is.",
 )
@@ -126,7 +126,7 @@ def run(
     vehicle: str | None,
     log_dir: str | None,
     no_log: bool,
-    zenoh_config: str | None,
+    zenoh_config: Path | None,
     mode: str | None,
     listen: tuple[str, ...],
     connect: tuple[str, ...],
@@ -164,7 +164,7 @@ def run(
         vehicle=vehicle,
         log_dir=log_dir,
         no_log=no_log,
-        zenoh_config=zenoh_config,
+        zenoh_config=None if zenoh_config is None else str(zenoh_config),
         mode=mode,
         listen=listen or None,
         connect=connect or None,

@@ -17,6 +17,7 @@ from navkf.cli.options import (
     check_out_file,
     duration_option,
     force_option,
+    input_file,
     out_file_option,
     seed_option,
 )
@@ -104,7 +105,7 @@ _LINKS = ", ".join(f"{scheme}:..." for scheme in sorted(EMULATORS))
     "--sign",
     "sign",
     metavar="KEYFILE",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    type=input_file,
     help="With --to mavlink:...: sign every packet with the 32-byte key in KEYFILE.",
 )
 @click.option(

@@ -24,7 +24,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from navkf import wire
-from navkf.errors import DecodeError
+from navkf.errors import DecodeError, LogError
+from navkf.inputs import LOG, open_input
 from navkf.logs.reader import LogReader
 
 __all__ = [
@@ -272,10 +273,14 @@ def log_info(path: str | os.PathLike[str], *, decode: bool = True) -> LogInfo:
 
 
 def _check_summary(path: Path) -> str:
-    """Whether the mcap package's own reader accepts the summary; the reason if not."""
+    """Whether the mcap package's own reader accepts the summary; the reason if not.
+
+    (Only the summary: that reader decompresses a chunk to whatever its frame says; navkf's
+    reader bounds it.)
+    """
     try:
-        with open(path, "rb") as stream:
+        with open_input(path, LOG, error=LogError) as stream:
             make_reader(stream).get_summary()
-    except (McapError, OSError, ValueError, struct.error) as exc:
+    except (McapError, OSError, ValueError, struct.error, LogError) as exc:
         return f"{path}: the mcap package cannot read the summary ({exc})"
     return ""

@@ -9,8 +9,11 @@ crashed writer) the same way, and keeps everything that is valid:
 * chunks are visited in ``message_start_time`` order and merged, so messages
   come out in log-time order (ties keep their order in the file);
 * a truncated or corrupt record ends the scan there, a chunk that fails to
-  decompress or its CRC is skipped, a message whose channel is missing is
-  skipped; each is a :class:`LogProblem` (kind, reason, byte offset), counted
+  decompress or its CRC is skipped, a chunk declaring more than
+  :attr:`LogReader.max_chunk_bytes` (default 256 MiB, ``$NAVKF_MAX_CHUNK_MB``)
+  is skipped unread, no chunk decompresses to more than it declares (a
+  decompression bomb costs nothing beyond that), a message whose channel is
+  missing is skipped; each is a :class:`LogProblem` (kind, reason, byte offset), counted
   in :attr:`LogReader.counters` and, with ``strict=True``, raised at once as
   :class:`~navkf.errors.LogFormatError`.
 
@@ -53,11 +56,27 @@ from mcap.records import (
 
 from navkf import wire
 from navkf.closing import Closing
-from navkf.errors import DecodeError, LogError, LogFormatError
+from navkf.errors import ConfigError, DecodeError, LogError, LogFormatError
+from navkf.inputs import LOG, open_input
 from navkf.logs.writer import MAGIC
 from navkf.samples import AccelSample, PositionFix, Sample
 
-__all__ = ["ChunkInfo", "LogProblem", "LogReader", "RawMessage", "read_samples"]
+__all__ = [
+    "MAX_CHUNK_BYTES",
+    "MAX_CHUNK_ENV",
+    "ChunkInfo",
+    "LogProblem",
+    "LogReader",
+    "RawMessage",
+    "chunk_ceiling_bytes",
+    "read_samples",
+]
+
+MAX_CHUNK_BYTES = 256 * 1024 * 1024
+"""Default ceiling of one chunk's uncompressed size (navkf writes 1 MiB chunks; other
+writers a few MiB). A chunk that declares more is skipped unread, and counted."""
+MAX_CHUNK_ENV = "NAVKF_MAX_CHUNK_MB"
+"""Environment variable that sets the ceiling, in MiB, for every command that reads MCAP."""
 
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
@@ -76,6 +95,20 @@ _RECORD_TYPES: dict[int, Any] = {
 }
 # foreign exceptions a malformed record body can raise inside the mcap record parsers
 _PARSE_ERRORS = (McapError, struct.error, UnicodeDecodeError, ValueError, IndexError)
+
+
+def chunk_ceiling_bytes() -> int:
+    """The chunk ceiling: ``$NAVKF_MAX_CHUNK_MB`` MiB if set, else :data:`MAX_CHUNK_BYTES`."""
+    text = os.environ.get(MAX_CHUNK_ENV, "").strip()
+    if not text:
+        return MAX_CHUNK_BYTES
+    try:
+        mib = float(text)
+    except ValueError:
+        mib = math.nan
+    if not 0 < mib <= 1024 * 1024:
+        raise ConfigError(f"{MAX_CHUNK_ENV}={text!r}: expected a number of MiB, > 0")
+    return int(mib * 1024 * 1024)
 
 
 def _opname(opcode: int) -> str:
@@ -147,6 +180,8 @@ class LogReader(Closing):
     Everything else wrong is collected in :attr:`problems` / :attr:`counters`
     (raised instead when ``strict``). ``validate_crcs`` checks each chunk's
     CRC (a chunk that fails is skipped: its bytes are not what was written).
+    ``max_chunk_bytes``: the largest uncompressed chunk read (None:
+    :func:`chunk_ceiling_bytes`); a larger one is skipped as ``oversized_chunk``.
     """
 
     def __init__(
@@ -155,8 +190,10 @@ class LogReader(Closing):
         *,
         strict: bool = False,
         validate_crcs: bool = True,
+        max_chunk_bytes: int | None = None,
     ) -> None:
         self.path = Path(path)
+        self.max_chunk_bytes = chunk_ceiling_bytes() if max_chunk_bytes is None else max_chunk_bytes
         self.strict = strict
         self.validate_crcs = validate_crcs
         self.problems: list[LogProblem] = []
@@ -176,13 +213,14 @@ class LogReader(Closing):
         # one decompression context for every chunk: a fresh one costs 14 us, nearly as much
         # as decompressing a one-second chunk of a 100 Hz log (one thread reads a reader)
         self._zstd = zstandard.ZstdDecompressor()
-        try:
-            self._file: BinaryIO = open(self.path, "rb")  # noqa: SIM115 - closed in close()
-            self.size_bytes = os.fstat(self._file.fileno()).st_size
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot open log: {exc.strerror or exc}") from exc
+        # a regular file only: a FIFO or a device is refused before any read
+        self._file: BinaryIO = open_input(self.path, LOG, error=LogError)
+        self.size_bytes = os.fstat(self._file.fileno()).st_size
         try:
             self._scan = self._scan_structure()
+        except OSError as exc:  # e.g. /proc/self/mem: a "regular file" that cannot be read
+            self._file.close()
+            raise LogError(f"{self.path}: cannot read log: {exc.strerror or exc}") from None
         except BaseException:
             self._file.close()
             raise
@@ -597,6 +635,11 @@ class LogReader(Closing):
                 why = f"{_opname(opcode)} record overruns its chunk (uncompressed offset {pos})"
                 self._chunk_problem(report, "corrupt_chunk", why, chunk)
                 break
+            if opcode == 0:
+                # 0x00 is no MCAP record (zeros, e.g. a bomb of them): the rest is not records
+                why = f"chunk holds no record at uncompressed offset {pos} (opcode 0x00)"
+                self._chunk_problem(report, "corrupt_chunk", why, chunk)
+                break
             if opcode == Opcode.MESSAGE:
                 # a complete message of >= 22 field bytes took the fast path above
                 why = f"message record too short (uncompressed offset {pos})"
@@ -622,14 +665,35 @@ class LogReader(Closing):
         return out
 
     def _decompress(self, chunk: ChunkInfo, report: bool) -> bytes | None:
+        span = f"log time {chunk.message_start_ns}..{chunk.message_end_ns} ns"
+        size = chunk.uncompressed_size
+        if max(size, chunk.data_length) > self.max_chunk_bytes:
+            # a decompression bomb, or a writer with huge chunks: nothing is read or allocated
+            why = (
+                f"chunk declares {max(size, chunk.data_length)} bytes, more than the "
+                f"{self.max_chunk_bytes // (1024 * 1024)} MiB a chunk may have "
+                f"(${MAX_CHUNK_ENV} raises it); {span} skipped"
+            )
+            self._chunk_problem(report, "oversized_chunk", why, chunk, lost=True)
+            return None
         self._file.seek(chunk.data_offset)
         raw = self._file.read(chunk.data_length)
-        span = f"log time {chunk.message_start_ns}..{chunk.message_end_ns} ns"
         try:
             if chunk.compression == "zstd":
-                data: bytes = self._zstd.decompress(raw, max_output_size=chunk.uncompressed_size)
+                # a frame that states its size is decompressed into a buffer of that size
+                # whatever max_output_size says: refuse one that states more than the chunk
+                stated = zstandard.frame_content_size(raw)
+                if stated > size:
+                    why = (
+                        f"zstd chunk decompresses to {stated} bytes, its header says {size}; "
+                        f"{span} lost"
+                    )
+                    self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
+                    return None
+                data: bytes = self._zstd.decompress(raw, max_output_size=max(size, 1))
             elif chunk.compression == "lz4":
-                data = lz4.frame.decompress(raw)
+                # streamed with a limit: one byte past the declared size says it lies
+                data = lz4.frame.LZ4FrameDecompressor().decompress(raw, max_length=size + 1)
             elif chunk.compression == "":
                 data = raw
             else:
@@ -640,11 +704,13 @@ class LogReader(Closing):
             why = f"{chunk.compression} chunk does not decompress ({exc}); {span} lost"
             self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
             return None
-        if len(data) != chunk.uncompressed_size:
-            why = (
-                f"chunk decompresses to {len(data)} bytes, its header says "
-                f"{chunk.uncompressed_size}; {span} lost"
+        if len(data) != size:
+            got = (
+                f"more than the {size} bytes its header says"
+                if len(data) > size
+                else f"{len(data)} bytes, its header says {size}"
             )
+            why = f"chunk decompresses to {got}; {span} lost"
             self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
             return None
         if (

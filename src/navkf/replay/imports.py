@@ -30,7 +30,8 @@ from typing import Any
 
 from navkf import __version__
 from navkf.drivers.importer import LogImporter, RawRecord, importer_class, is_mcap, open_importer
-from navkf.errors import ConfigError
+from navkf.errors import ConfigError, LogError
+from navkf.inputs import LOG, regular_file
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
 from navkf.samples import AccelSample
@@ -214,7 +215,7 @@ def prepared(
 
     The converted file lives in a temporary folder removed on exit.
     """
-    path = Path(source)
+    path = regular_file(source, LOG, error=LogError)  # is_mcap and the importers open it
     if path.suffix.lower() == ".mcap" or is_mcap(path):  # a damaged .mcap: the reader says why
         yield path, None
         return

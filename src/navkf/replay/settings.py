@@ -18,7 +18,6 @@ the output log, so replaying the output reproduces it bit for bit.
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 from navkf.errors import ConfigError
 from navkf.filter_config import filter_config
 from navkf.pipeline import PipelineConfig
-from navkf.tomlfile import dump_toml, read_toml
+from navkf.tomlfile import dump_toml, parse_toml, read_toml
 
 __all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
 
@@ -55,10 +54,7 @@ class FilterSetup:
 
 
 def _filter_from_toml(text: str, where: str) -> dict[str, Any]:
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: invalid TOML: {exc}") from exc
+    table = parse_toml(text, where)
     section = table.get("filter", {})
     if not isinstance(section, dict):
         raise ConfigError(f"{where}: [filter] is not a table")

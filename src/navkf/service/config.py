@@ -46,6 +46,8 @@ __all__ = [
 
 SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+MAX_NAME_CHARS = 64
+"""Longest vehicle or source name: log file names hold it (a file name has at most 255 bytes)."""
 _ZENOH_EXPLICIT = ("mode", "listen", "connect")
 
 
@@ -263,7 +265,12 @@ def _apply_overrides(table: dict[str, Any], ov: Overrides, problems: list[str]) 
 
 # -- semantic checks -----------------------------------------------------------------------------
 def _check_name(value: str, where: str, problems: list[str]) -> None:
-    if not _NAME_RE.match(value):
+    if len(value) > MAX_NAME_CHARS:
+        problems.append(
+            f"{where}: a name of {len(value)} characters; at most {MAX_NAME_CHARS} "
+            "(it becomes a Zenoh key chunk and part of file names)"
+        )
+    elif not _NAME_RE.match(value):
         problems.append(
             f"{where}: {value!r} is not a valid name (letters, digits, '_', '-', '.'; "
             "it becomes a Zenoh key chunk)"

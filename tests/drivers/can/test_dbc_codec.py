@@ -265,7 +265,7 @@ def test_names_the_dbc_lacks_are_config_errors_listing_what_exists(tmp_path: Pat
     )
     assert any("stamp_signal: no signal 'TIME' in NAVKF_ACCEL" in p for p in problems)
     assert all(p.startswith("sources.can.") for p in problems)
-    with pytest.raises(ConfigError, match="no such file"):
+    with pytest.raises(ConfigError, match="No such file or directory"):
         codec(dbc=str(tmp_path / "missing.dbc"))
     broken = tmp_path / "broken.dbc"
     broken.write_text("BO_ x y z\n garbage", encoding="utf-8")

@@ -102,5 +102,5 @@ def test_key_files_raw_and_hex_and_the_key_never_shown(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as err:
         load_key(bad)
     assert secret_text not in str(err.value) and "28 bytes" in str(err.value)
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="cannot be read"):
         load_key(tmp_path / "missing.key")

@@ -48,7 +48,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from importlib import resources
-from pathlib import Path
 from typing import Any, cast
 
 import can
@@ -60,6 +59,7 @@ from cantools.database.can import Signal as DbcSignal
 from navkf.drivers.can.codec import CodecOutput, FrameCodec
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import ConfigError, DecodeError
+from navkf.inputs import DBC, read_input
 from navkf.samples import AccelSample, PositionFix, Truth
 
 __all__ = [
@@ -107,9 +107,11 @@ def load_dbc(path: str) -> Database:
             text = resources.files("navkf.drivers.can").joinpath(NAVKF_DBC).read_text("utf-8")
             db = cantools.database.load_string(text, database_format="dbc")
         else:
-            db = cantools.database.load_file(Path(path).expanduser(), database_format="dbc")
-    except FileNotFoundError:
-        raise ConfigError(f"dbc {path!r}: no such file") from None
+            # read here (bounded, a regular file), parsed by cantools
+            text = read_input(path, DBC, where="dbc").decode("utf-8", "replace")
+            db = cantools.database.load_string(text, database_format="dbc")
+    except ConfigError:
+        raise
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"dbc {path!r}: cannot read: {exc}") from exc
     except Exception as exc:  # cantools raises its own ParseError and others

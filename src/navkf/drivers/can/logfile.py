@@ -44,6 +44,7 @@ from navkf.drivers.can.codec import FrameCodec, make_codec
 from navkf.drivers.can.options import parse_can_options
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
 from navkf.errors import DecodeError, LogError, LogFormatError
+from navkf.inputs import LOG, open_input
 from navkf.wire import STAMP_MAX_SEC
 
 __all__ = ["CAN_FRAMES_TOPIC", "CAN_FRAME_SCHEMA", "CanLogImporter", "frame_record"]
@@ -127,13 +128,9 @@ class CanLogImporter(LogImporter):
         table = {k: v for k, v in options.items() if k not in _BUS_KEYS}
         self.can_options = parse_can_options(table, self.source)
         self.codec: FrameCodec = make_codec(self.can_options, self.source)
-        if not self.path.is_file():
+        if not self.path.exists():
             raise LogError(f"{self.path}: no such file")
-        try:
-            with open(self.path, "rb"):
-                pass
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot be read ({exc.strerror or exc})") from exc
+        open_input(self.path, LOG, error=LogError, where=str(self.path)).close()  # a FIFO: refused
         self._reader: Any = None
 
     @property

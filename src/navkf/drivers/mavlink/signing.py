@@ -29,9 +29,9 @@ import os
 import time
 from collections import Counter
 from collections.abc import Iterable
-from pathlib import Path
 
 from navkf.errors import ConfigError
+from navkf.inputs import SIGNING_KEY, read_input
 
 __all__ = [
     "SIGNING_EPOCH_S",
@@ -82,10 +82,7 @@ def load_key(path: str | os.PathLike[str]) -> SigningKey:
     form, never its content) otherwise.
     """
     where = str(path)
-    try:
-        data = Path(path).expanduser().read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"signing_key {where}: cannot read it ({exc.strerror})") from None
+    data = read_input(path, SIGNING_KEY, where="signing_key")
     if len(data) == 32:
         return SigningKey(data, where)
     text = data.strip()

@@ -39,6 +39,7 @@ from navkf.drivers.mavlink.mapper import MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
 from navkf.drivers.mavlink.signing import SignatureCheck, load_key
 from navkf.errors import ConfigError, LogError
+from navkf.inputs import TLOG, read_input
 from navkf.options import build
 from navkf.samples import AccelSample
 
@@ -128,10 +129,7 @@ class TlogReader:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
-        try:
-            self._data = self.path.expanduser().read_bytes()
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot read it ({exc.strerror or exc})") from None
+        self._data = read_input(self.path, TLOG, error=LogError)
         self.repaired_times = 0
         """Records whose damaged time was replaced by the previous one (see :data:`OUTLIER_S`)."""
 
