@@ -317,9 +317,9 @@ def test_config_problems_are_one_line_each_and_start_failures_are_driver_errors(
     assert "sources.fc.baud: must be an integer >= 50" in text
     with pytest.raises(ConfigError, match=r"sources\.fc\.url .*not a link"):
         make_driver("mavlink", source="fc", url="mcast:239.0.0.1:14550")
-    with pytest.raises(ConfigError, match=r"sources\.fc\.signing_key .*cannot read"):
+    with pytest.raises(ConfigError, match=r"sources\.fc\.signing_key: .*cannot be read"):
         make_driver("mavlink", source="fc", signing_key=str(tmp_path / "none.key"))
-    with pytest.raises(ConfigError, match="cannot read"):
+    with pytest.raises(ConfigError, match="cannot open tlog"):
         make_driver("mavlink", source="fc", url=str(tmp_path / "none.tlog"))
     with pytest.raises(ConfigError, match="udpin:HOST:PORT"):
         make_driver("mavlink", source="fc", url="udpin:127.0.0.1")
