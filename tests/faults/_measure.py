@@ -25,7 +25,9 @@ class Measured:
     stdout: str
     stderr: str
     peak_rss_mb: float
-    """ru_maxrss of this child alone (os.wait4), MB."""
+    """The child's VmHWM (its own high-water RSS), sampled every 10 ms until it exits, MB.
+
+    Not ``ru_maxrss``: Linux folds the parent's RSS at fork into it (the pre-exec copy)."""
     wall_s: float
     timed_out: bool
 
@@ -43,13 +45,25 @@ def _limit(as_bytes: int) -> Callable[[], None]:
     return apply
 
 
+def _hwm_kb(pid: int) -> int:
+    """VmHWM of a live process in kB (0 once it has exited or before it has an address space)."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return 0
+
+
 def run_measured(
     *args: str | Path,
     timeout_s: float = 120.0,
     as_bytes: int = AS_LIMIT_BYTES,
     env: dict[str, str] | None = None,
 ) -> Measured:
-    """``python -m navkf ARGS``; killed at ``timeout_s``; peak RSS from the kernel's rusage."""
+    """``python -m navkf ARGS``; killed at ``timeout_s``; its peak RSS sampled."""
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         start = time.monotonic()
         proc = subprocess.Popen(
@@ -61,16 +75,18 @@ def run_measured(
             env=env,
         )
         timed_out = False
+        peak_kb = 0
         while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            peak_kb = max(peak_kb, _hwm_kb(proc.pid))
+            pid, status = os.waitpid(proc.pid, os.WNOHANG)
             if pid:
                 break
             if time.monotonic() - start > timeout_s:
                 timed_out = True
                 os.kill(proc.pid, signal.SIGKILL)
-                _, status, usage = os.wait4(proc.pid, 0)
+                _, status = os.waitpid(proc.pid, 0)
                 break
-            time.sleep(0.02)
+            time.sleep(0.01)
         wall = time.monotonic() - start
         proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here, not by Popen
         out.seek(0)
@@ -79,7 +95,7 @@ def run_measured(
             proc.returncode,
             out.read().decode("utf-8", "replace"),
             err.read().decode("utf-8", "replace"),
-            usage.ru_maxrss / 1024,
+            peak_kb / 1024,
             wall,
             timed_out,
         )

@@ -204,7 +204,7 @@ def test_zstd_chunk_declaring_8_gib(host: Host, tmp_path: Path) -> None:
         host, tmp_path, "zstd8g.mcap", chunk_record(host.bomb_time_ns, 8 * GIB, "zstd", frame)
     )
     assert path.stat().st_size < len(host.data) + 300_000
-    through_every_command(path, tmp_path, host, "oversized_chunk", "more than the 256 MiB")
+    through_every_command(path, tmp_path, host, "oversized_chunk", "more than the 64 MiB")
 
 
 def test_small_file_of_zeros_declared_2_gib(host: Host, tmp_path: Path) -> None:
@@ -212,7 +212,7 @@ def test_small_file_of_zeros_declared_2_gib(host: Host, tmp_path: Path) -> None:
     frame = zstd_rle_frame(2 * GIB, content_size=False)
     chunk = chunk_record(host.bomb_time_ns, 2 * GIB, "zstd", frame)
     path = bombed(host, tmp_path, "zeros2g.mcap", chunk)
-    through_every_command(path, tmp_path, host, "oversized_chunk", "more than the 256 MiB")
+    through_every_command(path, tmp_path, host, "oversized_chunk", "more than the 64 MiB")
 
 
 def test_lz4_chunk_that_lies_about_its_size(host: Host, tmp_path: Path) -> None:
@@ -230,33 +230,86 @@ def test_lz4_chunk_declaring_2_gib(host: Host, tmp_path: Path) -> None:
     assert info.rc == 0 and json.loads(info.stdout)["problem_counts"]["oversized_chunk"] == 1
 
 
-def test_zeros_under_the_ceiling_stop_at_the_first_non_record(host: Host, tmp_path: Path) -> None:
-    """64 MiB of zeros, honestly declared: decompressed once, refused at byte 0 (opcode 0x00),
-    not walked as 7.5 million 9-byte records."""
-    declared = 64 * MIB
+def test_a_ratio_no_real_log_has(host: Host, tmp_path: Path) -> None:
+    """32 MiB of zeros in 1 kB of zstd (32326:1), under the ceiling: skipped unread, so a file
+    of many such chunks cannot ask for 30000x its size of work (navkf's logs are 5-8:1)."""
+    declared = 32 * MIB
     chunk = chunk_record(host.bomb_time_ns, declared, "zstd", zstd_rle_frame(declared))
-    path = bombed(host, tmp_path, "zeros64m.mcap", chunk)
-    info = clean(run_measured("log", "info", "--json", path, timeout_s=60), "64 MiB zeros info")
+    path = bombed(host, tmp_path, "ratio.mcap", chunk)
+    info = clean(run_measured("log", "info", "--json", path, timeout_s=60), "32326:1 info")
+    doc = json.loads(info.stdout)
+    assert doc["problem_counts"]["oversized_chunk"] == 1, doc["problem_counts"]
+    (why,) = [p for p in doc["problems"] if "more than the 100:1" in p]
+    assert 32000 < int(why.split("(")[-1].split(":1")[0]) < 33000, why  # 32 MiB / 1038 B
+    assert doc["messages"] == host.messages
+    # raised by the environment: decompressed, then refused at its first record (zeros)
+    env = {**os.environ, "NAVKF_MAX_CHUNK_RATIO": "40000"}
+    info = clean(run_measured("log", "info", "--json", path, env=env), "ratio 40000 info")
+    doc = json.loads(info.stdout)
+    assert "oversized_chunk" not in doc["problem_counts"], doc["problem_counts"]
+    assert doc["problem_counts"]["corrupt_chunk"] == 1
+
+
+def _filler(record: bytes, size: int) -> bytes:
+    return record * (size // len(record))
+
+
+def _channel_record(channel_id: int) -> bytes:
+    body = struct.pack("<HHI", channel_id, 0, 1) + b"x" + struct.pack("<I", 4) + b"json"
+    body += struct.pack("<I", 0)
+    return struct.pack("<BQ", 0x04, len(body)) + body
+
+
+FILLERS = {
+    # 9-byte records a chunk cannot hold: zeros (opcode 0x00) and a private opcode
+    "zeros": (bytes(9), "unknown (opcode 0x00) record in a chunk"),
+    "opcode 0x80": (struct.pack("<BQ", 0x80, 0), "unknown (opcode 0x80) record in a chunk"),
+    # the same channel again and again: no writer repeats a channel 131072 times in a chunk
+    "repeated channel": (_channel_record(1), "more than 131072 repeated schema/channel"),
+    # messages on a channel the file does not define: reported once, counted, not 2 M times
+    "unknown channel": (struct.pack("<BQHIQQ", 5, 22, 999, 0, 5, 5), None),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FILLERS))
+def test_fillers_under_the_ceiling_stop_or_stay_cheap(
+    host: Host, tmp_path: Path, name: str
+) -> None:
+    """64 MiB (the ceiling) of the cheapest records, uncompressed (ratio 1): 7.5 million
+    records walked one by one before; now stopped at the first, or counted in the fast loop."""
+    record, reason = FILLERS[name]
+    payload = _filler(record, 64 * MIB)
+    path = bombed(
+        host, tmp_path, "filler.mcap", chunk_record(host.bomb_time_ns, len(payload), "", payload)
+    )
+    info = clean(run_measured("log", "info", "--json", path, timeout_s=120), f"64 MiB {name}")
     assert info.rc == 0, info.stderr
     doc = json.loads(info.stdout)
     assert doc["messages"] == host.messages
-    assert doc["problem_counts"]["corrupt_chunk"] == 1
-    assert any("(opcode 0x00)" in p and "offset 0 " in p for p in doc["problems"]), doc
-    assert info.wall_s < 30  # a bound, not a benchmark: the walk took minutes at 2 GiB
+    if reason is None:
+        assert doc["problem_counts"]["missing_channel"] == len(payload) // len(record)
+        assert len(doc["problems"]) <= 20
+    else:
+        assert doc["problem_counts"]["corrupt_chunk"] == 1, doc["problem_counts"]
+        assert any(reason in p for p in doc["problems"]), doc["problems"]
+    assert info.wall_s < 60  # a bound, not a benchmark: minutes before
 
 
 def test_the_ceiling_is_configurable(host: Host, tmp_path: Path) -> None:
-    """``NAVKF_MAX_CHUNK_MB``: 16 refuses the 64 MiB chunk unread; nonsense is a usage error."""
-    declared = 64 * MIB
-    chunk = chunk_record(host.bomb_time_ns, declared, "zstd", zstd_rle_frame(declared))
-    path = bombed(host, tmp_path, "zeros64m.mcap", chunk)
+    """``NAVKF_MAX_CHUNK_MB``: 16 refuses a 32 MiB chunk unread; nonsense is a usage error."""
+    payload = bytes(32 * MIB)
+    chunk = chunk_record(host.bomb_time_ns, len(payload), "", payload)
+    path = bombed(host, tmp_path, "zeros32m.mcap", chunk)
     env = {**os.environ, "NAVKF_MAX_CHUNK_MB": "16"}
     info = clean(run_measured("log", "info", "--json", path, env=env), "ceiling 16 MiB")
     doc = json.loads(info.stdout)
     assert doc["problem_counts"].get("oversized_chunk") == 1, doc["problem_counts"]
-    assert "corrupt_chunk" not in doc["problem_counts"]  # never decompressed
-    assert any("16 MiB" in p for p in doc["problems"])
+    assert "corrupt_chunk" not in doc["problem_counts"]  # never read
+    assert any("more than the 16 MiB" in p for p in doc["problems"])
     assert doc["messages"] == host.messages
+    default = clean(run_measured("log", "info", "--json", path), "ceiling 64 MiB")
+    counts = json.loads(default.stdout)["problem_counts"]
+    assert "oversized_chunk" not in counts and counts["corrupt_chunk"] == 1, counts
     bad = run_measured("log", "info", path, env={**os.environ, "NAVKF_MAX_CHUNK_MB": "lots"})
     assert bad.rc == 2 and bad.stderr.count("\n") == 1, bad.stderr
     assert "NAVKF_MAX_CHUNK_MB" in bad.stderr and "Traceback" not in bad.stderr

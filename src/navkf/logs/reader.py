@@ -10,12 +10,13 @@ crashed writer) the same way, and keeps everything that is valid:
   come out in log-time order (ties keep their order in the file);
 * a truncated or corrupt record ends the scan there, a chunk that fails to
   decompress or its CRC is skipped, a chunk declaring more than
-  :attr:`LogReader.max_chunk_bytes` (default 256 MiB, ``$NAVKF_MAX_CHUNK_MB``)
-  is skipped unread, no chunk decompresses to more than it declares (a
-  decompression bomb costs nothing beyond that), a message whose channel is
-  missing is skipped; each is a :class:`LogProblem` (kind, reason, byte offset), counted
-  in :attr:`LogReader.counters` and, with ``strict=True``, raised at once as
-  :class:`~navkf.errors.LogFormatError`.
+  :attr:`LogReader.max_chunk_bytes` (default 64 MiB, ``$NAVKF_MAX_CHUNK_MB``)
+  or compressed more than :attr:`LogReader.max_chunk_ratio` (100:1,
+  ``$NAVKF_MAX_CHUNK_RATIO``) is skipped unread, no chunk decompresses to
+  more than it declares (a decompression bomb costs nothing beyond that), a
+  message whose channel is missing is skipped; each is a :class:`LogProblem`
+  (kind, reason, byte offset), counted in :attr:`LogReader.counters` and,
+  with ``strict=True``, raised at once as :class:`~navkf.errors.LogFormatError`.
 
 :meth:`LogReader.iter_raw` yields ``(topic, log_time_ns, data)`` (the fast
 path: decode only what you need); :meth:`LogReader.iter_samples` decodes
@@ -64,25 +65,37 @@ from navkf.samples import AccelSample, PositionFix, Sample
 __all__ = [
     "MAX_CHUNK_BYTES",
     "MAX_CHUNK_ENV",
+    "MAX_CHUNK_RATIO",
+    "MAX_RATIO_ENV",
     "ChunkInfo",
     "LogProblem",
     "LogReader",
     "RawMessage",
     "chunk_ceiling_bytes",
+    "chunk_ratio_limit",
     "read_samples",
 ]
 
-MAX_CHUNK_BYTES = 256 * 1024 * 1024
-"""Default ceiling of one chunk's uncompressed size (navkf writes 1 MiB chunks; other
-writers a few MiB). A chunk that declares more is skipped unread, and counted."""
+MAX_CHUNK_BYTES = 64 * 1024 * 1024
+"""Default ceiling of one chunk's uncompressed size (navkf writes 1 MiB chunks, the mcap
+libraries and rosbag2 1-4 MiB). A chunk that declares more is skipped unread, and counted.
+Not 256 MiB: a chunk of the smallest (31-byte) messages holds ~7x its size in Python
+objects, 1.9 GB at 256 MiB (docs/reliability.md)."""
 MAX_CHUNK_ENV = "NAVKF_MAX_CHUNK_MB"
 """Environment variable that sets the ceiling, in MiB, for every command that reads MCAP."""
+MAX_CHUNK_RATIO = 100.0
+"""Default largest compression ratio of a chunk (declared / stored bytes). navkf's logs
+compress 5-8:1; zeros 32768:1, a bomb's repeated records ~10000:1. It bounds the work a
+file can ask for to 100x its size: the ceiling alone would let every 6 kB chunk cost 64 MiB."""
+MAX_RATIO_ENV = "NAVKF_MAX_CHUNK_RATIO"
+"""Environment variable that sets the largest compression ratio (e.g. ``1000``)."""
 
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, then the message fields: 31 bytes
 _CHUNK_FIXED = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
 _MAX_PROBLEMS_PER_KIND = 20
+_MAX_REPEATS = 2 * 65536  # schema and channel ids are 16-bit
 _NAMES = {int(op): op.name for op in Opcode}
 
 _RECORD_TYPES: dict[int, Any] = {
@@ -99,16 +112,27 @@ _PARSE_ERRORS = (McapError, struct.error, UnicodeDecodeError, ValueError, IndexE
 
 def chunk_ceiling_bytes() -> int:
     """The chunk ceiling: ``$NAVKF_MAX_CHUNK_MB`` MiB if set, else :data:`MAX_CHUNK_BYTES`."""
-    text = os.environ.get(MAX_CHUNK_ENV, "").strip()
+    mib = _env_number(MAX_CHUNK_ENV, "a number of MiB")
+    return MAX_CHUNK_BYTES if mib is None else int(mib * 1024 * 1024)
+
+
+def chunk_ratio_limit() -> float:
+    """The largest compression ratio: ``$NAVKF_MAX_CHUNK_RATIO`` or :data:`MAX_CHUNK_RATIO`."""
+    ratio = _env_number(MAX_RATIO_ENV, "a ratio such as 100")
+    return MAX_CHUNK_RATIO if ratio is None else ratio
+
+
+def _env_number(name: str, what: str) -> float | None:
+    text = os.environ.get(name, "").strip()
     if not text:
-        return MAX_CHUNK_BYTES
+        return None
     try:
-        mib = float(text)
+        value = float(text)
     except ValueError:
-        mib = math.nan
-    if not 0 < mib <= 1024 * 1024:
-        raise ConfigError(f"{MAX_CHUNK_ENV}={text!r}: expected a number of MiB, > 0")
-    return int(mib * 1024 * 1024)
+        value = math.nan
+    if not 0 < value <= 2**40:
+        raise ConfigError(f"{name}={text!r}: expected {what}, > 0")
+    return value
 
 
 def _opname(opcode: int) -> str:
@@ -181,7 +205,9 @@ class LogReader(Closing):
     (raised instead when ``strict``). ``validate_crcs`` checks each chunk's
     CRC (a chunk that fails is skipped: its bytes are not what was written).
     ``max_chunk_bytes``: the largest uncompressed chunk read (None:
-    :func:`chunk_ceiling_bytes`); a larger one is skipped as ``oversized_chunk``.
+    :func:`chunk_ceiling_bytes`); a larger one is skipped as ``oversized_chunk``, as is a
+    compressed one declaring more than ``max_chunk_ratio`` times its stored size (None:
+    :func:`chunk_ratio_limit`).
     """
 
     def __init__(
@@ -191,9 +217,11 @@ class LogReader(Closing):
         strict: bool = False,
         validate_crcs: bool = True,
         max_chunk_bytes: int | None = None,
+        max_chunk_ratio: float | None = None,
     ) -> None:
         self.path = Path(path)
         self.max_chunk_bytes = chunk_ceiling_bytes() if max_chunk_bytes is None else max_chunk_bytes
+        self.max_chunk_ratio = chunk_ratio_limit() if max_chunk_ratio is None else max_chunk_ratio
         self.strict = strict
         self.validate_crcs = validate_crcs
         self.problems: list[LogProblem] = []
@@ -602,6 +630,8 @@ class LogReader(Closing):
         append = out.append
         in_order = True
         last = -1
+        short = repeats = 0
+        missing: dict[int, int] = {}  # channel id -> messages after the first, this chunk
         pos = 0
         end = len(data)
         while pos < end:
@@ -620,7 +650,11 @@ class LogReader(Closing):
                         else:
                             append((topic, log_time, data[pos + 31 : nxt]))
                     elif report and cid not in topic_of:
-                        self._missing(cid, chunk.offset, pos)
+                        if cid in missing:  # counted, not reported again: a flood costs a loop
+                            missing[cid] += 1
+                        else:
+                            missing[cid] = 0
+                            self._missing(cid, chunk.offset, pos)
                     pos = nxt
                     continue
             # any other record, a short or overrunning one, or the chunk's last bytes
@@ -635,16 +669,31 @@ class LogReader(Closing):
                 why = f"{_opname(opcode)} record overruns its chunk (uncompressed offset {pos})"
                 self._chunk_problem(report, "corrupt_chunk", why, chunk)
                 break
-            if opcode == 0:
-                # 0x00 is no MCAP record (zeros, e.g. a bomb of them): the rest is not records
-                why = f"chunk holds no record at uncompressed offset {pos} (opcode 0x00)"
-                self._chunk_problem(report, "corrupt_chunk", why, chunk)
-                break
             if opcode == Opcode.MESSAGE:
                 # a complete message of >= 22 field bytes took the fast path above
                 why = f"message record too short (uncompressed offset {pos})"
                 self._chunk_problem(report, "bad_record", why, chunk)
+                short += 1
+                if short >= _MAX_PROBLEMS_PER_KIND:
+                    why = f"{short} message records too short: the rest of the chunk skipped"
+                    self._chunk_problem(report, "corrupt_chunk", why, chunk)
+                    break
             elif opcode == Opcode.SCHEMA or opcode == Opcode.CHANNEL:
+                if length >= 2 and int.from_bytes(data[body : body + 2], "little") in (
+                    self.schemas if opcode == Opcode.SCHEMA else self.channels
+                ):
+                    # a repeat: the first record of an id wins, no need to parse it; writers
+                    # repeat each at most once per chunk, so more than ids exist is a flood
+                    repeats += 1
+                    if repeats > _MAX_REPEATS:
+                        why = (
+                            f"more than {_MAX_REPEATS} repeated schema/channel records: "
+                            f"the rest of the chunk skipped (uncompressed offset {pos})"
+                        )
+                        self._chunk_problem(report, "corrupt_chunk", why, chunk)
+                        break
+                    pos = nxt
+                    continue
                 record = self._parse(opcode, data[body:nxt], chunk.offset, report)
                 if isinstance(record, Schema | Channel):
                     self._register(record, chunk.offset)
@@ -652,7 +701,18 @@ class LogReader(Closing):
                         topic = topic_of.get(record.id)
                         if topic is not None and (selected is None or topic in selected):
                             wanted[record.id] = topic
+            else:
+                # a chunk holds schemas, channels and messages only (the MCAP spec); anything
+                # else (zeros: opcode 0x00, a bomb's filler) is not walked record by record
+                why = (
+                    f"{_opname(opcode)} record in a chunk, which holds schemas, channels and "
+                    f"messages only (uncompressed offset {pos}): the rest of the chunk skipped"
+                )
+                self._chunk_problem(report, "corrupt_chunk", why, chunk)
+                break
             pos = nxt
+        if missing:
+            self.counters["missing_channel"] += sum(missing.values())
         if not in_order:
             self._once(
                 "log_time_backwards",
@@ -673,6 +733,15 @@ class LogReader(Closing):
                 f"chunk declares {max(size, chunk.data_length)} bytes, more than the "
                 f"{self.max_chunk_bytes // (1024 * 1024)} MiB a chunk may have "
                 f"(${MAX_CHUNK_ENV} raises it); {span} skipped"
+            )
+            self._chunk_problem(report, "oversized_chunk", why, chunk, lost=True)
+            return None
+        if chunk.compression and size > self.max_chunk_ratio * chunk.data_length:
+            why = (
+                f"chunk declares {size} bytes from {chunk.data_length} "
+                f"({size / max(chunk.data_length, 1):.0f}:1, more than the "
+                f"{self.max_chunk_ratio:g}:1 a chunk may have; ${MAX_RATIO_ENV} raises it); "
+                f"{span} skipped"
             )
             self._chunk_problem(report, "oversized_chunk", why, chunk, lost=True)
             return None
