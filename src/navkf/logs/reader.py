@@ -80,7 +80,7 @@ MAX_CHUNK_BYTES = 64 * 1024 * 1024
 """Default ceiling of one chunk's uncompressed size (navkf writes 1 MiB chunks, the mcap
 libraries and rosbag2 1-4 MiB). A chunk that declares more is skipped unread, and counted.
 Not 256 MiB: a chunk of the smallest (31-byte) messages holds ~7x its size in Python
-objects, 1.9 GB at 256 MiB (docs/reliability.md)."""
+objects: 534 MB at 64 MiB, ~2 GB at 256 MiB (docs/reliability.md)."""
 MAX_CHUNK_ENV = "NAVKF_MAX_CHUNK_MB"
 """Environment variable that sets the ceiling, in MiB, for every command that reads MCAP."""
 MAX_CHUNK_RATIO = 100.0
