@@ -51,7 +51,7 @@ class FileKind:
 
 
 CONFIG = FileKind("config", 1 * _MIB)
-"""A TOML config (the default is 4 kB; a config file of a megabyte is a mistake)."""
+"""A TOML config (the embedded default is 1.5 kB: a megabyte of config is a mistake)."""
 SIGNING_KEY = FileKind("signing key", 4096)
 """A MAVLink signing key: 32 raw bytes or 64 hex digits (and whitespace)."""
 TLS = FileKind("TLS file", 1 * _MIB)

@@ -745,8 +745,13 @@ class LogReader(Closing):
             )
             self._chunk_problem(report, "oversized_chunk", why, chunk, lost=True)
             return None
-        self._file.seek(chunk.data_offset)
-        raw = self._file.read(chunk.data_length)
+        try:
+            self._file.seek(chunk.data_offset)
+            raw = self._file.read(chunk.data_length)
+        except OSError as exc:  # the file failed under us (a disk error, a file cut short)
+            why = f"chunk cannot be read ({exc.strerror or exc}); {span} lost"
+            self._chunk_problem(report, "corrupt_chunk", why, chunk, lost=True)
+            return None
         try:
             if chunk.compression == "zstd":
                 # a frame that states its size is decompressed into a buffer of that size

@@ -130,7 +130,7 @@ class CanLogImporter(LogImporter):
         self.codec: FrameCodec = make_codec(self.can_options, self.source)
         if not self.path.exists():
             raise LogError(f"{self.path}: no such file")
-        open_input(self.path, LOG, error=LogError, where=str(self.path)).close()  # a FIFO: refused
+        open_input(self.path, LOG, error=LogError).close()  # a FIFO or a device: refused
         self._reader: Any = None
 
     @property
