@@ -47,6 +47,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.logs",
             "navkf.pacing",
             "navkf.tomlfile",
+            "navkf.inputs",  # the one rule for files a user names (regular, capped)
             "navkf.zenoh_config",
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP
             "navkf.sim.stream",

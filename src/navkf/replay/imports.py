@@ -37,7 +37,8 @@ from navkf.drivers.importer import (
     is_mcap,
     open_importer,
 )
-from navkf.errors import ConfigError, LogFormatError
+from navkf.errors import ConfigError, LogError, LogFormatError
+from navkf.inputs import LOG, regular_file
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
 from navkf.samples import AID_KINDS, AccelSample, PositionFix
@@ -290,7 +291,7 @@ def prepared(
 
     The converted file lives in a temporary folder removed on exit.
     """
-    path = Path(source)
+    path = regular_file(source, LOG, error=LogError)  # is_mcap and the importers open it
     if path.suffix.lower() == ".mcap" or is_mcap(path):  # a damaged .mcap: the reader says why
         yield path, None
         return
