@@ -59,6 +59,36 @@ def _describe(value: Any) -> str:
     return f"{type(value).__name__} {value!r}"
 
 
+def _expected(hint: Any) -> str:
+    """What a value of type ``hint`` is, in a user's words ("a string", "an array of strings")."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return f"one of {list(typing.get_args(hint))}"
+    if origin in (tuple, list):
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        plural = {str: "strings", int: "integers", float: "numbers", bool: "booleans"}
+        inner = plural.get(args[0], _expected(args[0])) if args else "values"
+        return f"an array of {inner}"
+    names = {str: "a string", int: "an integer", float: "a number", bool: "true or false"}
+    return names.get(hint, "a table" if dataclasses.is_dataclass(hint) else str(hint))
+
+
+_TOML_KINDS = {list: "an array", dict: "a table", bool: "a boolean", str: "a string"}
+
+
+def _not_like(value: Any, allowed: Iterable[Any]) -> str:
+    """``, got 'x'``; for a value of another kind (an array for one string) say both kinds.
+
+    ``expected one of ['gps', 'baro'], got ['gps', 'baro']`` read as a contradiction.
+    """
+    kinds = {type(a) for a in allowed}
+    if type(value) in kinds:
+        return f", got {value!r}"
+    want = " or ".join(sorted(_TOML_KINDS.get(k, k.__name__) for k in kinds))
+    got = _TOML_KINDS.get(type(value), type(value).__name__)
+    return f" ({want}), got {got} {value!r}"
+
+
 def coerce(value: Any, hint: Any, where: str, problems: list[str]) -> Any:
     """``value`` (from TOML) as type ``hint``, or ``_MISSING`` after appending a problem."""
     origin = typing.get_origin(hint)
@@ -72,13 +102,14 @@ def coerce(value: Any, hint: Any, where: str, problems: list[str]) -> Any:
             out = coerce(value, option, where, trial)
             if not trial:
                 return out
-        problems.append(f"{where}: expected one of {options}, got {_describe(value)}")
+        expected = " or ".join(_expected(o) for o in options)
+        problems.append(f"{where}: expected {expected}, got {_describe(value)}")
         return _MISSING
     if origin is typing.Literal:
         allowed = typing.get_args(hint)
-        if value in allowed:
+        if not isinstance(value, list) and value in allowed:
             return value
-        problems.append(f"{where}: expected one of {list(allowed)}, got {value!r}")
+        problems.append(f"{where}: expected one of {list(allowed)}{_not_like(value, allowed)}")
         return _MISSING
     if origin in (tuple, list):
         args = typing.get_args(hint)
@@ -123,7 +154,9 @@ def coerce(value: Any, hint: Any, where: str, problems: list[str]) -> Any:
             return hint(value)
         except ValueError:
             allowed_values = [m.value for m in hint]
-            problems.append(f"{where}: expected one of {allowed_values}, got {value!r}")
+            problems.append(
+                f"{where}: expected one of {allowed_values}{_not_like(value, allowed_values)}"
+            )
             return _MISSING
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         if not isinstance(value, Mapping):

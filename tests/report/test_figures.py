@@ -11,16 +11,23 @@ import numpy as np
 import pytest
 
 from navkf.estimator.config import NavigatorConfig
+from navkf.logs import LogReader
 from navkf.logs.source import LogSource
 from navkf.metrics import RMS_CSV_COLUMNS, RmsRow, rms, write_rms_tables
 from navkf.pipeline import PipelineConfig
-from navkf.replay import replay_samples
+from navkf.replay import replay_log, replay_samples
 from navkf.report import write_report
 from navkf.report.accuracy import common_start, run_approaches
-from navkf.report.figures import _moving_rms, counter_rates, running_mean
+from navkf.report.figures import (
+    GAP_PERIODS,
+    _moving_rms,
+    break_at_gaps,
+    counter_rates,
+    running_mean,
+)
 from navkf.report.outcomes import aid_outcomes
-from navkf.report.series import LogSeries
-from navkf.samples import AccelSample, InputSample, PositionFix, Status
+from navkf.report.series import EstimateSeries, LogSeries
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.wire import TOPICS
@@ -211,3 +218,48 @@ def test_a_report_over_an_earlier_one_leaves_none_of_its_files(tmp_path: Path) -
     left = {p.name for p in out.iterdir()}
     assert left == names | {"notes.txt"}
     assert len(first.figures) == len(second.figures) + 1
+
+
+def test_lines_break_at_gaps_of_more_than_a_few_periods() -> None:
+    t = np.concatenate((np.arange(0.0, 1.0, 0.1), 1.0 + 628.0 + np.arange(0.0, 1.0, 0.1)))
+    y = np.arange(t.size, dtype=np.float64)
+    t2, y2, s2 = break_at_gaps(t, y, 2 * y)
+    assert t2.size == t.size + 1 and np.isnan(y2[10]) and np.isnan(s2[10])
+    assert t[9] < t2[10] < t[10]  # the NaN sits inside the gap: the line breaks there
+    np.testing.assert_array_equal(np.delete(y2, 10), y)
+    # a step just under GAP_PERIODS periods is no gap; just over it is one
+    for step, breaks in ((GAP_PERIODS * 0.1 * 0.9, False), (GAP_PERIODS * 0.1 * 1.1, True)):
+        t = np.concatenate((np.arange(0.0, 1.0, 0.1), 0.9 + step + np.arange(0.0, 1.0, 0.1)))
+        assert (break_at_gaps(t, t)[0].size == t.size + 1) is breaks
+
+
+def test_a_kf_without_position_sigma_still_has_a_covariance() -> None:
+    """A closed-loop run that never fused an aid: position σ NaN, velocity σ finite (issue 19)."""
+    nan = math.nan
+    kf = [Estimate(k, k, 0.0, 0.0, 0.0, nan, 0.1, 0.07, "initializing") for k in range(5)]
+    assert EstimateSeries.from_estimates(kf, "closed_loop").has_std
+    direct = [Estimate(k, k, 0.0, 0.0, 0.0, nan, nan, nan, "ok", "direct") for k in range(5)]
+    assert not EstimateSeries.from_estimates(direct, "direct").has_std
+
+
+@pytest.mark.parametrize("duration_s", [33.0, 37.5])
+def test_the_last_rate_interval_is_not_a_short_tail(tmp_path: Path, duration_s: float) -> None:
+    """A 1 Hz aid over 5 s intervals: every interval ≥ 5 s, each rate 1 within one aid.
+
+    The statuses are a real replay's (`navkf replay` of a simulated log whose length is
+    not a multiple of 5 s; its final status counts the last aid). With a 2.5 s tail the
+    last rate read 1.2 aids per second (3 aids), with a 3 s one 1.33.
+    """
+    log, out = tmp_path / "sim.mcap", tmp_path / "replayed.mcap"
+    write_sim_log(log, duration_s, SimConfig(seed=3))
+    replay_log(log, out)
+    with LogReader(out) as reader:
+        statuses = [s for _, s in reader.iter_samples() if isinstance(s, Status)]
+    edges, rates = counter_rates(statuses, ["aid_accepted"], min_interval_s=5.0)
+    widths = np.diff(edges)
+    assert edges[-1] == pytest.approx(duration_s)
+    assert widths.min() >= 5.0 - 1e-6, widths
+    # whole aids in each interval: off by at most one from the 1 Hz truth, and the tail's
+    # extra aid spread over at least 5 s
+    assert np.all(np.abs(rates["aid_accepted"][1:] - 1.0) <= 1.0 / widths[1:] + 1e-9), rates
+    assert rates["aid_accepted"][-1] < 1.15, rates

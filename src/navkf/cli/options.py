@@ -1,8 +1,12 @@
 """Options and rules shared by the subcommands: one spelling, one range, one overwrite rule.
 
 * Output: ``-o/--out`` everywhere, metavar ``FILE`` or ``DIR``.
-* Inputs: must exist (``click.Path(exists=True)``): a missing input is a usage
+* Inputs: must exist and be regular files (:data:`input_file`, the rule of
+  :mod:`navkf.inputs`): a missing input, a FIFO or a device is a usage
   error, exit code 2, like every other usage error.
+* Writable: an output whose folder cannot be written (read-only, no permission) is
+  refused before any work, one line, exit code 1 (:func:`check_writable`): the
+  same as any other disk error.
 * Overwrite: ``--force`` everywhere something is written. Without it a file
   output that exists, or a folder output that exists and is not empty, is a
   usage error (exit 2). With it, only the files the command writes are
@@ -13,12 +17,16 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import click
 
+from navkf.errors import NavkfError
+from navkf.inputs import not_regular
 from navkf.logs.info import plural
 from navkf.validation import problem
 
@@ -28,6 +36,7 @@ __all__ = [
     "aid_rate_option",
     "check_out_dir",
     "check_out_file",
+    "check_writable",
     "dask_option",
     "duration_option",
     "force_option",
@@ -51,8 +60,20 @@ demo memory (all four approaches are held in memory). Longer live simulations:
 MAX_AID_RATE_HZ = 100.0
 """The accelerometer rate: an aid rate must divide it."""
 
-input_file = click.Path(exists=True, dir_okay=False, readable=True, path_type=Path)
-"""An input file: missing → usage error, exit 2."""
+
+class _InputFile(click.Path):
+    """An existing, readable, regular file (no FIFO to hang on, no device to read forever)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        path = super().convert(value, param, ctx)
+        why = not_regular(os.fsdecode(path))
+        if why:
+            self.fail(f"{os.fsdecode(path)!r} {why}", param, ctx)
+        return path
+
+
+input_file = _InputFile(exists=True, dir_okay=False, readable=True, path_type=Path)
+"""An input file: missing, not a regular file → usage error, exit 2."""
 
 
 def out_file_option(help_text: str, *, required: bool = False) -> Callable[[F], F]:
@@ -98,6 +119,7 @@ def check_out_file(path: Path, force: bool) -> None:
     if not path.parent.is_dir():
         why = "is not a directory" if path.parent.exists() else "does not exist"
         raise click.UsageError(f"directory {path.parent} {why}")
+    check_writable(path.parent, path)
 
 
 def check_out_dir(path: Path, force: bool) -> None:
@@ -106,6 +128,26 @@ def check_out_dir(path: Path, force: bool) -> None:
         raise click.UsageError(f"{path} exists and is not a directory")
     if path.is_dir() and not force and any(path.iterdir()):
         raise click.UsageError(f"{path} is not empty (use --force to overwrite what is in it)")
+    folder = path
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent  # the folder the output's missing folders are created in
+    check_writable(folder, path)
+
+
+def check_writable(folder: Path, output: Path) -> None:
+    """Refuse (:class:`NavkfError`, exit 1) an ``output`` whose ``folder`` cannot be written.
+
+    Tried, not asked: a temporary file is created and removed, because ``os.access``
+    says yes to root on a read-only mount or an immutable folder.
+    """
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".navkf-probe-"):
+            pass
+    except OSError as exc:
+        raise NavkfError(
+            f"cannot write {output}: {folder}: {exc.strerror or exc} "
+            "(-o/--out names somewhere else)"
+        ) from exc
 
 
 def in_range(low: float, high: float, unit: str) -> Callable[..., float | None]:

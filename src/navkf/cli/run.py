@@ -77,7 +77,7 @@ class _LiveLine:
 @click.option("--no-log", is_flag=True, help="Do not write an MCAP log.")
 @click.option(
     "--zenoh-config",
-    type=click.Path(exists=True, dir_okay=False),
+    type=input_file,
     metavar="FILE",
     help="Zenoh JSON5 session config, used as-is.",
 )
@@ -93,6 +93,12 @@ class _LiveLine:
     "--foxglove-listen",
     metavar="HOST:PORT",
     help="Where the Foxglove WebSocket server listens (implies --foxglove).",
+)
+@click.option(
+    "--ros2",
+    is_flag=True,
+    help="Also be a ROS 2 node on rmw_zenoh's keys: ~/odometry, ~/accel_bias, ~/status "
+    "([ros2] table; docs/ros2.md).",
 )
 @click.option(
     "--duration",
@@ -126,12 +132,13 @@ def run(
     vehicle: str | None,
     log_dir: str | None,
     no_log: bool,
-    zenoh_config: str | None,
+    zenoh_config: Path | None,
     mode: str | None,
     listen: tuple[str, ...],
     connect: tuple[str, ...],
     foxglove: bool,
     foxglove_listen: str | None,
+    ros2: bool,
     duration_s: float | None,
     sim_profile: str | None,
     sim_seed: int | None,
@@ -146,6 +153,8 @@ def run(
     navkf/<vehicle>/estimate and a status on navkf/<vehicle>/status at 1 Hz,
     and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
     SIGTERM. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
+    With --ros2 it is also a ROS 2 node that rmw_zenoh_cpp machines on the same
+    Zenoh network see (`ros2 topic echo /<vehicle>/navkf/odometry`).
     """
     from navkf.service.config import Overrides, load_config
     from navkf.tomlfile import dump_toml
@@ -164,7 +173,7 @@ def run(
         vehicle=vehicle,
         log_dir=log_dir,
         no_log=no_log,
-        zenoh_config=zenoh_config,
+        zenoh_config=None if zenoh_config is None else str(zenoh_config),
         mode=mode,
         listen=listen or None,
         connect=connect or None,
@@ -172,6 +181,7 @@ def run(
         duration_s=duration_s,
         foxglove=foxglove,
         foxglove_listen=foxglove_listen,
+        ros2=ros2,
     )
     config = load_config(config_path, overrides)
     if check:

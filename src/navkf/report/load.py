@@ -3,7 +3,8 @@
 A log written by ``navkf run`` or ``navkf replay`` holds estimates: the report
 shows those. A raw input log (``navkf sim``) has none: its inputs are
 replayed in memory with the filter configuration of
-:func:`navkf.replay.resolve_filter`, and the report says so. Either way the
+:func:`navkf.replay.resolve_filter` (``--config``'s ``[filter]``, else the
+log's own record, else the defaults), and the report says so. Either way the
 inputs are re-run once more to learn each aid's outcome
 (:func:`navkf.report.outcomes.aid_outcomes`), which the log does not record.
 """
@@ -21,7 +22,7 @@ from navkf.replay.engine import ReplayError, replay_samples
 from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import SMOOTHED_NAME, EstimateSeries, LogSeries
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample
+from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, VelocityFix
 from navkf.topics import SMOOTHED_TOPIC
 
 __all__ = ["LoadedLog", "load_log"]
@@ -41,8 +42,17 @@ class LoadedLog:
     problems: list[str] = field(default_factory=list)
 
 
-def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> LoadedLog:
+def load_log(
+    path: str | os.PathLike[str],
+    setup: FilterSetup | None = None,
+    *,
+    config_path: str | os.PathLike[str] | None = None,
+) -> LoadedLog:
     """Read every ``/navkf/...`` sample of ``path`` in log-time order (one pass).
+
+    The filter: ``setup``, else :func:`~navkf.replay.resolve_filter` of
+    ``config_path`` (its ``[filter]``, exactly as ``navkf replay --config``)
+    and the log's own record.
 
     :class:`~navkf.replay.ReplayError` if the log has no readable inputs.
     """
@@ -57,9 +67,9 @@ def load_log(path: str | os.PathLike[str], setup: FilterSetup | None = None) -> 
             else:
                 records.append((log_time, sample))  # type: ignore[arg-type]
         has_estimates = any(type(s) is Estimate for _, s in records)
-        setup = setup or resolve_filter(metadata=log.metadata)
+        setup = setup or resolve_filter(config_path, log.metadata)
         inputs: list[tuple[int, InputSample]] = [
-            (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix)
+            (t, s) for t, s in records if isinstance(s, AccelSample | PositionFix | VelocityFix)
         ]
         if not inputs:  # e.g. truncated inside the first chunk: empty plots would say nothing
             raise ReplayError(f"{source}: no readable inputs: {log.refusal_report({})}")

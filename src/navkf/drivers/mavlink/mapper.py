@@ -15,8 +15,12 @@ each come from one component (the first one mapped), with stamps increasing
 across kinds, so a takeover never steps back in time.
 
 Attitude (``attitude``): ``auto`` rotates with the latest ``ATTITUDE_QUATERNION``
-(or, if none has been heard, ``ATTITUDE``); until one is heard, and always with
-``level``, the vehicle is taken as level (one event says so).
+while one is fresh (heard within :data:`ATTITUDE_STALE_S`), else with the latest
+``ATTITUDE``: a sender that stops its quaternions falls back to its Euler angles, and
+back again when they return, each switch an event (the first
+:data:`ATTITUDE_SWITCH_EVENTS`, then counted in ``attitude_switches`` only). Until
+one is heard, and always with ``level``, the vehicle is taken as level (one event
+says so).
 
 Position (``position``): by ``axis``, ``up``/``down`` from an altitude or NED
 ``z``, ``north``/``east`` from latitude/longitude projected onto the line
@@ -33,8 +37,9 @@ Rejections, counted per message type and reason: ``non_finite``,
 ``absurd_value`` (|specific force| > :data:`MAX_SPECIFIC_FORCE_MPS2`,
 |position| > :data:`MAX_ABS_POSITION_M`, latitude/longitude out of range,
 angles beyond ±2π), ``bad_quaternion``, ``no_fix``, ``inaccurate``,
-``bad_covariance``, ``unsupported_frame``, ``time_backwards`` (a stamp not
-after the previous one of the same type and component), ``time_jump`` (sensor
+``bad_covariance``, ``unsupported_frame``, ``time_backwards`` (a stamp before
+the previous one of the same type and component), ``time_repeated`` (the same stamp
+again: a duplicated or resent message), ``time_jump`` (sensor
 and arrival time disagree: :mod:`navkf.drivers.mavlink.timeline`), ``other_system``.
 Messages that are well formed but not the selected kind count as ``unselected``.
 """
@@ -54,6 +59,7 @@ from navkf.drivers.axis import (
     kinematic_accel_mps2,
     line_position_m,
     ned_along_axis,
+    pressure_altitude_m,
 )
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.options import (
@@ -64,7 +70,7 @@ from navkf.drivers.mavlink.options import (
     MavlinkOptions,
 )
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US, RESYNC_AFTER, TimeMapper
-from navkf.samples import AccelSample, PositionFix
+from navkf.samples import AccelSample, PositionFix, VelocityFix
 
 __all__ = [
     "FUSED_GRACE_S",
@@ -74,7 +80,7 @@ __all__ = [
     "MavlinkMapper",
 ]
 
-Mapped = AccelSample | PositionFix
+Mapped = AccelSample | PositionFix | VelocityFix
 
 MAX_SPECIFIC_FORCE_MPS2 = 1e4
 """≈ 1000 g: beyond any IMU's range (±16 g typical, 400 g for high-g parts)."""
@@ -85,7 +91,11 @@ FUSED_GRACE_S = 2.0
 MIN_STD_M = 1e-3
 MAX_STD_M = 1e4
 ATTITUDE_STALE_S = 1.0
-"""An attitude older than this when an accelerometer sample is mapped is counted as stale."""
+"""An attitude older than this when an accelerometer sample is mapped is counted as stale;
+an ``ATTITUDE_QUATERNION`` older than this (arrival time) gives way to ``ATTITUDE``."""
+ATTITUDE_SWITCH_EVENTS = 10
+"""Switches between attitude messages said as events; later ones are only counted
+(a sender flapping between them must not grow the events without bound)."""
 _MAX_ANGLE_RAD = 2 * math.pi + 0.01
 
 _ACCEL_RANK = {kind: rank for rank, kind in enumerate(ACCEL_KINDS)}
@@ -96,8 +106,11 @@ _NED_FRAMES = frozenset(
 _FRD_FRAMES = frozenset({dialect.MAV_FRAME_LOCAL_FRD})
 _FLU_FRAMES = frozenset({dialect.MAV_FRAME_LOCAL_FLU})
 _IMU_ACCEL_BITS = 0b111  # HIGHRES_IMU.fields_updated: xacc, yacc, zacc
+_IMU_PRESSURE_ALT_BIT = 0x800  # HIGHRES_IMU_UPDATED_PRESSURE_ALT
+BARO_KINDS = ("HIGHRES_IMU", "SCALED_PRESSURE")
+"""Baro altitude messages (aid ``baro``): the first one heard is used."""
 
-_Handler = Callable[[Any, "Counter[str]", int, int], "Mapped | None"]
+_Handler = Callable[[Any, "Counter[str]", int, int], "Mapped | list[Mapped] | None"]
 
 
 def _finite(*values: float) -> bool:
@@ -132,12 +145,18 @@ class MavlinkMapper:
         self.attitude_kind: str | None = "level" if options.attitude == "level" else None
         self._c_bn: Dcm = LEVEL
         self._attitude_ns: int | None = None
+        self._quaternion_arrival_ns: int | None = None  # when the last one used arrived
         self._last_ns: dict[tuple[int, str], int] = {}
         self._backwards: dict[tuple[int, str], tuple[int, int]] = {}  # run, last stamp
         self._component: dict[str, int] = {}  # role (accel, position) → the component used
         self._first_arrival_ns: int | None = None
         self._raw_position_seen = False
         self._noted: set[str] = set()
+        self._aids = options.aid
+        self._gps = "gps" in options.aid
+        self._baro = "baro" in options.aid
+        self._velocity = "gps_velocity" in options.aid
+        self.baro_kind: str | None = None
         self._axis = options.axis
         self._bearing = options.line_bearing_deg
         self._raw_scale = options.accel_scale_mps2_per_lsb
@@ -157,6 +176,10 @@ class MavlinkMapper:
             m.MAVLink_odometry_message: self._odometry,
             m.MAVLink_vision_position_estimate_message: self._vision_position_estimate,
         }
+        if self._baro:
+            self._handlers[m.MAVLink_scaled_pressure_message] = self._scaled_pressure
+        if self._velocity:
+            self._handlers[m.MAVLink_hil_gps_message] = self._hil_gps
         if options.is_body_axis:
             self._note(
                 "no_position",
@@ -201,9 +224,13 @@ class MavlinkMapper:
             return []
         if sample is None:
             return []
+        if type(sample) is list:  # one message, two aids (or an accelerometer and a baro)
+            counts["mapped"] += len(sample)
+            self.counters["mapped"] += len(sample)
+            return sample
         counts["mapped"] += 1
         self.counters["mapped"] += 1
-        return [sample]
+        return [sample]  # type: ignore[list-item]
 
     def reject(self, name: str, reason: str, *, total: bool = True) -> None:
         """Count a message of type ``name`` rejected before mapping (by signing, say).
@@ -275,7 +302,8 @@ class MavlinkMapper:
     def _stamp(
         self, comp: int, name: str, sensor_ns: int, epoch: bool, arrival_ns: int
     ) -> int | str:
-        """The message's stamp, or why it has none: ``time_jump``, ``time_backwards``."""
+        """The message's stamp, or why it has none: ``time_jump``, ``time_backwards``,
+        ``time_repeated``."""
         stamp = self.time.stamp_ns(self.system_id or 0, comp, sensor_ns, arrival_ns, epoch=epoch)
         if stamp is None:
             return "time_jump"
@@ -288,7 +316,9 @@ class MavlinkMapper:
             run = run + 1 if stamp > previous else 1
             if run < RESYNC_AFTER:
                 self._backwards[key] = (run, stamp)
-                return "time_backwards"
+                # the same stamp again is a repeated (resent, duplicated) message, not time
+                # going back: counted apart so that a clock fault is not hidden among repeats
+                return "time_repeated" if stamp == last else "time_backwards"
             self.time.counters["time_resyncs"] += 1
         self._backwards.pop(key, None)
         self._last_ns[key] = stamp
@@ -351,16 +381,99 @@ class MavlinkMapper:
 
     def _highres_imu(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
-    ) -> Mapped | None:
+    ) -> Mapped | list[Mapped] | None:
         updated = msg.fields_updated
+        usec = msg.time_usec
+        baro = None
+        if self._baro and msg.id == 0 and (not updated or updated & _IMU_PRESSURE_ALT_BIT):
+            baro = self._baro_fix(
+                "HIGHRES_IMU", counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US,
+                msg.pressure_alt,
+            )  # fmt: skip
         if msg.id != 0 or (updated and not updated & _IMU_ACCEL_BITS):
             counts["unselected"] += 1  # another IMU instance, or no new accelerometer reading
-            return None
-        usec = msg.time_usec
-        return self._accel(
+            return baro
+        accel = self._accel(
             "HIGHRES_IMU", counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US,
             msg.xacc, msg.yacc, msg.zacc,
         )  # fmt: skip
+        if baro is None:
+            return accel
+        return [baro] if accel is None else [accel, baro]
+
+    # -- baro and GNSS velocity (the aid option) ----------------------------------------
+    def _baro_fix(
+        self,
+        kind: str,
+        counts: Counter[str],
+        comp: int,
+        arrival_ns: int,
+        sensor_ns: int,
+        epoch: bool,
+        alt_m: float,
+    ) -> PositionFix | None:
+        """A baro altitude as the ``baro`` aid (σ ``baro_std_m``); the first kind heard is used."""
+        if self.baro_kind is None:
+            self.baro_kind = kind
+            self._component["baro"] = comp
+            self._note(f"baro:{kind}", f"baro aid from {kind}")
+        elif self.baro_kind != kind or not self._same_component("baro", comp, counts):
+            counts["unselected"] += 1
+            return None
+        if not _finite(alt_m):
+            self._reject(counts, "non_finite")
+            return None
+        if abs(alt_m) > 1e5:
+            self._reject(counts, "absurd_value")
+            return None
+        stamp = self._stamp(comp, "baro", sensor_ns, epoch, arrival_ns)
+        if isinstance(stamp, str):
+            self._reject(counts, stamp)
+            return None
+        position = alt_m if self._axis == "up" else -alt_m
+        return PositionFix(stamp, position, self.options.baro_std_m, self.source, "baro")
+
+    def _scaled_pressure(
+        self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
+    ) -> Mapped | None:
+        alt = pressure_altitude_m(msg.press_abs * 100.0)  # hPa
+        return self._baro_fix(
+            "SCALED_PRESSURE", counts, comp, arrival_ns, msg.time_boot_ms * 1_000_000, False, alt
+        )
+
+    def _velocity_fix(
+        self,
+        counts: Counter[str],
+        comp: int,
+        arrival_ns: int,
+        sensor_ns: int,
+        epoch: bool,
+        v_down_mps: float,
+        std_mps: float,
+    ) -> VelocityFix | None:
+        """A GNSS NED down velocity as the ``gps_velocity`` aid, up-positive along ``up``."""
+        if not _finite(v_down_mps):
+            self._reject(counts, "non_finite")
+            return None
+        if abs(v_down_mps) > 1e3:
+            self._reject(counts, "absurd_value")
+            return None
+        std = std_mps if math.isfinite(std_mps) and std_mps > 0 else self.options.velocity_std_mps
+        stamp = self._stamp(comp, "velocity", sensor_ns, epoch, arrival_ns)
+        if isinstance(stamp, str):
+            self._reject(counts, stamp)
+            return None
+        velocity = -v_down_mps if self._axis == "up" else v_down_mps
+        return VelocityFix(stamp, velocity, max(std, 1e-3), self.source)
+
+    def _hil_gps(self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int) -> Mapped | None:
+        if msg.fix_type < 3:
+            self._reject(counts, "no_fix")
+            return None
+        usec = msg.time_usec
+        return self._velocity_fix(
+            counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US, msg.vd * 0.01, math.nan
+        )  # vd in cm/s, no accuracy field
 
     def _scaled_imu(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
@@ -390,11 +503,41 @@ class MavlinkMapper:
             self._reject(counts, stamp)
             return
         if self.attitude_kind != kind:
-            self.attitude_kind = kind
-            self._note(f"attitude:{kind}", f"attitude from {kind}")
+            self._switch_attitude(kind, arrival_ns)
+        if kind == "ATTITUDE_QUATERNION":
+            self._quaternion_arrival_ns = arrival_ns
         self._c_bn = c_bn
         self._attitude_ns = stamp
         counts["used"] += 1
+
+    def _quaternion_fresh(self, arrival_ns: int) -> bool:
+        """An ``ATTITUDE_QUATERNION`` arrived within :data:`ATTITUDE_STALE_S` of ``arrival_ns``."""
+        last = self._quaternion_arrival_ns
+        return last is not None and arrival_ns - last <= ATTITUDE_STALE_S * 1e9
+
+    def _switch_attitude(self, kind: str, arrival_ns: int) -> None:
+        """The attitude now comes from ``kind``: the first time and every fallback, an event."""
+        previous = self.attitude_kind
+        self.attitude_kind = kind
+        first_quaternion = kind == "ATTITUDE_QUATERNION" and self._quaternion_arrival_ns is None
+        if previous is None or previous == "level" or first_quaternion:
+            self._note(f"attitude:{kind}", f"attitude from {kind}")
+            return
+        self.counters["attitude_switches"] += 1
+        n = self.counters["attitude_switches"]
+        if n > ATTITUDE_SWITCH_EVENTS:
+            return
+        if kind == "ATTITUDE":
+            last = self._quaternion_arrival_ns or arrival_ns
+            why = f"no ATTITUDE_QUATERNION for {(arrival_ns - last) / 1e9:.1f} s"
+        else:
+            why = "heard again"
+        more = (
+            "; further switches are counted in attitude_switches only"
+            if n == ATTITUDE_SWITCH_EVENTS
+            else ""
+        )
+        self.events.append(f"{self.source}: attitude from {kind} ({why}{more})")
 
     def _attitude_quaternion(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
@@ -419,7 +562,7 @@ class MavlinkMapper:
     def _attitude(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
     ) -> Mapped | None:
-        if self.options.attitude == "level" or self.attitude_kind == "ATTITUDE_QUATERNION":
+        if self.options.attitude == "level" or self._quaternion_fresh(arrival_ns):
             counts["unselected"] += 1
             return None
         angles = (msg.roll, msg.pitch, msg.yaw)
@@ -435,7 +578,7 @@ class MavlinkMapper:
 
     # -- positions ----------------------------------------------------------------------
     def _select_position(self, kind: str, counts: Counter[str], arrival_ns: int, comp: int) -> bool:
-        if self.options.is_body_axis:
+        if self.options.is_body_axis or not self._gps:
             counts["unselected"] += 1
             return False
         fused = kind in FUSED_POSITION_KINDS
@@ -550,7 +693,28 @@ class MavlinkMapper:
 
     def _gps_input(
         self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
-    ) -> Mapped | None:
+    ) -> Mapped | list[Mapped] | None:
+        velocity = None
+        ignore = msg.ignore_flags
+        if (
+            self._velocity
+            and msg.fix_type >= 3
+            and not ignore & dialect.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+        ):
+            no_speed_accuracy = ignore & dialect.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+            usec = msg.time_usec
+            velocity = self._velocity_fix(
+                counts, comp, arrival_ns, usec * 1000, usec >= EPOCH_MIN_US, msg.vd,
+                math.nan if no_speed_accuracy else msg.speed_accuracy,
+            )  # fmt: skip
+        position = self._gps_input_position(msg, counts, comp, arrival_ns) if self._gps else None
+        if velocity is None:
+            return position
+        return [velocity] if position is None else [position, velocity]
+
+    def _gps_input_position(
+        self, msg: Any, counts: Counter[str], comp: int, arrival_ns: int
+    ) -> PositionFix | None:
         if not self._select_position("GPS_INPUT", counts, arrival_ns, comp):
             return None
         ignore = msg.ignore_flags
