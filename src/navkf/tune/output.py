@@ -124,6 +124,10 @@ def _plot_profiles(result: TuneResult, out_dir: Path) -> Path:
             ax.axvspan(f.low, f.high, color="tab:green", alpha=0.12, label="95 % interval")
         if f.param.log:
             ax.set_xscale("log")
+            ticker = plt.matplotlib.ticker
+            ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%.3g"))
+            ax.xaxis.set_minor_formatter(ticker.NullFormatter())
+            ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
         ax.set_xlabel(f"{key} [{f.param.unit}]" if f.param.unit else key)
         ax.set_ylabel("NLL - min")
         ax.set_title(key + ("" if f.identifiable else " (unidentifiable)"), fontsize=9)
