@@ -40,10 +40,13 @@ def report(
     With simulator truth (/navkf/truth) also the errors with ±1σ and the four
     approaches run over the same inputs, with an RMS table (printed, and saved
     as rms.md and rms.csv). A log without estimates is replayed in memory.
+    Where an aid kind's innovations fit another delay better (0-0.3 s), an advice line
+    gives the [filter.aids.<kind>] delay_s to set.
     An OUT that is not empty needs --force. A foreign log (.tlog, .ulg, .bin,
     CAN logs) is converted first, as by `navkf log convert`.
     """
     from navkf.report import default_report_dir, write_report
+    from navkf.report.latency import latency_advice
 
     target = out_dir if out_dir is not None else default_report_dir(source)
     check_out_dir(target, force)
@@ -71,6 +74,10 @@ def report(
         click.echo("")
         click.echo(result.reference_table())
         click.echo("")
+    # each aid kind's latency by its innovations' likelihood: advice, never applied
+    for advice in latency_advice([s for _, s in log.inputs], log.setup.pipeline):
+        if advice.worth_it:
+            click.echo(f"advice: {advice.describe()}")
     for path in [*result.figures, *result.tables]:
         click.echo(f"wrote {path}")
     if log.problem_counts:

@@ -651,6 +651,9 @@ class Navigator(StreamRunner):
         self.last_innovation = (-1, 0.0, 0.0)
         """``(kind, ν, S)`` of the last aid fused as a Kalman update (what ``navkf tune``'s
         likelihood sums); the kind is ``-1`` before the first."""
+        self.innovation_log: list[tuple[int, float, float]] | None = None
+        """Set to a list to have every ``(kind, ν, S)`` appended (several aids may be fused
+        by one sample: released from the buffer); None (default): not kept."""
         self._last_reset_ns = _NEVER
         self._last_reject_ns = _NEVER
         self._health = Health.INVALID  # status of the last estimate
@@ -984,6 +987,8 @@ class Navigator(StreamRunner):
         if self._adapt_n[kind] > 0.0:
             self._adapt(stamp_ns, kind, residual * residual, kf.innovation_var(kind, 0.0), var)
         self.last_innovation = (kind, residual, kf.innovation_var(kind, var))
+        if self.innovation_log is not None:
+            self.innovation_log.append(self.last_innovation)
         kf.apply(kind, value, std)
         self._streaks[kind] = 0
         self.last_nis = nis

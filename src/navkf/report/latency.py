@@ -16,7 +16,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from navkf.estimator.config import AidOutcome
 from navkf.estimator.navigator import AID_CODES
 from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.samples import AID_KINDS, InputSample, PositionFix, VelocityFix
@@ -69,16 +68,16 @@ def _nll(samples: Sequence[InputSample], config: PipelineConfig, code: int) -> t
     pipeline = Pipeline(config)
     navigator = pipeline.navigator
     assert navigator is not None
-    total, count = 0.0, 0
+    innovations: list[tuple[int, float, float]] = []
+    navigator.innovation_log = innovations
     feed = pipeline.feed
     for sample in samples:
         feed(sample)
-        outcomes = [pipeline.last_outcome, *pipeline.deferred_outcomes]
-        if AidOutcome.ACCEPTED in outcomes:
-            kind, nu, S = navigator.last_innovation
-            if kind == code and S > 0.0:
-                total += math.log(2.0 * math.pi * S) + nu * nu / S
-                count += 1
+    total, count = 0.0, 0
+    for kind, nu, S in innovations:
+        if kind == code and S > 0.0:
+            total += math.log(2.0 * math.pi * S) + nu * nu / S
+            count += 1
     return 0.5 * total, count
 
 
