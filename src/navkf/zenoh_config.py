@@ -20,7 +20,6 @@ Every :class:`zenoh.ZError` raised here is re-raised as
 from __future__ import annotations
 
 import contextlib
-import ipaddress
 import json
 import logging
 import re
@@ -33,6 +32,7 @@ from typing import Literal
 import zenoh
 
 from navkf.errors import ConfigError, TransportError
+from navkf.listen_address import listen_host_problem
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -114,8 +114,9 @@ class ZenohSettings:
 def endpoint_problems(endpoints: Iterable[str], where: str, *, listen: bool) -> list[str]:
     """One line per endpoint that is not ``<proto>/<host>:<port>`` (port 1..65535).
 
-    A listen endpoint on an unspecified address (``0.0.0.0``, ``[::]``) is
-    refused too: navkf listens on one address; exposing it is a deliberate
+    A listen endpoint that is not loopback or one interface's own address is
+    refused too, in any spelling (``0``, ``0x0``, ``[::ffff:0.0.0.0]``:
+    :mod:`navkf.listen_address`): exposing every interface is a deliberate
     choice made in a zenoh config file.
     """
     problems: list[str] = []
@@ -129,15 +130,12 @@ def endpoint_problems(endpoints: Iterable[str], where: str, *, listen: bool) -> 
         if not 1 <= int(match["port"]) <= 65535:
             problems.append(f"{where}[{i}]: {endpoint!r}: port must be in 1..65535")
             continue
-        host = match["host"].strip("[]")
-        try:
-            address = ipaddress.ip_address(host)
-        except ValueError:
-            continue  # a host name: zenoh resolves it
-        if listen and address.is_unspecified:
+        why = listen_host_problem(match["host"]) if listen else None
+        if why is not None:
             problems.append(
-                f"{where}[{i}]: {endpoint!r} listens on every interface; navkf listens on one "
-                "address (127.0.0.1 by default); use zenoh.config_file to expose it deliberately"
+                f"{where}[{i}]: {endpoint!r}: {why}; navkf listens on loopback or one "
+                "interface's own address (127.0.0.1 by default); use zenoh.config_file to "
+                "expose it deliberately"
             )
     return problems
 

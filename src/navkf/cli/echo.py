@@ -14,6 +14,7 @@ import click
 from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import NavkfError
 from navkf.samples import Estimate, Status
+from navkf.terminal import printable
 
 __all__ = ["DEFAULT_TIMEOUT_S", "RateMeter", "echo", "format_line", "json_line"]
 
@@ -69,6 +70,8 @@ def json_line(payload: bytes, vehicle: str) -> str:
     ``--key 'navkf/*/estimate'`` the lines of several vehicles stay apart.
     """
     text = payload.decode("utf-8").rstrip()
+    if not text.isprintable():  # raw control characters from the wire: JSON-escape them
+        text = "".join(ch if ch.isprintable() else f"\\u{ord(ch):04x}" for ch in text)
     if not text.endswith("}") or '"vehicle":' in text:
         return text  # not an object navkf wrote, or it names its vehicle itself
     body = text[:-1].rstrip()
@@ -77,24 +80,26 @@ def json_line(payload: bytes, vehicle: str) -> str:
 
 
 def format_line(vehicle: str, sample: Estimate | Status, rate_hz: float | None = None) -> str:
-    """The compact one-line rendering of an estimate or status."""
+    """The compact one-line rendering of an estimate or status; wire strings escaped."""
+    vehicle = printable(vehicle)
     if isinstance(sample, Estimate):
         line = (
             f"{vehicle}  #{sample.seq}  {_stamp(sample.stamp_ns)}"
             f"  p {sample.position_m:+9.3f} m ±{sample.position_std_m:.3f}"
             f"  v {sample.velocity_mps:+7.3f} m/s ±{sample.velocity_std_mps:.3f}"
             f"  b {sample.accel_bias_mps2:+.4f} m/s² ±{sample.accel_bias_std_mps2:.4f}"
-            f"  {sample.status}"
+            f"  {printable(sample.status)}"
         )
     else:
         sources = "  ".join(
-            f"{name} {src.get('rate_hz', 0.0):.1f} Hz age {src.get('age_s') or 0.0:.3f} s"
+            f"{printable(name)} {src.get('rate_hz', 0.0):.1f} Hz"
+            f" age {src.get('age_s') or 0.0:.3f} s"
             for name, src in sample.sources.items()
         )
         c = sample.counters
         nis = "" if sample.nis_mean is None else f"  NIS {sample.nis_mean:.2f}"
         line = (
-            f"{vehicle}  status {sample.status}  {sources}  in {c.get('inputs', 0)}"
+            f"{vehicle}  status {printable(sample.status)}  {sources}  in {c.get('inputs', 0)}"
             f"  est {c.get('estimates', 0)}"
             f"  dropped {c.get('bus_dropped', 0)}/{c.get('log_dropped', 0)}{nis}"
         )

@@ -25,6 +25,7 @@ from navkf.cli.options import input_file
 from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import ConfigError, NavkfError
 from navkf.samples import Status
+from navkf.terminal import printable
 
 __all__ = ["health"]
 
@@ -110,10 +111,11 @@ def health(
     took_ms = (time.monotonic() - started) * 1e3
     estimates = status.counters.get("estimates", 0)
     line = (
-        f"navkf health: {name} status {status.status}, {estimates} estimates, "
+        f"navkf health: {printable(name)} status {printable(status.status)}, "
+        f"{estimates} estimates, "
         f"answered in {took_ms:.0f} ms"
     )
     if status.status == "invalid":
-        events = "; ".join(status.events) or "no event given"
-        raise NavkfError(f"health: {name} status invalid ({events})")
+        events = "; ".join(map(printable, status.events)) or "no event given"
+        raise NavkfError(f"health: {printable(name)} status invalid ({events})")
     click.echo(line)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import sys
@@ -40,20 +41,25 @@ class _LiveLine:
         drops = sum(status.counters.get(k, 0) for k in ("bus_dropped", "log_dropped"))
         if drops:
             parts.append(f"dropped {drops}")
-        sys.stderr.write("\r\x1b[K" + "  ".join(parts))
-        sys.stderr.flush()
+        self._write("\r\x1b[K" + "  ".join(parts))
         self.shown = True
 
     def filter(self, record: logging.LogRecord) -> bool:
         """As a logging filter: wipe the live line so a log line starts clean."""
         if self.shown:
-            sys.stderr.write("\r\x1b[K")
+            self._write("\r\x1b[K")
             self.shown = False
         return True
 
     def end(self) -> None:
         if self.shown:
-            sys.stderr.write("\n")
+            self._write("\n")
+
+    @staticmethod
+    def _write(text: str) -> None:
+        # the terminal may be gone (closed: SIGHUP, then EIO): the daemon finishes regardless
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.write(text)
             sys.stderr.flush()
 
 
@@ -144,8 +150,8 @@ def run(
     Reads samples from the configured sources (by default the built-in
     simulator, in real time), publishes every estimate on Zenoh key
     navkf/<vehicle>/estimate and a status on navkf/<vehicle>/status at 1 Hz,
-    and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
-    SIGTERM. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
+    and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT,
+    SIGTERM or SIGHUP. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
     """
     from navkf.service.config import Overrides, load_config
     from navkf.tomlfile import dump_toml
@@ -193,7 +199,9 @@ def run(
         if service is not None:
             service.request_stop()
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP (the terminal of a `navkf run &` closed) is a stop too: the log is finished
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {sig: signal.signal(sig, on_signal) for sig in stops}
     live = _LiveLine(config.vehicle) if sys.stderr.isatty() and not quiet else None
     try:
         from navkf.service.daemon import Service

@@ -28,6 +28,7 @@ from typing import Any, Literal
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
+from navkf.listen_address import listen_host_problem
 from navkf.options import build
 from navkf.pipeline import PipelineConfig
 from navkf.tomlfile import read_toml
@@ -191,13 +192,14 @@ def _foxglove_listen(value: str, where: str, problems: list[str]) -> tuple[str, 
         why = "expected HOST:PORT, e.g. 127.0.0.1:8765 or [::1]:8765 (port 0..65535)"
     elif host != "localhost":
         try:
-            address = ipaddress.ip_address(host)
+            ipaddress.ip_address(host)
         except ValueError:
             why = f"host {host!r} is not an IP address or localhost"
         else:
-            if address.is_unspecified:
-                why = (
-                    f"{host} listens on every interface: name one interface's address "
+            why = listen_host_problem(host)
+            if why is not None:
+                why += (
+                    "; name loopback or one interface's address "
                     "(the live view has no authentication)"
                 )
     if why is not None:

@@ -325,7 +325,7 @@ def test_body_axis_has_no_position_aid() -> None:
 
 
 # -- systems, bad values, time -------------------------------------------------------------
-def test_follows_the_first_autopilot_and_rejects_other_systems() -> None:
+def test_follows_the_first_sensor_stream_never_a_heartbeat_and_rejects_other_systems() -> None:
     gcs = Sender(system=255, component=190)
     ap, other = Sender(system=7), Sender(system=8)
     m = mapper()
@@ -333,18 +333,48 @@ def test_follows_the_first_autopilot_and_rejects_other_systems() -> None:
         m,
         [
             gcs.heartbeat(autopilot=8),  # MAV_AUTOPILOT_INVALID: a ground station
-            ap.heartbeat(),
-            other.highres_imu(1_000, (0, 0, -G)),
+            other.heartbeat(),  # an autopilot's heartbeat selects nothing either
             ap.highres_imu(1_000, (0, 0, -G)),
+            other.highres_imu(1_000, (0, 0, -G)),
         ],
     )
     assert m.system_id == 7 and len(out) == 1
     assert rejected(m, "HIGHRES_IMU") == {"other_system": 1}
+    assert m.events[0] == "fc: following MAVLink system 7 (the first sensor stream heard)"
+    assert not any("now following" in e for e in m.events)
     fixed = mapper(system_id=8)
     assert (
         len(feed(fixed, [ap.highres_imu(1_000, (0, 0, -G)), other.highres_imu(1_000, (0, 0, -G))]))
         == 1
     )
+
+
+def test_a_denser_sensor_stream_takes_over_from_a_few_forged_packets_with_an_event() -> None:
+    forger, vehicle = Sender(system=99), Sender(system=1)
+    m = mapper()
+    packets = [forger.highres_imu(1_000 * k, (0, 0, -G)) for k in range(1, 4)]
+    packets += [vehicle.highres_imu(10_000 * k, (0, 0, -G)) for k in range(1, 151)]
+    out = feed(m, packets)  # 10 ms apart: the first window ends after 100 packets
+    assert m.system_id == 1 and m.stats()["vehicle_switches"] == 1
+    assert m.events[-1].startswith(
+        "fc: now following MAVLink system 1 instead of 99: 97 sensor messages in 1 s against 3"
+    )
+    # the forger's 3 mapped; the vehicle's 97 of the first window are other_system, the rest mapped
+    assert len(out) == 3 + (150 - 97)
+    assert rejected(m, "HIGHRES_IMU") == {"other_system": 97}
+
+
+def test_a_stream_of_fewer_than_twice_as_many_does_not_take_over() -> None:
+    a, b = Sender(system=1), Sender(system=2)
+    m = mapper()
+    packets: list[bytes] = []
+    for k in range(1, 301):  # 3 s: b sends 1.5 times a's rate
+        packets.append(a.highres_imu(10_000 * k, (0, 0, -G)))
+        if k % 2:
+            packets.append(b.highres_imu(10_000 * k, (0, 0, -G)))
+        packets.append(b.highres_imu(10_000 * k + 5_000, (0, 0, -G)))
+    feed(m, packets, spacing_ns=4_000_000)
+    assert m.system_id == 1 and m.stats()["vehicle_switches"] == 0
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), 1e30])
@@ -401,3 +431,15 @@ def test_a_better_accelerometer_taking_over_never_steps_back_in_time() -> None:
     stamps = [x.stamp_ns for x in out]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps) == 2
     assert rejected(m, "SCALED_IMU2") == {"time_backwards": 1}
+
+
+def test_on_a_signed_link_only_a_signed_packet_selects_the_vehicle() -> None:
+    forger, vehicle = Sender(system=99), Sender(system=1)
+    m = mapper(signing_key="key.bin")  # the driver checks signatures; here: signed or not
+    out: list[Any] = []
+    for k in range(50):  # unsigned packets the link let through (allow_unsigned) select nothing
+        out += m.map(decode(forger.highres_imu(1_000 * (k + 1), (0, 0, -G))), T0 + k * 1000)
+    assert m.system_id is None and out == []
+    out += m.map(decode(vehicle.highres_imu(60_000, (0, 0, -G))), T0 + 60_000, signed=True)
+    assert m.system_id == 1 and len(out) == 1
+    assert m.events[0] == "fc: following MAVLink system 1 (the first signed sensor stream heard)"

@@ -35,7 +35,7 @@ from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.link import Link, LinkLostError, LinkUrl, open_link, parse_url
 from navkf.drivers.mavlink.mapper import Mapped, MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.drivers.mavlink.signing import SignatureCheck, SigningKey, load_key
+from navkf.drivers.mavlink.signing import SignatureCheck, SigningKey, is_signed, load_key
 from navkf.drivers.mavlink.tlog import TlogReader
 from navkf.errors import ConfigError, DriverError, LogError
 from navkf.options import build
@@ -192,6 +192,7 @@ class MavlinkDriver(Driver):
                 self.reject(reason)
                 continue
             counters["received"] += 1
+            signed = False
             if signing is not None:
                 header = msg._header
                 refused = signing.check(packet, msg._type, header.srcSystem, header.srcComponent)
@@ -199,7 +200,8 @@ class MavlinkDriver(Driver):
                     self.reject(refused)
                     mapper.reject(msg._type, refused, total=False)
                     continue
-            mapped: list[Mapped] = mapper.map(msg, arrival_ns)
+                signed = is_signed(packet)  # accepted and signed: its signature is valid
+            mapped: list[Mapped] = mapper.map(msg, arrival_ns, signed=signed)
             if mapped:
                 out.extend(mapped)
 

@@ -64,6 +64,7 @@ from navkf.drivers.mavlink.options import (
     MavlinkOptions,
 )
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US, RESYNC_AFTER, TimeMapper
+from navkf.drivers.mavlink.vehicle import VehicleSelector
 from navkf.samples import AccelSample, PositionFix
 
 __all__ = [
@@ -115,7 +116,8 @@ class MavlinkMapper:
     ``rejected_by_reason``, per message type ``messages[NAME]`` (``received``,
     ``mapped``, ``unselected``, ``rejected.<reason>``), the timeline's
     ``time.counters``. ``events``: notes a user must see, each raised once
-    (level assumption, a fused-estimate aid, the system followed, kinds picked).
+    (level assumption, a fused-estimate aid, the system followed and any takeover,
+    kinds picked). The vehicle followed: :mod:`navkf.drivers.mavlink.vehicle`.
     """
 
     def __init__(self, options: MavlinkOptions, source: str) -> None:
@@ -126,7 +128,8 @@ class MavlinkMapper:
         self.messages: dict[str, Counter[str]] = {}
         self.events: list[str] = []
         self.time = TimeMapper(max(1, round(options.max_time_drift_s * 1e9)))
-        self.system_id: int | None = options.system_id or None
+        self.vehicle = VehicleSelector(options.system_id, signed_only=bool(options.signing_key))
+        self.system_id: int | None = self.vehicle.system_id
         self.accel_kind: str | None = None if options.accel == "auto" else options.accel
         self.position_kind: str | None = None if options.position == "auto" else options.position
         self.attitude_kind: str | None = "level" if options.attitude == "level" else None
@@ -173,8 +176,12 @@ class MavlinkMapper:
             )
 
     # -- the entry point ----------------------------------------------------------------
-    def map(self, msg: Any, arrival_ns: int) -> list[Mapped]:
-        """The samples one message gives (``[]`` for most)."""
+    def map(self, msg: Any, arrival_ns: int, *, signed: bool = False) -> list[Mapped]:
+        """The samples one message gives (``[]`` for most).
+
+        ``signed``: the packet carried a valid signature (a signed link's
+        vehicle is chosen from signed packets only: :mod:`.vehicle`).
+        """
         name: str = msg._type
         counts = self.messages.get(name)
         if counts is None:
@@ -183,13 +190,15 @@ class MavlinkMapper:
         header = msg._header
         system: int = header.srcSystem
         handler = self._handlers.get(type(msg))
+        if handler is not None and not self.vehicle.fixed:
+            self._offer_vehicle(system, signed, arrival_ns)
         if system != self.system_id:
-            if self.system_id is not None:
-                if handler is not None:
+            if handler is not None:
+                if self.system_id is None:
+                    counts["unselected"] += 1  # no vehicle chosen yet
+                else:
                     self._reject(counts, "other_system")
-                return []
-            if not self._adopt(msg, handler is not None, system):
-                return []
+            return []
         if handler is None:
             return []
         if self._first_arrival_ns is None:
@@ -261,16 +270,34 @@ class MavlinkMapper:
             "double-counts the IMU (over-confident estimates); prefer GPS_RAW_INT",
         )
 
-    def _adopt(self, msg: Any, is_sensor: bool, system: int) -> bool:
-        """``system_id = 0``: follow the first autopilot heard (heartbeat or sensor message)."""
-        if not is_sensor:
-            if msg._type != "HEARTBEAT":
-                return False
-            if msg.autopilot == dialect.MAV_AUTOPILOT_INVALID or msg.type == dialect.MAV_TYPE_GCS:
-                return False  # a ground station or a companion, not an autopilot
+    def _offer_vehicle(self, system: int, signed: bool, arrival_ns: int) -> None:
+        """Tell the selector of a sensor message; follow the system it picks."""
+        vehicle = self.vehicle
+        before = len(vehicle.events)
+        if vehicle.offer(system, signed, arrival_ns):
+            self._follow(vehicle.system_id)
+        for text in vehicle.events[before:]:
+            self.events.append(f"{self.source}: {text}")
+
+    def _follow(self, system: int | None) -> None:
+        """A new vehicle: nothing of the previous one's stream carries over."""
+        first = self.system_id is None
         self.system_id = system
-        self._note("system", f"following MAVLink system {system} (the first autopilot heard)")
-        return True
+        self.counters["vehicle_switches"] = self.vehicle.switches
+        if first:
+            return
+        options = self.options
+        self.accel_kind = None if options.accel == "auto" else options.accel
+        self.position_kind = None if options.position == "auto" else options.position
+        if options.attitude != "level":
+            self.attitude_kind = None
+            self._c_bn = LEVEL
+            self._attitude_ns = None
+        self._last_ns.clear()
+        self._backwards.clear()
+        self._component.clear()
+        self._first_arrival_ns = None
+        self._raw_position_seen = False
 
     def _stamp(
         self, comp: int, name: str, sensor_ns: int, epoch: bool, arrival_ns: int

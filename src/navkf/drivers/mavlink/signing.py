@@ -37,6 +37,7 @@ __all__ = [
     "SIGNING_EPOCH_S",
     "SignatureCheck",
     "SigningKey",
+    "is_signed",
     "load_key",
     "signing_timestamp",
 ]
@@ -47,6 +48,11 @@ SIGNING_EPOCH_S = 1420070400
 IFLAG_SIGNED = 0x01
 SIGNATURE_LEN = 13
 _NEW_STREAM_WINDOW = 6_000_000  # one minute in 10 µs units
+
+
+def is_signed(packet: bytes | bytearray) -> bool:
+    """The packet has a signature block (MAVLink 2, incompat flag 0x01); valid or not."""
+    return bool(packet[0] == 0xFD and packet[2] & IFLAG_SIGNED and len(packet) > SIGNATURE_LEN)
 
 
 def signing_timestamp(unix_ns: int) -> int:
@@ -120,8 +126,7 @@ class SignatureCheck:
         self, packet: bytes | bytearray, name: str, system: int, component: int
     ) -> str | None:
         """``None`` if accepted, else why not: ``unsigned``, ``bad_signature``, ``replayed``."""
-        signed = packet[0] == 0xFD and packet[2] & IFLAG_SIGNED and len(packet) > SIGNATURE_LEN
-        if not signed:
+        if not is_signed(packet):
             if name in self.allow_unsigned:
                 self.counters["unsigned_allowed"] += 1
                 return None

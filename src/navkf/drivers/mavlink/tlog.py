@@ -37,7 +37,7 @@ from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopi
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.mapper import MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.drivers.mavlink.signing import SignatureCheck, load_key
+from navkf.drivers.mavlink.signing import SignatureCheck, is_signed, load_key
 from navkf.errors import ConfigError, LogError
 from navkf.options import build
 from navkf.samples import AccelSample
@@ -249,7 +249,8 @@ class TlogImporter(LogImporter):
                         yield log_ns, RawRecord(RAW_TOPIC, raw_json(msg, packet, refused))
                         continue
                 yield log_ns, RawRecord(RAW_TOPIC, raw_json(msg, packet))
-                for sample in mapper.map(msg, log_ns):
+                signed = signing is not None and is_signed(packet)
+                for sample in mapper.map(msg, log_ns, signed=signed):
                     kind = "accel" if type(sample) is AccelSample else "position"
                     entry = span.get(kind)
                     if entry is None:

@@ -1,0 +1,419 @@
+"""Hostile input over links and the network (issue 25), each through the real daemon or CLI.
+
+The attackers are independent of navkf's code: raw sockets (TCP, UDP) on
+loopback, pymavlink packets built by hand, a raw WebSocket client. Every
+process is killed in a ``finally`` (``Daemon``), every wait has a deadline.
+Figures are printed (``-s``), never asserted; docs/reliability.md ("Hostile
+input", "Links and network") holds them.
+"""
+
+from __future__ import annotations
+
+import os
+import pty
+import resource
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from navkf.client import Client
+from tests.conftest import free_port, free_udp_port, on_a_terminal, run_navkf
+from tests.drivers.mavlink.packets import G, Sender
+from tests.faults._daemon import (
+    Daemon,
+    env,
+    estimates_of,
+    log_records,
+    seq_gaps,
+    statuses_of,
+    write_config,
+)
+
+VEHICLE = "hostile"
+SIM = {"driver": "sim", "seed": 3}
+
+
+def _wait(predicate: object, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():  # type: ignore[operator]
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def _reachable(host: str, port: int) -> bool:
+    """A raw TCP connect: does anything accept on ``host:port``?"""
+    try:
+        with socket.create_connection((host, port), timeout=1.0):
+            return True
+    except OSError:
+        return False
+
+
+# -- item 2: a listen address in any spelling is loopback or one interface's ------------------
+
+# spellings of "every interface" the resolver (inet_aton / getaddrinfo) accepts
+ZENOH_WILDCARDS = (
+    "tcp/0:{port}",
+    "tcp/0x0:{port}",
+    "tcp/0000.0.0.0:{port}",
+    "tcp/0.0.0.0:{port}",
+    "tcp/[::ffff:0.0.0.0]:{port}",
+    "tcp/[::ffff:0:0]:{port}",
+    "tcp/[::]:{port}",
+    "tcp/[0:0:0:0:0:0:0:0]:{port}",
+    "tcp/224.0.0.1:{port}",  # multicast
+    "tcp/255.255.255.255:{port}",  # broadcast
+)
+FOXGLOVE_WILDCARDS = (
+    "[::ffff:0.0.0.0]:{port}",
+    "[::ffff:0:0]:{port}",
+    "[::]:{port}",
+    "0.0.0.0:{port}",
+    "0:{port}",
+    "0x0:{port}",
+)
+ZENOH_LOOPBACK = ("tcp/127.0.0.1:{port}", "tcp/127.1:{port}", "tcp/localhost:{port}")
+
+
+def _zenoh_config(tmp: Path, listen: str, *, foxglove: str | None = None) -> Path:
+    extra = f'[foxglove]\nenabled = true\nlisten = "{foxglove}"\n' if foxglove else ""
+    return write_config(
+        tmp / "navkf.toml",
+        vehicle=VEHICLE,
+        source=SIM,
+        log_dir=None,
+        zenoh={"listen": [listen]},
+        extra=extra,
+    )
+
+
+@pytest.mark.parametrize("spelling", ZENOH_WILDCARDS)
+def test_zenoh_listen_on_every_interface_is_refused_in_any_spelling(
+    tmp_path: Path, spelling: str
+) -> None:
+    port = free_port()
+    endpoint = spelling.format(port=port)
+    config = _zenoh_config(tmp_path, endpoint)
+    done = run_navkf("run", "--check", "--config", config)
+    assert done.returncode == 2, (endpoint, done.stdout, done.stderr)
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"navkf: config error: {config}: zenoh.listen[0]: "), line
+    assert repr(endpoint) in line and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("spelling", FOXGLOVE_WILDCARDS)
+def test_foxglove_listen_on_every_interface_is_refused_in_any_spelling(
+    tmp_path: Path, spelling: str
+) -> None:
+    zport, fport = free_port(), free_port()
+    listen = spelling.format(port=fport)
+    config = _zenoh_config(tmp_path, f"tcp/127.0.0.1:{zport}", foxglove=listen)
+    done = run_navkf("run", "--check", "--config", config)
+    assert done.returncode == 2, (listen, done.stdout, done.stderr)
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"navkf: config error: {config}: foxglove.listen: {listen!r}: "), line
+
+
+@pytest.mark.parametrize("spelling", ZENOH_LOOPBACK)
+def test_zenoh_listen_on_loopback_passes_in_any_spelling(tmp_path: Path, spelling: str) -> None:
+    endpoint = spelling.format(port=free_port())
+    done = run_navkf("run", "--check", "--config", _zenoh_config(tmp_path, endpoint))
+    assert done.returncode == 0, (endpoint, done.stderr)
+
+
+@pytest.mark.parametrize(
+    ("zenoh", "foxglove"),
+    [("tcp/0x0:{z}", None), ("tcp/127.0.0.1:{z}", "[::ffff:0:0]:{f}")],
+    ids=["zenoh-0x0", "foxglove-mapped"],
+)
+def test_a_wildcard_spelling_never_binds_beyond_loopback(
+    tmp_path: Path, zenoh: str, foxglove: str | None
+) -> None:
+    """The attacker's view: 127.0.0.2 reaches a wildcard bind, never a 127.0.0.1 one."""
+    zport, fport = free_port(), free_port()
+    listen = zenoh.format(z=zport)
+    fox = foxglove.format(f=fport) if foxglove else None
+    target = fport if fox else zport
+    t0 = time.monotonic()
+    with Daemon(_zenoh_config(tmp_path, listen, foxglove=fox)) as daemon:
+        exited = _wait(lambda: daemon.proc.poll() is not None, 20.0)
+        exposed = _reachable("127.0.0.2", target)
+        rc = daemon.proc.poll()
+        stderr = daemon.stderr
+    print(f"{listen} {fox}: exit {rc} in {time.monotonic() - t0:.2f} s, 127.0.0.2 open {exposed}")
+    assert not exposed, f"{listen} / {fox} reachable from 127.0.0.2"
+    assert exited and rc == 2, stderr
+    assert "navkf: config error:" in stderr and "Traceback" not in stderr
+
+
+# -- item 5: SIGHUP (the terminal closed) is a stop that finishes the log ---------------------
+
+
+def test_sighup_after_the_terminal_closed_finishes_the_log(tmp_path: Path) -> None:
+    port = free_port()
+    log_dir = tmp_path / "logs"
+    config = write_config(
+        tmp_path / "navkf.toml",
+        vehicle=VEHICLE,
+        source=SIM,
+        log_dir=log_dir,
+        zenoh={"listen": [f"tcp/127.0.0.1:{port}"]},
+    )
+    master, slave = pty.openpty()  # stderr on a terminal: the live status line is written
+    seen: list[int] = []
+    try:
+        with Client(f"tcp/127.0.0.1:{port}") as client:
+            client.subscribe(VEHICLE, callback=lambda m: seen.append(m.sample.seq))
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "navkf", "run", "--config", str(config)],
+                stdin=subprocess.DEVNULL,
+                stdout=slave,
+                stderr=slave,
+                env=env(),
+            )
+            try:
+                assert _wait(lambda: len(seen) >= 200, 40.0), "no estimates"
+                os.close(master)  # the terminal goes away: writes to it now fail
+                master = -1
+                t0 = time.monotonic()
+                proc.send_signal(signal.SIGHUP)
+                rc = proc.wait(timeout=30)
+                stop_s = time.monotonic() - t0
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait(timeout=10)
+    finally:
+        os.close(slave)
+        if master >= 0:
+            os.close(master)
+    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    print(f"SIGHUP → exit {rc} in {stop_s:.2f} s; peak RSS (children) {peak_kb / 1024:.0f} MB")
+    assert rc == 0, f"SIGHUP → {rc}"
+    logs = sorted(log_dir.glob("*.mcap"))
+    assert len(logs) == 1, logs
+    logged = estimates_of(log_records(logs[0]))  # finished and clean, else it raises
+    assert len(logged) >= 200 and logged[0].seq == 1
+    assert seq_gaps(e.seq for e in logged) == []
+
+
+# -- item 9: terminal escapes from the wire are shown escaped, never interpreted ---------------
+
+HOSTILE_VEHICLE = "\x1b[31mred\x1b[0m"
+HOSTILE_SOURCE = "\x1b]0;owned\x07imu\u202e"  # a window title, a bell, a bidi override
+
+
+def _echo_on_a_terminal(port: int, *args: str) -> tuple[int, str]:
+    return on_a_terminal(
+        ["echo", "--connect", f"tcp/127.0.0.1:{port}", "--timeout", "20", *args], timeout_s=60
+    )
+
+
+def test_echo_shows_escapes_from_the_wire_escaped_on_a_terminal(tmp_path: Path) -> None:
+    """A raw zenoh peer (not navkf's client) publishes under a key made of escape codes."""
+    import json
+    import threading
+
+    import zenoh
+
+    from navkf import wire
+    from navkf.samples import Status
+
+    port = free_port()
+    config = zenoh.Config.from_json5(
+        json.dumps(
+            {
+                "mode": "peer",
+                "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+                "scouting": {"multicast": {"enabled": False}},
+            }
+        )
+    )
+    estimate = json.dumps(
+        {
+            "stamp": {"sec": 1, "nsec": 0},
+            "seq": 7,
+            "position_m": 1.0,
+            "velocity_mps": 0.0,
+            "accel_bias_mps2": 0.0,
+            "position_std_m": 0.5,
+            "velocity_std_mps": 0.1,
+            "accel_bias_std_mps2": 0.01,
+            "status": "ok",
+            "approach": "closed_loop",
+        }
+    ).encode()
+    status = wire.encode(
+        Status(stamp_ns=1, status="ok", sources={HOSTILE_SOURCE: {"rate_hz": 100.0}})
+    )
+    session = zenoh.open(config)
+    stop = threading.Event()
+
+    def publish() -> None:
+        while not stop.is_set():
+            session.put(f"navkf/{HOSTILE_VEHICLE}/estimate", estimate)
+            session.put(f"navkf/{HOSTILE_VEHICLE}/status", status)
+            stop.wait(0.05)
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        rc, out = _echo_on_a_terminal(port, "--count", "3")
+        rc_status, out_status = _echo_on_a_terminal(port, "--key", "navkf/*/status", "--count", "2")
+        rc_json, out_json = _echo_on_a_terminal(port, "--count", "1", "--json")
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        session.close()
+    assert rc == 0 and rc_status == 0 and rc_json == 0, (out, out_status, out_json)
+    for text in (out, out_status, out_json):
+        assert "\x1b[31m" not in text and "\x1b]0;" not in text and "\x07" not in text
+        assert "\u202e" not in text
+    # shown, escaped, on every line: the user sees what was sent, and nothing else moved
+    assert out.count("\\x1b[31mred\\x1b[0m  #7  ") == 3, out
+    assert out_status.count("\\x1b]0;owned\\x07imu\\u202e 100.0 Hz") == 2, out_status
+    line = out_json.strip().splitlines()[-1]
+    assert json.loads(line)["vehicle"] == HOSTILE_VEHICLE  # JSON-escaped, the value kept
+
+
+# -- item 1: no cheap packet selects the MAVLink vehicle --------------------------------------
+
+LAT, LON = 47.397742, 8.545594
+
+
+def _mavlink_daemon_config(tmp: Path, udp_port: int, zport: int, **source: object) -> Path:
+    return write_config(
+        tmp / "navkf.toml",
+        vehicle=VEHICLE,
+        source={"driver": "mavlink", "url": f"udpin:127.0.0.1:{udp_port}", **source},
+        log_dir=tmp / "logs",
+        zenoh={"listen": [f"tcp/127.0.0.1:{zport}"]},
+    )
+
+
+def _wait_bound(daemon: Daemon, zport: int) -> None:
+    """The daemon is up (its liveliness token seen): its UDP socket is bound by then."""
+    with Client(f"tcp/127.0.0.1:{zport}") as client:
+        assert client.wait_alive(VEHICLE, 30.0), daemon.stderr
+    time.sleep(0.3)
+
+
+def _stream_vehicle(tx: socket.socket, udp_port: int, sender: Sender, seconds: float) -> int:
+    """A stationary vehicle in real time: HIGHRES_IMU 100 Hz, GPS_RAW_INT 5 Hz, HEARTBEAT 1 Hz."""
+    n = round(seconds * 100)
+    t0 = time.monotonic()
+    for k in range(n):
+        delay = t0 + k * 0.01 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        t_us = 5_000_000 + k * 10_000
+        packets = [sender.highres_imu(t_us, (0.0, 0.0, -G))]
+        if k % 20 == 0:
+            packets.append(sender.gps_raw_int(t_us, LAT, LON, 100.0))
+        if k % 100 == 0:
+            packets.append(sender.heartbeat())
+        for packet in packets:
+            tx.sendto(packet, ("127.0.0.1", udp_port))
+    return n
+
+
+def _final_source(log_dir: Path) -> tuple[dict[str, Any], list[str], int]:
+    (path,) = sorted(log_dir.glob("*.mcap"))
+    records = log_records(path)
+    statuses = statuses_of(records)
+    events = [e for st in statuses for e in st.events]
+    return statuses[-1].sources["src"], events, len(estimates_of(records))
+
+
+def test_an_unsigned_heartbeat_first_does_not_capture_a_signed_link(tmp_path: Path) -> None:
+    key = bytes(range(32))
+    key_file = tmp_path / "key.bin"
+    key_file.write_bytes(key)
+    udp_port, zport = free_udp_port(), free_port()
+    config = _mavlink_daemon_config(
+        tmp_path,
+        udp_port,
+        zport,
+        signing_key=str(key_file),
+        allow_unsigned=["HEARTBEAT", "RADIO_STATUS"],  # the docs' own example
+    )
+    attacker, vehicle = Sender(system=99), Sender(system=1, key=key)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        with Daemon(config) as daemon:
+            _wait_bound(daemon, zport)
+            for k in range(5):  # before the vehicle's first packet: heartbeats and an IMU
+                tx.sendto(attacker.heartbeat(), ("127.0.0.1", udp_port))
+                tx.sendto(
+                    attacker.highres_imu(1_000 * (k + 1), (0, 0, -G)), ("127.0.0.1", udp_port)
+                )
+            t0 = time.monotonic()
+            sent = _stream_vehicle(tx, udp_port, vehicle, 3.0)
+            time.sleep(1.2)  # one more status
+            rc = daemon.signal(signal.SIGTERM)
+    finally:
+        tx.close()
+    assert rc == 0, daemon.stderr
+    src, events, n_estimates = _final_source(tmp_path / "logs")
+    imu = src["messages"]["HIGHRES_IMU"]
+    print(
+        f"signed link, unsigned HEARTBEAT first: system {src['system_id']}, "
+        f"{imu.get('mapped')} of {sent} IMU mapped, {n_estimates} estimates, "
+        f"{time.monotonic() - t0:.1f} s, exit {rc}"
+    )
+    assert src["system_id"] == 1, src
+    assert "other_system" not in src.get("rejected_by_reason", {}), src["rejected_by_reason"]
+    assert imu["rejected"] == {"unsigned": 5}, imu  # the attacker's, refused by signing
+    assert imu["mapped"] >= sent - 5, imu  # every signed one (a few may be in flight)
+    assert n_estimates >= 0.9 * sent
+    assert (
+        sum(
+            "following MAVLink system 1 (the first signed sensor stream heard)" in e for e in events
+        )
+        == 1
+    ), events
+
+
+def test_a_few_forged_sensor_packets_first_lose_to_the_vehicle_within_a_second(
+    tmp_path: Path,
+) -> None:
+    udp_port, zport = free_udp_port(), free_port()
+    config = _mavlink_daemon_config(tmp_path, udp_port, zport)
+    attacker, vehicle = Sender(system=99), Sender(system=1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        with Daemon(config) as daemon:
+            _wait_bound(daemon, zport)
+            tx.sendto(attacker.heartbeat(), ("127.0.0.1", udp_port))
+            for k in range(3):
+                tx.sendto(
+                    attacker.highres_imu(1_000 * (k + 1), (0, 0, -G)), ("127.0.0.1", udp_port)
+                )
+            sent = _stream_vehicle(tx, udp_port, vehicle, 4.0)
+            time.sleep(1.2)
+            rc = daemon.signal(signal.SIGTERM)
+    finally:
+        tx.close()
+    assert rc == 0, daemon.stderr
+    src, events, n_estimates = _final_source(tmp_path / "logs")
+    imu = src["messages"]["HIGHRES_IMU"]
+    lost = imu.get("rejected", {}).get("other_system", 0)
+    print(
+        f"no signing, 3 forged IMU first: system {src['system_id']}, switches "
+        f"{src['vehicle_switches']}, vehicle IMU lost before the takeover {lost} of {sent}, "
+        f"{n_estimates} estimates, exit {rc}"
+    )
+    assert src["system_id"] == 1 and src["vehicle_switches"] == 1, src
+    # the takeover comes at the end of the first 1 s window: ≤ 100 of the vehicle's packets
+    assert 50 <= lost <= 110, imu
+    assert imu["mapped"] >= sent - lost - 5 and n_estimates >= 0.6 * sent
+    takeover = [e for e in events if "now following MAVLink system 1 instead of 99" in e]
+    assert len(takeover) == 1, events
