@@ -23,6 +23,7 @@ from typing import Any
 import pytest
 
 from navkf.client import Client
+from navkf.drivers.mavlink.signing import signing_timestamp
 from tests.conftest import free_port, free_udp_port, on_a_terminal, run_navkf
 from tests.drivers.mavlink.packets import G, Sender
 from tests.faults._daemon import (
@@ -417,3 +418,100 @@ def test_a_few_forged_sensor_packets_first_lose_to_the_vehicle_within_a_second(
     assert imu["mapped"] >= sent - lost - 5 and n_estimates >= 0.6 * sent
     takeover = [e for e in events if "now following MAVLink system 1 instead of 99" in e]
     assert len(takeover) == 1, events
+
+
+# -- item 6: signing availability: the future capped, timestamps outlive a restart -------------
+
+KEY = bytes.fromhex("6b" * 16 + "d2" * 16)
+TEN_YEARS = 10 * 365 * 86400 * 100_000  # in signing units (10 µs)
+
+
+def _signed_daemon(tmp: Path, udp_port: int, zport: int) -> Path:
+    key_file = tmp / "fc.key"
+    key_file.write_bytes(KEY)
+    return _mavlink_daemon_config(tmp, udp_port, zport, signing_key=str(key_file))
+
+
+def test_one_signed_packet_from_the_far_future_does_not_lock_the_stream_out(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))  # the default state file
+    udp_port, zport = free_udp_port(), free_port()
+    config = _signed_daemon(tmp_path, udp_port, zport)
+    now = signing_timestamp(time.time_ns())
+    # correctly signed (a ground station with a wrong clock, or a leaked key): 10 years ahead
+    future = Sender(system=1, key=KEY, timestamp=now + TEN_YEARS)
+    vehicle = Sender(system=1, key=KEY)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        with Daemon(config) as daemon:
+            _wait_bound(daemon, zport)
+            tx.sendto(future.highres_imu(1_000, (0, 0, -G)), ("127.0.0.1", udp_port))
+            sent = _stream_vehicle(tx, udp_port, vehicle, 3.0)
+            time.sleep(1.2)
+            rc = daemon.signal(signal.SIGTERM)
+    finally:
+        tx.close()
+    assert rc == 0, daemon.stderr
+    src, events, n_estimates = _final_source(tmp_path / "logs")
+    reasons = src.get("rejected_by_reason", {})
+    print(
+        f"signed packet 10 years ahead first: rejected {reasons}, {n_estimates} estimates of "
+        f"{sent} IMU sent, exit {rc}"
+    )
+    assert reasons == {"future": 1}, reasons
+    assert src["messages"]["HIGHRES_IMU"]["mapped"] >= sent - 5
+    assert n_estimates >= 0.9 * sent
+    future_events = [e for e in events if "ahead of the local clock" in e]
+    assert len(future_events) == 1 and "refused as `future`" in future_events[0], events
+
+
+def test_packets_captured_before_a_restart_are_replays_after_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    state = tmp_path / "state"
+    monkeypatch.setenv("XDG_STATE_HOME", str(state))
+    udp_port, zport = free_udp_port(), free_port()
+    config = _signed_daemon(tmp_path, udp_port, zport)
+    vehicle = Sender(system=1, key=KEY)
+    captured: list[bytes] = []
+
+    class Tap:  # the attacker records every packet on the air
+        def sendto(self, packet: bytes, address: tuple[str, int]) -> None:
+            captured.append(packet)
+            tx.sendto(packet, address)
+
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        with Daemon(config, name="first") as daemon:
+            _wait_bound(daemon, zport)
+            sent = _stream_vehicle(Tap(), udp_port, vehicle, 2.0)  # type: ignore[arg-type]
+            time.sleep(0.3)
+            assert daemon.signal(signal.SIGTERM) == 0, daemon.stderr
+        for path in (tmp_path / "logs").glob("*.mcap"):
+            path.rename(path.with_suffix(".first"))
+        with Daemon(config, name="second") as daemon:  # restarted within the minute
+            _wait_bound(daemon, zport)
+            t0 = time.monotonic()
+            for packet in captured:  # the replay, at the recorded pace
+                tx.sendto(packet, ("127.0.0.1", udp_port))
+                time.sleep(0.002)
+            replay_s = time.monotonic() - t0
+            fresh = _stream_vehicle(tx, udp_port, vehicle, 1.5)  # the vehicle goes on
+            time.sleep(1.2)
+            rc = daemon.signal(signal.SIGTERM)
+    finally:
+        tx.close()
+    assert rc == 0, daemon.stderr
+    src, _events, n_estimates = _final_source(tmp_path / "logs")
+    reasons = src.get("rejected_by_reason", {})
+    print(
+        f"restart, {len(captured)} captured packets replayed in {replay_s:.1f} s: rejected "
+        f"{reasons}, {n_estimates} estimates (from the {fresh} fresh IMU packets), exit {rc}"
+    )
+    assert reasons == {"replayed": len(captured)}, reasons
+    assert src["signing_state_loaded"] == 1
+    (state_file,) = (state / "navkf" / "signing").glob("*.json")  # the default place
+    assert KEY not in state_file.read_bytes() and KEY.hex() not in state_file.read_text()
+    assert sent == 200 and src["messages"]["HIGHRES_IMU"]["mapped"] >= fresh - 5
+    assert 0.9 * fresh <= n_estimates <= fresh + 5

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import ipaddress
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
 from navkf.listen_address import listen_host_problem
 from navkf.options import build
+from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig
 from navkf.tomlfile import read_toml
 from navkf.validation import RANGES
@@ -278,12 +278,7 @@ def default_log_dir() -> Path:
     ``$STATE_DIRECTORY/logs`` under systemd (``StateDirectory=navkf``), else
     ``$XDG_STATE_HOME/navkf/logs``, else ``~/.local/state/navkf/logs``.
     """
-    state = os.environ.get("STATE_DIRECTORY")
-    if state:
-        return Path(state.split(":")[0]) / "logs"
-    xdg = os.environ.get("XDG_STATE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".local" / "state"
-    return base / "navkf" / "logs"
+    return state_dir() / "logs"
 
 
 def _check_sources(

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import json
+import socket
 import time
 from pathlib import Path
 
 import pytest
 
+from navkf.drivers import make_driver
 from navkf.drivers.mavlink.framing import Framer
-from navkf.drivers.mavlink.signing import SignatureCheck, SigningKey, load_key, signing_timestamp
+from navkf.drivers.mavlink.signing import (
+    MAX_AHEAD_S,
+    SignatureCheck,
+    SigningKey,
+    TimestampStore,
+    load_key,
+    signing_timestamp,
+)
 from navkf.errors import ConfigError
+from tests.conftest import free_udp_port
 from tests.drivers.mavlink.packets import G, Sender
 
 KEY = bytes(range(1, 33))
@@ -104,3 +115,69 @@ def test_key_files_raw_and_hex_and_the_key_never_shown(tmp_path: Path) -> None:
     assert secret_text not in str(err.value) and "28 bytes" in str(err.value)
     with pytest.raises(ConfigError, match="cannot read"):
         load_key(tmp_path / "missing.key")
+
+
+def test_restore_takes_stored_timestamps_but_none_beyond_the_cap(tmp_path: Path) -> None:
+    now_ns = time.time_ns()
+    now = signing_timestamp(now_ns)
+    first = SignatureCheck.live(SigningKey(KEY))
+    packet = imu(Sender(key=KEY, timestamp=now + 100), 0)
+    assert first.check(packet, "HIGHRES_IMU", 1, 1, now_ns) is None
+    store = TimestampStore(tmp_path / "s.json")
+    store.save(first)
+    again = SignatureCheck.live(SigningKey(KEY))
+    assert again.restore(store.load(), now_ns) == 0
+    assert again.check(packet, "HIGHRES_IMU", 1, 1, now_ns) == "replayed"  # the same packet
+    # a stored stream beyond the cap (written by an older navkf, say) is dropped, not trusted
+    cap = round(MAX_AHEAD_S * 1e5)
+    data = {"version": 1, "timestamp": now + 10 * cap, "streams": [[0, 1, 1, now + 10 * cap]]}
+    third = SignatureCheck.live(SigningKey(KEY))
+    assert third.restore(data, now_ns) == 1
+    assert now <= third.timestamp <= now + cap + 1
+    ok = imu(Sender(key=KEY, timestamp=now + 200), 0)
+    assert third.check(ok, "HIGHRES_IMU", 1, 1, now_ns) is None
+    for bad in ({"version": 2}, [], {"version": 1, "timestamp": 1, "streams": [[0, 1]]}):
+        with pytest.raises(ValueError):
+            SignatureCheck(SigningKey(KEY)).restore(bad, now_ns)
+
+
+def test_a_timestamp_just_inside_the_cap_is_accepted_just_beyond_refused() -> None:
+    now_ns = time.time_ns()
+    cap = round(MAX_AHEAD_S * 1e5)
+    check = SignatureCheck(SigningKey(KEY))
+    now = signing_timestamp(now_ns)
+    beyond = imu(Sender(system=2, key=KEY, timestamp=now + cap + 10), 0)
+    inside = imu(Sender(system=3, key=KEY, timestamp=now + cap - 10), 0)
+    assert check.check(beyond, "HIGHRES_IMU", 2, 1, now_ns) == "future"
+    assert check.check(inside, "HIGHRES_IMU", 3, 1, now_ns) is None
+    assert len(check.events) == 1 and "refused as `future`" in check.events[0]
+
+
+@pytest.mark.parametrize("content", [b"{not json", b"[]", b"x" * ((1 << 20) + 1)])
+def test_a_damaged_signing_state_is_ignored_with_an_event_and_rewritten(
+    tmp_path: Path, content: bytes
+) -> None:
+    key_file, state = tmp_path / "fc.key", tmp_path / "state.json"
+    key_file.write_bytes(KEY)
+    state.write_bytes(content)
+    port = free_udp_port()
+    driver = make_driver(
+        "mavlink",
+        source="fc",
+        url=f"udpin:127.0.0.1:{port}",
+        signing_key=str(key_file),
+        signing_state=str(state),
+    )
+    driver.open()
+    try:
+        (event,) = driver.take_events()
+        assert event.startswith(f"fc: signing state {state} ignored (") and "clock" in event
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            tx.sendto(imu(Sender(key=KEY), 1), ("127.0.0.1", port))
+            deadline = time.monotonic() + 5
+            while not driver.stats().get("signed_accepted") and time.monotonic() < deadline:
+                driver.poll()
+    finally:
+        driver.close()
+    assert driver.stats()["signed_accepted"] == 1
+    assert json.loads(state.read_text())["streams"][0][:3] == [0, 1, 1]  # rewritten at close

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any, ClassVar
 
 from navkf.drivers.base import Driver
@@ -35,11 +36,20 @@ from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.link import Link, LinkLostError, LinkUrl, open_link, parse_url
 from navkf.drivers.mavlink.mapper import Mapped, MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.drivers.mavlink.signing import SignatureCheck, SigningKey, is_signed, load_key
+from navkf.drivers.mavlink.signing import (
+    MAX_AHEAD_S,
+    SignatureCheck,
+    SigningKey,
+    TimestampStore,
+    default_state_path,
+    is_signed,
+    load_key,
+)
 from navkf.drivers.mavlink.tlog import TlogReader
 from navkf.errors import ConfigError, DriverError, LogError
 from navkf.options import build
 from navkf.pacing import Pacer
+from navkf.paths import state_dir
 from navkf.samples import Sample
 
 __all__ = ["LINK_TIMEOUT_S", "RECONNECT_PERIOD_S", "MavlinkDriver"]
@@ -49,6 +59,7 @@ LINK_TIMEOUT_S = 3.0
 RECONNECT_PERIOD_S = 1.0
 _READ_WAIT_S = 0.05  # poll() returns at least this often so that stop() is prompt
 _TLOG_BATCH = 256
+_STATE_SAVE_PERIOD_S = 1.0  # signing timestamps written at most this often (and at close)
 
 
 class MavlinkDriver(Driver):
@@ -94,7 +105,10 @@ class MavlinkDriver(Driver):
         self.link_state = "waiting"
         self._last_rx = 0.0
         self._next_reconnect = 0.0
-        self._events_sent = (0, 0)
+        self._events_sent = (0, 0, 0, 0)
+        self._state: TimestampStore | None = None
+        self._next_state_save = 0.0
+        self._state_events: list[str] = []  # the signing state file's notes
 
     def effective_options(self) -> dict[str, Any]:
         """Every option with its value (the key file's path, never the key)."""
@@ -111,6 +125,8 @@ class MavlinkDriver(Driver):
             self._signing = (
                 SignatureCheck.live(self._key, allow) if live else SignatureCheck(self._key, allow)
             )
+            if live:
+                self._open_signing_state(self._key, self._signing)
         if self.url.kind == "tlog":
             try:
                 self._tlog = TlogReader(self.url.device).records()
@@ -127,6 +143,46 @@ class MavlinkDriver(Driver):
     def close(self) -> None:
         if self._link is not None:
             self._link.close()
+        self._save_signing_state(force=True)
+
+    # -- signing timestamps across restarts ---------------------------------------------------
+    def _open_signing_state(self, key: SigningKey, check: SignatureCheck) -> None:
+        path = self.settings.signing_state
+        store = TimestampStore(
+            Path(path).expanduser() if path else default_state_path(key, state_dir())
+        )
+        self._state = store
+        try:
+            data = store.load()
+            dropped = check.restore(data, time.time_ns()) if data is not None else 0
+        except ValueError as exc:
+            self._state_note(f"signing state {store.path} ignored ({exc}); starting from the clock")
+            return
+        if data is not None:
+            self.counters["signing_state_loaded"] = 1
+        if dropped:
+            self._state_note(
+                f"signing state {store.path}: {dropped} stream timestamp(s) more than "
+                f"{MAX_AHEAD_S:g} s ahead of the clock ignored"
+            )
+
+    def _save_signing_state(self, *, force: bool = False) -> None:
+        store, check = self._state, self._signing
+        if store is None or check is None or not check.changed:
+            return
+        now = time.monotonic()
+        if not force and now < self._next_state_save:
+            return
+        self._next_state_save = now + _STATE_SAVE_PERIOD_S
+        try:
+            store.save(check)
+        except OSError as exc:
+            self.counters["signing_state_errors"] += 1
+            self._state_note(f"cannot write signing state {store.path}: {exc.strerror or exc}")
+
+    def _state_note(self, text: str) -> None:
+        if text not in self._state_events:
+            self._state_events.append(text)
 
     # -- reading ----------------------------------------------------------------------------
     def poll(self) -> list[Sample] | None:
@@ -164,6 +220,7 @@ class MavlinkDriver(Driver):
                 self.link_state = "connected"
             for data, arrival_ns in chunks:
                 self._consume(data, arrival_ns, out)
+            self._save_signing_state()
         elif self.link_state == "connected" and now - self._last_rx > LINK_TIMEOUT_S:
             self._lost(f"no packet for {LINK_TIMEOUT_S:g} s")
         return out
@@ -195,7 +252,9 @@ class MavlinkDriver(Driver):
             signed = False
             if signing is not None:
                 header = msg._header
-                refused = signing.check(packet, msg._type, header.srcSystem, header.srcComponent)
+                refused = signing.check(
+                    packet, msg._type, header.srcSystem, header.srcComponent, arrival_ns
+                )
                 if refused:
                     self.reject(refused)
                     mapper.reject(msg._type, refused, total=False)
@@ -245,7 +304,7 @@ class MavlinkDriver(Driver):
         out["url"] = str(self.url)
         out["signing"] = self._signing is not None
         if self._signing is not None:
-            out.update(self._signing.counters)
+            out.update({k: v for k, v in dict(self._signing.counters).items() if k != "future"})
         for key, value in m.stats().items():
             if key not in ("mapped", "rejected"):
                 out[key] = value
@@ -254,9 +313,19 @@ class MavlinkDriver(Driver):
     def take_events(self) -> list[str]:
         """The mapping's and timeline's notes raised since the last call (each once)."""
         mapper_events, time_events = self.mapper.events, self.mapper.time.events
+        state_events = self._state_events
+        signing_events = self._signing.events if self._signing is not None else []
+        sent = self._events_sent
         new = [
-            *mapper_events[self._events_sent[0] :],
-            *(f"{self.source}: {e}" for e in time_events[self._events_sent[1] :]),
+            *mapper_events[sent[0] :],
+            *(f"{self.source}: {e}" for e in time_events[sent[1] :]),
+            *(f"{self.source}: {e}" for e in state_events[sent[2] :]),
+            *(f"{self.source}: {e}" for e in signing_events[sent[3] :]),
         ]
-        self._events_sent = (len(mapper_events), len(time_events))
+        self._events_sent = (
+            len(mapper_events),
+            len(time_events),
+            len(state_events),
+            len(signing_events),
+        )
         return new

@@ -72,6 +72,8 @@ class MavlinkOptions:
     device such as ``/dev/ttyACM0`` or ``COM3``, or a ``.tlog`` path).
     ``max_time_drift_s``: how far a message's mapped sensor time may be from
     its arrival time before the arrival time is used and counted.
+    ``signing_state``: the file keeping the key's signing timestamps across
+    restarts (``""``: ``STATE_DIR/signing/<digest of the key>.json``).
     """
 
     url: str = "udpin:127.0.0.1:14550"
@@ -86,6 +88,7 @@ class MavlinkOptions:
     line_bearing_deg: float = 0.0
     signing_key: str = ""
     allow_unsigned: tuple[str, ...] = ()
+    signing_state: str = ""
     accel_scale_mps2_per_lsb: float = MG_MPS2
     max_time_drift_s: float = 5.0
 
@@ -116,6 +119,8 @@ class MavlinkOptions:
                 f"allow_unsigned: unknown MAVLink message name(s) {', '.join(map(repr, unknown))} "
                 "(names as in the ardupilotmega/common dialect, e.g. 'HEARTBEAT', 'RADIO_STATUS')"
             )
+        if self.signing_state and not self.signing_key:
+            raise ValueError("signing_state needs signing_key")
         if self.allow_unsigned and not self.signing_key:
             raise ValueError(
                 "allow_unsigned needs signing_key: without signing every packet is accepted"

@@ -242,7 +242,9 @@ class TlogImporter(LogImporter):
                 name = msg._type
                 header = msg._header
                 if signing is not None:
-                    refused = signing.check(packet, name, header.srcSystem, header.srcComponent)
+                    refused = signing.check(
+                        packet, name, header.srcSystem, header.srcComponent, log_ns
+                    )
                     if refused:
                         self.reject(refused)
                         mapper.reject(name, refused, total=False)
