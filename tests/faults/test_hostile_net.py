@@ -9,6 +9,7 @@ input", "Links and network") holds them.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pty
 import resource
@@ -515,3 +516,209 @@ def test_packets_captured_before_a_restart_are_replays_after_it(
     assert KEY not in state_file.read_bytes() and KEY.hex() not in state_file.read_text()
     assert sent == 200 and src["messages"]["HIGHRES_IMU"]["mapped"] >= fresh - 5
     assert 0.9 * fresh <= n_estimates <= fresh + 5
+
+
+# -- item 4: the Foxglove view bounds connections, message size and slow clients ---------------
+
+WS_KEY = "dGhlIHNhbXBsZSBub25jZQ=="  # RFC 6455's sample nonce
+
+
+def _foxglove_daemon(tmp: Path) -> tuple[Path, int, int]:
+    zport, wport = free_port(), free_port()
+    config = write_config(
+        tmp / "navkf.toml",
+        vehicle=VEHICLE,
+        source=SIM,
+        log_dir=tmp / "logs",
+        zenoh={"listen": [f"tcp/127.0.0.1:{zport}"]},
+        extra=f'[foxglove]\nenabled = true\nlisten = "127.0.0.1:{wport}"\n',
+    )
+    return config, zport, wport
+
+
+def _raw_handshake(port: int, rcvbuf: int | None = None) -> socket.socket:
+    """An HTTP upgrade by hand (no WebSocket library): the attacker's own client."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    if rcvbuf:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+    sock.settimeout(10)
+    sock.connect(("127.0.0.1", port))
+    sock.sendall(
+        (
+            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {WS_KEY}\r\n"
+            "Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+        ).encode()
+    )
+    head = b""
+    while b"\r\n\r\n" not in head:
+        chunk = sock.recv(4096)
+        if not chunk:
+            break
+        head += chunk
+    status = head.split(b"\r\n", 1)[0]
+    if b" 101 " not in status:
+        sock.close()
+        raise ConnectionRefusedError(status.decode(errors="replace"))
+    return sock
+
+
+def _masked_frame(payload: bytes, *, opcode: int, fin: bool, declared: int | None = None) -> bytes:
+    """One client frame (RFC 6455 §5.2), masked with a zero key; ``declared``: a lying length."""
+    length = len(payload) if declared is None else declared
+    head = bytes([(0x80 if fin else 0) | opcode])
+    if length < 126:
+        head += bytes([0x80 | length])
+    elif length < 1 << 16:
+        head += bytes([0x80 | 126]) + length.to_bytes(2, "big")
+    else:
+        head += bytes([0x80 | 127]) + length.to_bytes(8, "big")
+    return head + b"\0\0\0\0" + payload
+
+
+def _close_code(sock: socket.socket) -> int | None:
+    """The code of the server's close frame (unmasked, RFC 6455 §5.5.1), if one comes in 5 s."""
+    sock.settimeout(5)
+    data = b""
+    try:
+        while len(data) < 1 << 20:
+            chunk = sock.recv(65536)
+            if not chunk:
+                break
+            data += chunk
+            at = data.find(b"\x88\x02")
+            if at < 0:
+                at = data.find(b"\x88")
+            if at >= 0 and len(data) >= at + 4 and data[at + 1] & 0x7F >= 2:
+                return int.from_bytes(data[at + 2 : at + 4], "big")
+    except OSError:
+        pass
+    return None
+
+
+def _vm(pid: int, field: str) -> float:
+    """``VmRSS`` / ``VmHWM`` of a process, MB."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError(field)
+
+
+def _status_of(zport: int) -> dict[str, Any]:
+    from navkf.samples import Status
+
+    with Client(f"tcp/127.0.0.1:{zport}") as client:
+        status = client.latest(VEHICLE, "status", timeout_s=10)
+    assert isinstance(status, Status)
+    return status.counters
+
+
+def test_foxglove_connections_and_unfinished_messages_are_bounded(tmp_path: Path) -> None:
+    config, zport, wport = _foxglove_daemon(tmp_path)
+    opened: list[socket.socket] = []
+    with Daemon(config, "--foxglove") as daemon:
+        try:
+            assert _wait(lambda: _reachable("127.0.0.1", wport), 30), daemon.stderr
+            rss0 = _vm(daemon.proc.pid, "VmRSS")
+            refused = 0
+            for _ in range(12):  # more than any viewer needs
+                try:
+                    opened.append(_raw_handshake(wport))
+                except ConnectionRefusedError as exc:
+                    assert "503" in str(exc), exc
+                    refused += 1
+            # every admitted connection starts a 60 MB text message, 64 kB per fragment
+            t0 = time.monotonic()
+            chunk = b"a" * 65536
+            closed = 0
+            for sock in opened:
+                try:
+                    sock.sendall(_masked_frame(chunk, opcode=0x1, fin=False))
+                    for _ in range(60 * 16):
+                        sock.sendall(_masked_frame(chunk, opcode=0x0, fin=False))
+                except OSError:
+                    pass  # the server aborted it: the rest never left
+                closed += _close_code(sock) == 1009
+            elapsed = time.monotonic() - t0
+            rss1, peak = _vm(daemon.proc.pid, "VmRSS"), _vm(daemon.proc.pid, "VmHWM")
+            for sock in opened:
+                sock.close()
+            time.sleep(1.5)  # a status with the counters
+            counters = _status_of(zport)
+            rc = daemon.signal(signal.SIGTERM)
+        finally:
+            for sock in opened:
+                sock.close()
+    print(
+        f"foxglove: 12 connections → {len(opened)} admitted, {refused} refused (503); "
+        f"{closed} 60 MB fragmented messages cut off in {elapsed:.2f} s; RSS {rss0:.0f} → "
+        f"{rss1:.0f} MB (peak {peak:.0f} MB); counters "
+        f"{ {k: v for k, v in counters.items() if k.startswith('foxglove_')} }; exit {rc}"
+    )
+    assert rss1 - rss0 < 50, (rss0, rss1)  # was 8 × 60 MB
+    assert (len(opened), refused) == (8, 4)
+    assert closed == 8 and counters.get("foxglove_too_big") == 8
+    assert counters.get("foxglove_refused") == 4
+    assert rc == 0, daemon.stderr
+    assert "Traceback" not in daemon.stderr
+
+
+def test_stalled_foxglove_clients_are_dropped_and_the_library_stays_quiet(tmp_path: Path) -> None:
+    import json
+
+    from websockets.sync.client import connect
+
+    config, zport, wport = _foxglove_daemon(tmp_path)
+    stalled = []
+    with Daemon(config, "--foxglove") as daemon, contextlib.ExitStack() as viewers:
+        try:
+            assert _wait(lambda: _reachable("127.0.0.1", wport), 30), daemon.stderr
+            for _ in range(8):  # subscribe to everything, then never read again
+                sock = socket.create_connection(("127.0.0.1", wport), timeout=10)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+                ws = viewers.enter_context(
+                    connect(
+                        f"ws://127.0.0.1:{wport}",
+                        sock=sock,
+                        subprotocols=["foxglove.sdk.v1"],  # type: ignore[list-item]
+                        max_queue=1,
+                        open_timeout=10,
+                        ping_interval=None,
+                        close_timeout=0.1,
+                    )
+                )
+                channels: list[int] = []
+                deadline = time.monotonic() + 10
+                while len(channels) < 4 and time.monotonic() < deadline:
+                    message = json.loads(ws.recv(timeout=10))
+                    if message["op"] == "advertise":
+                        channels += [c["id"] for c in message["channels"]]
+                subs = [{"id": i, "channelId": c} for i, c in enumerate(channels)]
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                stalled.append(ws)
+            t0 = time.monotonic()
+            dropped = _wait(lambda: _status_of(zport).get("foxglove_slow_dropped", 0) >= 8, 60)
+            drop_s = time.monotonic() - t0
+            for ws in stalled:  # what is left: gone at once, no goodbye (a killed viewer)
+                with contextlib.suppress(OSError):
+                    linger = b"\1\0\0\0\0\0\0\0"
+                    ws.socket.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, linger)
+                    ws.socket.close()
+            time.sleep(2.0)
+            counters = _status_of(zport)
+            rc = daemon.signal(signal.SIGTERM)
+        finally:
+            for ws in stalled:
+                with contextlib.suppress(OSError):
+                    ws.socket.close()
+    lines = daemon.stderr.strip().splitlines()
+    print(
+        f"foxglove: 8 stalled subscribe-all clients dropped in {drop_s:.1f} s "
+        f"(foxglove_slow_dropped {counters.get('foxglove_slow_dropped')}, clients now "
+        f"{counters.get('foxglove_clients')}); daemon stderr {len(lines)} lines; exit {rc}"
+    )
+    assert dropped, {k: v for k, v in counters.items() if k.startswith("foxglove_")}
+    assert counters.get("foxglove_clients") == 0
+    assert rc == 0, daemon.stderr
+    assert len(lines) < 20, lines[:30]
+    assert not any("Broken pipe" in line or "Error sending" in line for line in lines), lines

@@ -14,8 +14,11 @@ counted (``foxglove_dropped``). A publisher thread drains the deque every
 ``drain_interval_s``, encodes the input samples (estimates and status arrive
 encoded: the bytes Zenoh and the log carry) and hands them to the SDK, whose
 server runs on its own (Rust) threads; messages of a channel nobody subscribes
-to are not even encoded. A slow client loses its oldest messages in the SDK's
-per-client backlog, never the daemon's time.
+to are not even encoded. Viewers connect to navkf's gate
+(:mod:`.foxglove_gate`: connection count, message size and slow clients
+bounded), which relays them to the SDK's server on loopback; a slow client is
+dropped there, never costing the daemon's time. The SDK's own log lines are
+rate-limited (:class:`RateLimit`).
 """
 
 from __future__ import annotations
@@ -30,9 +33,10 @@ from foxglove.websocket import ChannelView, Client, ServerListener
 
 from navkf import wire
 from navkf.errors import TransportError
+from navkf.service.foxglove_gate import Gate
 from navkf.service.log_sink import DropBuffer
 
-__all__ = ["SUBPROTOCOL", "LiveView"]
+__all__ = ["SUBPROTOCOL", "LiveView", "RateLimit"]
 
 _LINGER_S = 0.3
 
@@ -86,8 +90,12 @@ class LiveView:
         self.errors = 0
         self._kinds_reported: set[str] = set()
         self._listener = _Listener()
-        # the SDK logs each start, client and stop at INFO: noise beside our own start line
-        logging.getLogger("foxglove").setLevel(logging.WARNING)
+        # the SDK logs each start, client and stop at INFO: noise beside our own start line;
+        # its warnings (a failed send per message to a dead client) at a bounded rate
+        sdk_log = logging.getLogger("foxglove")
+        sdk_log.setLevel(logging.WARNING)
+        if not any(isinstance(f, RateLimit) for f in sdk_log.filters):
+            sdk_log.addFilter(RateLimit())
         self._context = foxglove.Context()  # our channels only, never the SDK's global ones
         self._channels: dict[str, foxglove.Channel] = {
             topic: foxglove.Channel(
@@ -104,10 +112,11 @@ class LiveView:
         }
         where = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
         try:
+            # the SDK's server on loopback only, behind the gate (:mod:`.foxglove_gate`)
             self._server = foxglove.start_server(
                 name=name,
-                host=host,
-                port=port,
+                host="127.0.0.1",
+                port=0,
                 context=self._context,
                 server_listener=self._listener,
             )
@@ -116,7 +125,14 @@ class LiveView:
             for channel in self._channels.values():
                 channel.close()
             raise TransportError(f"cannot start the Foxglove server on {where}: {reason}") from exc
-        self.port = self._server.port
+        try:
+            self._gate = Gate(host, port, self._server.port, SUBPROTOCOL)
+        except TransportError as exc:
+            self._server.stop()
+            for channel in self._channels.values():
+                channel.close()
+            raise TransportError(f"cannot start the Foxglove server on {where}: {exc}") from exc
+        self.port = self._gate.port
         """The port it listens on (the system's choice when asked for 0)."""
         self.host = host
         self._interval_s = drain_interval_s
@@ -173,6 +189,7 @@ class LiveView:
             # the SDK sends from its own task and has no flush: without a moment here a
             # viewer missed the shutdown's last status on a loaded host
             time.sleep(_LINGER_S)
+        self._gate.close()
         try:
             self._server.stop()
             for channel in self._channels.values():
@@ -189,4 +206,40 @@ class LiveView:
             "foxglove_sent": self.sent,
             "foxglove_errors": self.errors,
             "foxglove_subscriptions": subscriptions,
+            "foxglove_log_suppressed": RateLimit.suppressed,
+            **self._gate.stats(),
         }
+
+
+class RateLimit(logging.Filter):
+    """At most :attr:`BURST` library log lines per :attr:`PERIOD_S`, reworded as navkf's.
+
+    The rest are counted (``foxglove_log_suppressed``) and summed up in one
+    line when the next period lets a line through.
+    """
+
+    BURST = 5
+    PERIOD_S = 10.0
+    suppressed = 0  # process-wide: the SDK's logger is one
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._window_start = 0.0
+        self._in_window = 0
+        self._held = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        now = time.monotonic()
+        if now - self._window_start >= self.PERIOD_S:
+            self._window_start, self._in_window = now, 0
+        if self._in_window >= self.BURST:
+            self._held += 1
+            RateLimit.suppressed += 1
+            return False
+        self._in_window += 1
+        text = f"foxglove live view (library): {record.getMessage()}"
+        if self._held:
+            text += f" [{self._held} similar line(s) suppressed before this one]"
+            self._held = 0
+        record.msg, record.args = text, None
+        return True
