@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import re
 import signal
 import socket
@@ -466,3 +467,28 @@ def test_the_layout_plots_fields_that_exist() -> None:
     for panel in ("position", "velocity", "bias"):  # the ±σ bands of each state
         values = [p["value"] for p in configs[f"Plot!navkf-{panel}"]["paths"]]
         assert sum(v.startswith("/studio_script/navkf_sigma.") for v in values) == 2, values
+
+
+def test_the_sdks_log_lines_are_rate_limited_and_reworded(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from navkf.service.foxglove import RateLimit
+
+    monkeypatch.setattr(RateLimit, "PERIOD_S", 0.2)
+    monkeypatch.setattr(RateLimit, "suppressed", 0)
+    logger = logging.getLogger("test.foxglove.sdk")
+    limit = RateLimit()
+    logger.addFilter(limit)
+    try:
+        with caplog.at_level(logging.WARNING, logger="test.foxglove.sdk"):
+            for i in range(60):  # a burst: a failed send per message to a dead client
+                logger.warning("Error sending message: Broken pipe (%d)", i)
+            time.sleep(0.25)
+            logger.warning("Error sending message: Broken pipe (last)")
+    finally:
+        logger.removeFilter(limit)
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == RateLimit.BURST + 1 == 6, lines
+    assert lines[0] == "foxglove live view (library): Error sending message: Broken pipe (0)"
+    assert lines[-1].endswith("(last) [55 similar line(s) suppressed before this one]")
+    assert RateLimit.suppressed == 55
