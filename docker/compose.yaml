@@ -1,6 +1,6 @@
 # navkf with a Zenoh router, over mutual TLS with access control (docs/deployment.md).
 #
-#   sh docker/make-certs.sh docker/certs          # a demo PKI (use your own CA in production)
+#   sh docker/make-certs.sh docker/certs          # a demo PKI: car1, car2 (your own CA in production)
 #   docker compose -f docker/compose.yaml build
 #   docker compose -f docker/compose.yaml up -d router navkf echo
 #   docker compose -f docker/compose.yaml logs -f echo
@@ -34,7 +34,7 @@ services:
       NAVKF_VEHICLE: car1
     volumes:
       - ./navkf.toml:/etc/navkf/navkf.toml:ro
-      - ./certs/service:/etc/navkf/certs:ro
+      - ./certs/service-car1:/etc/navkf/certs:ro   # CN navkf-service-car1: navkf/car1/** only
       - navkf-logs:/var/lib/navkf
     networks: [navkf]
     init: true                  # a tiny init as PID 1 forwards SIGTERM: the log is finished
@@ -53,8 +53,9 @@ services:
     #      cangw -A -s can0 -d vxcan0 -e; cangw -A -s vxcan0 -d can0 -e
     #    and use channel = "vxcan1" in the source's table (no extra capability needed).
 
-  # A second vehicle: the same image, another [vehicle] name (the router's ACL admits every
-  # navkf-service certificate). `docker compose --profile fleet up -d`.
+  # A second vehicle: the same image, another [vehicle] name and its own certificate (the
+  # router's ACL lets navkf-service-car2 use navkf/car2/** only). `docker compose --profile
+  # fleet up -d`.
   navkf-car2:
     image: navkf:0.1.0
     profiles: [fleet]
@@ -63,7 +64,7 @@ services:
       NAVKF_VEHICLE: car2
     volumes:
       - ./navkf.toml:/etc/navkf/navkf.toml:ro
-      - ./certs/service:/etc/navkf/certs:ro
+      - ./certs/service-car2:/etc/navkf/certs:ro
       - navkf-logs:/var/lib/navkf
     networks: [navkf]
     init: true

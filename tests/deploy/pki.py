@@ -1,9 +1,10 @@
 """A throw-away PKI for the deployment tests, made with ``cryptography``.
 
-One CA signs the router's, the services' and the viewers' certificates
-(ECDSA P-256, valid one day); a second, unrelated CA signs an intruder's.
-The common name is the identity the router's access control knows
-(``docker/zenohd.json5``: ``navkf-service``, ``navkf-viewer``).
+One CA signs the router's, the vehicles' services' and the viewers'
+certificates (ECDSA P-256, valid one day); a second, unrelated CA signs an
+intruder's. The common name is the identity the router's access control knows
+(``docker/zenohd.json5``: ``navkf-service-car1``, ``navkf-service-car2``,
+``navkf-viewer``).
 """
 
 from __future__ import annotations
@@ -127,6 +128,9 @@ class Pki:
     ca: Authority
     router: TlsFiles
     service: TlsFiles
+    """car1's service (CN navkf-service-car1: navkf/car1/** only)"""
+    car2: TlsFiles
+    """car2's service (CN navkf-service-car2)"""
     viewer: TlsFiles
     intruder: TlsFiles
     """signed by another CA; its root_ca is the intruder's own"""
@@ -148,7 +152,8 @@ def make_pki(folder: Path, router_hosts: tuple[str, ...] = ("127.0.0.1", "localh
     return Pki(
         ca=ca,
         router=ca.issue(folder, "navkf-router", router_hosts),
-        service=ca.issue(folder, "navkf-service"),
+        service=ca.issue(folder, "navkf-service-car1"),
+        car2=ca.issue(folder, "navkf-service-car2"),
         viewer=ca.issue(folder, "navkf-viewer"),
         intruder=intruder,
         intruder_trusting_ours=TlsFiles(ca.pem, intruder.cert, intruder.key),

@@ -260,14 +260,32 @@ def test_every_navkf_command_of_the_image_and_compose_runs_here(pki: Pki, local:
     assert kinds == {"run", "health", "echo", "replay"}, "a new command: run it in this test"
     router = Router(local.endpoint, pki.router)
     services: list[subprocess.Popen[str]] = []
+
+    def own_mapping(command: DockerCommand) -> dict[str, str]:
+        """Each vehicle's container mounts its own certificate (./certs/service-<vehicle>)."""
+        vehicle = command.env.get("NAVKF_VEHICLE") or "car1"
+        own = {"car1": pki.service, "car2": pki.car2}[vehicle]
+        mapping = {
+            **local.mapping,
+            "/etc/navkf/certs/service.pem": str(own.cert),
+            "/etc/navkf/certs/service.key": str(own.key),
+        }
+        own_config = local.config.with_name(f"navkf-{vehicle}.toml")
+        own_config.write_text(
+            localize((DOCKER / "navkf.toml").read_text("utf-8"), mapping), "utf-8"
+        )
+        mapping["/etc/navkf/navkf.toml"] = str(own_config)
+        return mapping
+
     env_path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
     router.start()
     try:
         for command in commands:
             if command.navkf[0] == "run":  # the vehicles, through the image's ENTRYPOINT line
-                local_env = {k: localize(v, local.mapping) for k, v in command.env.items()}
+                mapping = own_mapping(command)
+                local_env = {k: localize(v, mapping) for k, v in command.env.items()}
                 env = {**child_env(), **local_env, "PATH": env_path}
-                argv = [localize(a, local.mapping) for a in command.argv]
+                argv = [localize(a, mapping) for a in command.argv]
                 services.append(subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
                                                  stderr=subprocess.PIPE, text=True))  # fmt: skip
         vehicles = sorted(c.env["NAVKF_VEHICLE"] for c in commands if c.navkf[0] == "run")
@@ -280,7 +298,7 @@ def test_every_navkf_command_of_the_image_and_compose_runs_here(pki: Pki, local:
         for command in commands:
             kind = command.navkf[0]
             if kind == "health":
-                done = run_local(command, local)
+                done = run_local(command, Local(own_mapping(command), local.config, local.endpoint))
                 vehicle = command.env["NAVKF_VEHICLE"] or "car1"
                 assert done.returncode == 0, (command.where, done.stderr)
                 assert done.stdout.startswith(f"navkf health: {vehicle} status "), done.stdout
@@ -316,11 +334,19 @@ def test_make_certs_gives_certificates_the_router_and_clients_accept(tmp_path: P
     again = subprocess.run(["sh", str(DOCKER / "make-certs.sh"), str(out)],
                            capture_output=True, text=True, timeout=60)  # fmt: skip
     assert again.returncode == 2 and "exists" in again.stderr
-    assert oct((out / "service" / "service.key").stat().st_mode & 0o777) == "0o600"
+    assert oct((out / "service-car1" / "service.key").stat().st_mode & 0o777) == "0o600"
+    assert sorted(p.name for p in out.iterdir()) == [
+        "ca",
+        "router",
+        "service-car1",
+        "service-car2",
+        "viewer",
+    ]
 
-    def files(role: str) -> TlsFiles:
+    def files(role: str, stem: str = "") -> TlsFiles:
+        stem = stem or role
         return TlsFiles(
-            out / role / "ca.pem", out / role / f"{role}.pem", out / role / f"{role}.key"
+            out / role / "ca.pem", out / role / f"{stem}.pem", out / role / f"{stem}.key"
         )
 
     endpoint = f"tls/127.0.0.1:{free_port()}"
@@ -330,13 +356,15 @@ def test_make_certs_gives_certificates_the_router_and_clients_accept(tmp_path: P
         heard: list[bytes] = []
         with (
             Client(endpoint, tls=files("viewer"), connect_timeout_s=5, mode="client") as viewer,
-            Client(endpoint, tls=files("service"), connect_timeout_s=5, mode="client") as service,
+            Client(
+                endpoint, tls=files("service-car1", "service"), connect_timeout_s=5, mode="client"
+            ) as service,
         ):
             sub = viewer.session.declare_subscriber(
-                "navkf/demo/estimate", lambda s: heard.append(s.payload.to_bytes())
+                "navkf/car1/estimate", lambda s: heard.append(s.payload.to_bytes())
             )
             for _ in range(100):
-                service.session.put("navkf/demo/estimate", b"x")
+                service.session.put("navkf/car1/estimate", b"x")
                 if heard:
                     break
                 subprocess.run(["sleep", "0.05"], check=True)

@@ -4,7 +4,7 @@ Needs root and ``ip netns`` (skips with the reason otherwise). Topology in
 tests/deploy/netns.py; every link is mutual TLS through the router process
 opened from docker/zenohd.json5 (access control on):
 
-* vehicle ns: ``navkf run`` (client of the router, CN navkf-service, sim source, MCAP log);
+* vehicle ns: ``navkf run`` (client of the router, CN navkf-service-car1, sim source, MCAP log);
 * router ns: the Zenoh router (zenoh-python, router mode), the only path between the others;
 * ground ns: navkf.client (tests/deploy/ground_main.py) recording every estimate and status
   with its arrival time, and ``navkf echo`` / ``navkf health`` (CN navkf-viewer).
@@ -45,7 +45,7 @@ from tests.deploy.test_security import service_toml, tls_flags
 
 pytestmark = pytest.mark.slow
 
-VEHICLE = "rover"
+VEHICLE = "car1"  # the identity pki.service holds (docker/zenohd.json5: one per vehicle)
 CUT_S = 5.0
 ROUTER_DOWN_S = 3.0
 RESUME_WITHIN_S = 2.0

@@ -2,7 +2,7 @@
 
 Topology (TCP loopback, TLS on every link, no multicast)::
 
-    navkf run (CN navkf-service) ──tls──▶ router (zenoh-python, router mode) ◀──tls── viewers
+    navkf run (CN navkf-service-car1) ──tls──▶ router (zenoh-python, router mode) ◀──tls── viewers
                                           docker/zenohd.json5: mTLS + ACL     (CN navkf-viewer)
 
 The certificates are made for this module (tests/deploy/pki.py). Refused
@@ -186,38 +186,52 @@ def test_refusal_in_python_is_a_transport_error(mesh: Mesh) -> None:
 # -- access control: a viewer reads, it never writes ---------------------------------------------
 def test_a_viewer_may_read_but_cannot_put_into_navkf(mesh: Mesh) -> None:
     heard: list[tuple[str, bytes]] = []
+
+    def hear(sample: zenoh.Sample) -> None:
+        heard.append((str(sample.key_expr), sample.payload.to_bytes()))
+
     with (
-        # client mode: two peers behind one router do not reach each other (zenoh 1.10)
-        Client(mesh.endpoint, tls=mesh.pki.service, connect_timeout_s=5, mode="client") as listener,
+        # client mode: two peers behind one router do not reach each other (zenoh 1.10);
+        # car1's identity hears all of navkf/car1/**, a viewer every vehicle's estimate/status
+        Client(mesh.endpoint, tls=mesh.pki.service, connect_timeout_s=5, mode="client") as own,
         Client(
             mesh.endpoint, tls=mesh.pki.service, connect_timeout_s=5, mode="client"
         ) as other_service,
+        viewer(mesh) as listener,
         viewer(mesh) as intruder,
     ):
         assert listener.wait_alive(VEHICLE, timeout_s=20)
-        sub = listener.session.declare_subscriber(
-            "navkf/**", lambda s: heard.append((str(s.key_expr), s.payload.to_bytes()))
-        )
+        subs = [
+            own.session.declare_subscriber("navkf/car1/**", hear),
+            listener.session.declare_subscriber("navkf/*/estimate", hear),
+            listener.session.declare_subscriber("navkf/*/status", hear),
+        ]
         # the viewer tries what a service does: puts, a liveliness token, a queryable
         token = intruder.session.liveliness().declare_token("navkf/ghost/alive")
         queryable = intruder.session.declare_queryable(
             "navkf/ghost/status", lambda q: q.reply("navkf/ghost/status", b"forged")
         )
         forged = wire.encode(Estimate(1, 1, 999.0, 0.0, 0.0, 1.0, 1.0, 1.0, "ok"))
-        targets = ["navkf/car1/estimate", "navkf/car1/status", "navkf/car1/cmd", "navkf/x/y/z"]
+        targets = [
+            "navkf/car1/estimate",
+            "navkf/car1/status",
+            "navkf/car1/cmd",
+            "navkf/car2/status",
+        ]
         deadline = time.monotonic() + 2.0
         n = 0
         while time.monotonic() < deadline:
             for key in targets:
                 intruder.session.put(key, b"viewer-put " + forged)
-            # positive control: a put by a service identity on a fresh key is routed
-            other_service.session.put("navkf/car9/estimate", b"service-put %d" % n)
+            # positive control: a put by car1's identity on one of its keys is routed
+            other_service.session.put("navkf/car1/cmd", b"service-put %d" % n)
             n += 1
             time.sleep(0.05)
         time.sleep(0.5)
         ghost_status = list(listener.session.get("navkf/ghost/status", timeout=1.0))
         alive = listener.vehicles()
-        sub.undeclare()  # type: ignore[no-untyped-call]
+        for sub in subs:
+            sub.undeclare()  # type: ignore[no-untyped-call]
         token.undeclare()  # type: ignore[no-untyped-call]
         queryable.undeclare()  # type: ignore[no-untyped-call]
     from_viewer = [k for k, p in heard if p.startswith(b"viewer-put")]
@@ -225,7 +239,7 @@ def test_a_viewer_may_read_but_cannot_put_into_navkf(mesh: Mesh) -> None:
     real = [k for k, _ in heard if k == "navkf/car1/estimate"]
     assert from_viewer == [], f"the router let a viewer put into {sorted(set(from_viewer))}"
     assert len(from_service) >= n // 2, (len(from_service), n)  # the listener hears routed puts
-    assert len(real) > 100  # ... and the real service's estimates (2.5 s at 100 Hz)
+    assert len(real) > 100  # ... and the real service's estimates (2.5 s at 100 Hz, twice)
     assert [r for r in ghost_status if r.ok is not None] == []  # its queryable was refused
     assert alive == [VEHICLE]  # its liveliness token was refused: no "ghost"
 
@@ -243,6 +257,77 @@ def test_the_viewers_own_puts_are_heard_only_locally(mesh: Mesh) -> None:
         time.sleep(0.3)
         sub.undeclare()  # type: ignore[no-untyped-call]
     assert local.count(b"mine") == 20
+
+
+# -- access control: one vehicle's certificate, its own keys only ------------------------------
+def test_one_vehicles_certificate_cannot_put_on_another_vehicles_keys_or_token(
+    mesh: Mesh, tmp_path: Path
+) -> None:
+    """car1's certificate (a compromised vehicle) against car2: forged puts, token, queryable."""
+    heard: list[tuple[str, bytes]] = []
+    car2_config = service_toml(tmp_path, "car2", mesh.endpoint, mesh.pki.car2, seed=12)
+    with (
+        Client(mesh.endpoint, tls=mesh.pki.service, connect_timeout_s=5, mode="client") as car1,
+        viewer(mesh) as watch,
+    ):
+        assert watch.wait_alive(VEHICLE, timeout_s=20)
+        subs = [
+            watch.session.declare_subscriber(
+                key, lambda s: heard.append((str(s.key_expr), s.payload.to_bytes()))
+            )
+            for key in ("navkf/*/estimate", "navkf/*/status")
+        ]
+        token = car1.session.liveliness().declare_token("navkf/car2/alive")
+        queryable = car1.session.declare_queryable(
+            "navkf/car2/status", lambda q: q.reply("navkf/car2/status", b"forged")
+        )
+        forged = wire.encode(Estimate(1, 1, 999.0, 0.0, 0.0, 1.0, 1.0, 1.0, "ok"))
+        n = 0
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            car1.session.put("navkf/car2/estimate", b"car1-put " + forged)
+            car1.session.put("navkf/car2/status", b"car1-put " + forged)
+            car1.session.put("navkf/car1/estimate", b"car1-own %d" % n)  # positive control
+            n += 1
+            time.sleep(0.05)
+        time.sleep(0.5)
+        alive_before = watch.vehicles()
+        ghost = list(watch.session.get("navkf/car2/status", timeout=1.0))
+        # car2's own daemon starts although car1 "holds" its token, and publishes
+        started = time.monotonic()
+        car2 = subprocess.Popen(
+            navkf_cmd("run", "--config", car2_config, "-q"),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env=child_env(),
+        )
+        try:
+            came_up = watch.wait_alive("car2", timeout_s=30)
+            up_s = time.monotonic() - started
+            time.sleep(1.5)
+            early_exit = car2.poll()
+        finally:
+            rc = stop_process(car2)
+        for sub in subs:
+            sub.undeclare()  # type: ignore[no-untyped-call]
+        token.undeclare()  # type: ignore[no-untyped-call]
+        queryable.undeclare()  # type: ignore[no-untyped-call]
+    stderr = car2.stderr.read().decode() if car2.stderr else ""
+    forged_heard = [k for k, p in heard if p.startswith(b"car1-put")]
+    own_heard = [k for k, p in heard if p.startswith(b"car1-own")]
+    car2_real = [k for k, p in heard if k == "navkf/car2/estimate" and p.startswith(b"{")]
+    print(
+        f"car1's certificate: {3 * n} puts ({n} on car2's estimate, {n} on its status) → "
+        f"{len(forged_heard)} reached a viewer, own-key control {len(own_heard)}/{n}; "
+        f"car2 alive before its daemon: {'car2' in alive_before}; car2 up in {up_s:.1f} s, "
+        f"{len(car2_real)} real car2 estimates, exit {rc}"
+    )
+    assert forged_heard == [], f"car1's certificate put on {sorted(set(forged_heard))}"
+    assert len(own_heard) >= n // 2, (len(own_heard), n)  # its own keys are routed
+    assert alive_before == [VEHICLE]  # the forged navkf/car2/alive token was refused
+    assert [r for r in ghost if r.ok is not None] == []  # so was its car2 queryable
+    assert came_up and early_exit is None, stderr  # not "car2 already runs" (exit 2)
+    assert len(car2_real) > 50 and rc == 0, stderr
 
 
 # -- the [zenoh] keys: checked before anything opens ---------------------------------------------
