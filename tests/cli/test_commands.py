@@ -206,7 +206,7 @@ def test_the_readme_has_one_exit_code_table_with_every_code() -> None:
     assert text.count("| exit code |") == 1
     table = text[text.index("| exit code |") :].split("\n\n", 1)[0]
     codes = re.findall(r"^\| `?(\d+)`? \|", table, flags=re.MULTILINE)
-    assert codes == ["0", "1", "2", "130", "143"]
+    assert codes == ["0", "1", "2", "129", "130", "143"]
 
 
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
