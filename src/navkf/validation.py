@@ -124,7 +124,7 @@ RANGES: dict[str, Range] = {
     "speed": Range(0.0, 1e6, "× recorded"),  # 0 = unpaced
     # mavlink driver (navkf.drivers.mavlink.options)
     "baud": Range(50, 20_000_000, "baud", integer=True),
-    "system_id": Range(0, 255, integer=True),  # 0 = the first autopilot heard
+    "system_id": Range(0, 255, integer=True),  # 0 = the system carrying the sensor stream
     "accel_scale_mps2_per_lsb": Range(1e-9, 1.0, "m/s² per LSB", low_open=True),
     "max_time_drift_s": Range(0.001, 3600.0, "s"),
     # -- [log], [bus] --------------------------------------------------------------------------
