@@ -40,6 +40,13 @@ VEHICLE = "hostile"
 SIM = {"driver": "sim", "seed": 3}
 
 
+@pytest.fixture(autouse=True)
+def _own_state_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Signing state (the daemons inherit the environment) in the test's folder, never $HOME."""
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+
+
 def _wait(predicate: object, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -334,7 +341,10 @@ def _final_source(log_dir: Path) -> tuple[dict[str, Any], list[str], int]:
     return statuses[-1].sources["src"], events, len(estimates_of(records))
 
 
-def test_an_unsigned_heartbeat_first_does_not_capture_a_signed_link(tmp_path: Path) -> None:
+def test_an_unsigned_heartbeat_first_does_not_capture_a_signed_link(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))  # signing state: not $HOME
     key = bytes(range(32))
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(key)
