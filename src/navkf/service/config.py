@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import ipaddress
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -28,7 +27,9 @@ from typing import Any, Literal
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
+from navkf.listen_address import listen_host_problem
 from navkf.options import build
+from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig
 from navkf.ros2.graph import name_problem, namespace_problem
 from navkf.tomlfile import read_toml
@@ -256,13 +257,14 @@ def _foxglove_listen(value: str, where: str, problems: list[str]) -> tuple[str, 
         why = "expected HOST:PORT, e.g. 127.0.0.1:8765 or [::1]:8765 (port 0..65535)"
     elif host != "localhost":
         try:
-            address = ipaddress.ip_address(host)
+            ipaddress.ip_address(host)
         except ValueError:
             why = f"host {host!r} is not an IP address or localhost"
         else:
-            if address.is_unspecified:
-                why = (
-                    f"{host} listens on every interface: name one interface's address "
+            why = listen_host_problem(host)
+            if why is not None:
+                why += (
+                    "; name loopback or one interface's address "
                     "(the live view has no authentication)"
                 )
     if why is not None:
@@ -348,12 +350,7 @@ def default_log_dir() -> Path:
     ``$STATE_DIRECTORY/logs`` under systemd (``StateDirectory=navkf``), else
     ``$XDG_STATE_HOME/navkf/logs``, else ``~/.local/state/navkf/logs``.
     """
-    state = os.environ.get("STATE_DIRECTORY")
-    if state:
-        return Path(state.split(":")[0]) / "logs"
-    xdg = os.environ.get("XDG_STATE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".local" / "state"
-    return base / "navkf" / "logs"
+    return state_dir() / "logs"
 
 
 def _check_sources(

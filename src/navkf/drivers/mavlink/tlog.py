@@ -37,7 +37,7 @@ from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopi
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.mapper import MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.drivers.mavlink.signing import SignatureCheck, load_key
+from navkf.drivers.mavlink.signing import SignatureCheck, is_signed, load_key
 from navkf.errors import ConfigError, LogError
 from navkf.inputs import TLOG, read_input
 from navkf.options import build
@@ -240,14 +240,17 @@ class TlogImporter(LogImporter):
                 name = msg._type
                 header = msg._header
                 if signing is not None:
-                    refused = signing.check(packet, name, header.srcSystem, header.srcComponent)
+                    refused = signing.check(
+                        packet, name, header.srcSystem, header.srcComponent, log_ns
+                    )
                     if refused:
                         self.reject(refused)
                         mapper.reject(name, refused, total=False)
                         yield log_ns, RawRecord(RAW_TOPIC, raw_json(msg, packet, refused))
                         continue
                 yield log_ns, RawRecord(RAW_TOPIC, raw_json(msg, packet))
-                for sample in mapper.map(msg, log_ns):
+                signed = signing is not None and is_signed(packet)
+                for sample in mapper.map(msg, log_ns, signed=signed):
                     kind = "accel" if type(sample) is AccelSample else "position"
                     entry = span.get(kind)
                     if entry is None:
