@@ -45,7 +45,7 @@ from navkf.report.reference import DOPPLER, at_stamps, read_references
 from navkf.samples import Estimate, InputSample, VelocityFix
 from navkf.topics import INPUT_TOPICS
 
-__all__ = ["WARMUP_S", "FlightScore", "score_flight"]
+__all__ = ["WARMUP_S", "FlightScore", "doppler_std", "score_flight"]
 
 WARMUP_S = 2.0
 """Seconds after navkf's position is known before the score starts."""
@@ -76,7 +76,8 @@ class FlightScore:
     """navkf's last events (``navkf.samples.Status.events``)."""
 
 
-def _doppler_std(conv: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+def doppler_std(conv: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """``(stamp_ns, σ)`` of the receiver's own Doppler accuracy in a converted flight log."""
     with LogReader(conv) as reader:
         for topic, (key, time_key, _) in _DOPPLER_STD.items():
             if topic not in reader.topics:
@@ -168,7 +169,7 @@ def score_flight(
     s = at_stamps(smoothed.stamp_ns, smoothed.x[:, 1], t)
     e = at_stamps(ekf.stamp_ns, ekf.velocity_mps, t)
     sf = at_stamps(stamp, std, t)
-    dop_t, dop_std = _doppler_std(conv)
+    dop_t, dop_std = doppler_std(conv)
     sd = at_stamps(dop_t, dop_std, t_stamp) if dop_t.size else np.zeros_like(t, dtype=float)
     sd = np.where(np.isfinite(sd), sd, 0.0)
     ok = np.isfinite(f) & np.isfinite(s) & np.isfinite(e)
