@@ -32,7 +32,10 @@ class ScriptedDriver(Driver):
         frame = self.script.pop(0)
         self.counters["received"] += 1
         if frame == "bad":
-            raise DecodeError("checksum mismatch")
+            # a message that differs per frame: counted by its reason, one key, not N
+            raise DecodeError(
+                f"checksum mismatch in frame {self.counters['received']}", reason="bad_crc"
+            )
         if frame == "io":
             raise DriverError("link down")
         assert isinstance(frame, int)
@@ -59,7 +62,7 @@ def test_counts_every_frame_and_keeps_going_after_bad_ones() -> None:
     assert stats["received"] == 6
     assert stats["decoded"] == 3
     assert stats["rejected"] == 2
-    assert stats["rejected_by_reason"] == {"checksum mismatch": 2}
+    assert stats["rejected_by_reason"] == {"bad_crc": 2}
     assert stats["errors"] == 1
     assert stats["last_error"] == "link down"
     assert driver.closed

@@ -114,7 +114,8 @@ class Driver(ABC):
                 try:
                     samples = self.poll()
                 except DecodeError as exc:
-                    self.reject(str(exc) or type(exc).__name__)
+                    # counted by its reason (a bounded set of names), never its message text
+                    self.reject(exc.reason)
                     continue
                 except DriverError as exc:
                     self.counters["errors"] += 1
