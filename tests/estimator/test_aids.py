@@ -259,3 +259,32 @@ def test_a_reset_after_a_diverging_streak_raises_the_velocity_sigma_to_the_drift
     assert abs(est.velocity_mps) < 0.5
     assert 4.5 < est.velocity_std_mps < 5.5
     assert any("consecutive gate rejections" in e for e in nav.drain_events())
+
+
+def _claimed(
+    rng: np.random.Generator, true_std: float, claimed_std: float, window: int
+) -> Navigator:
+    nav = Navigator(_config(gps=AidConfig(adapt_window=window)))
+    for k in range(30_000):  # 300 s of the sinusoid, a GNSS fix at 10 Hz
+        nav.on_accel(k * T, float(2.0 * math.sin(2 * math.pi * 0.05 * k / 100)))
+        if k % 10 == 5:
+            w, t = 2 * math.pi * 0.05, k / 100  # a = 2 sin(wt), v(0) = 0, p(0) = 0
+            truth = 2.0 / w * t - 2.0 / w**2 * math.sin(w * t)
+            nav.on_aid(k * T, truth + float(rng.normal(0, true_std)), claimed_std, GPS)
+    return nav
+
+
+def test_the_innovation_check_of_sigma_corrects_a_receiver_ten_times_too_wide(
+    rng: np.random.Generator,
+) -> None:
+    """adapt_window: a σ claimed 10× too wide is re-estimated from the innovations."""
+    nav = _claimed(rng, 0.3, 3.0, 100)
+    assert 0.07 < nav.r_scale[GPS] < 0.14
+    assert any("gps aid σ ×" in e for e in nav.drain_events())
+
+
+def test_the_innovation_check_leaves_a_right_sigma_exactly_alone(
+    rng: np.random.Generator,
+) -> None:
+    assert _claimed(rng, 0.3, 0.3, 100).r_scale[GPS] == 1.0  # inside its 3σ band: untouched
+    assert _claimed(rng, 0.3, 3.0, 0).r_scale[GPS] == 1.0  # off (the default)

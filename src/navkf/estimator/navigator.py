@@ -1006,10 +1006,13 @@ class Navigator(StreamRunner):
     def _adapt(self, stamp_ns: int, kind: int, nu2: float, hph: float, var: float) -> None:
         """Check the σ of ``kind`` against its innovations; re-estimate it if they disagree.
 
-        ``E[ν²] = H P Hᵀ + R`` when ``R`` is right, so ``R̂ = mean ν² - mean H P Hᵀ``; the
-        mean NIS of ``n`` consistent innovations spreads by ``√(2/n)``, so ``R̂`` replaces ``R``
-        only when ``R̂/R`` is off by more than ``3 √(2/n)``: the seed's own σ stays exact.
+        ``E[ν²] = H P Hᵀ + R`` when ``R`` is right, so ``R̂ = mean ν² - mean H P Hᵀ``. Only
+        innovations of a settled filter count (``H P Hᵀ ≤ R``: the start-up transient would
+        make ``R̂`` near 0), and ``R̂`` replaces ``R`` only when ``R̂/R`` is off by more than 3σ
+        of its own spread, ``3 √(2/n) (1 + H P Hᵀ/R)``: a right σ stays exactly as it is.
         """
+        if hph > var:
+            return
         window = self._adapt_n[kind]
         scale2 = self.r_scale[kind] * self.r_scale[kind]
         seen = self._seen[kind] = self._seen[kind] + 1.0
@@ -1022,7 +1025,8 @@ class Navigator(StreamRunner):
         r_hat = self._nu2[kind] - self._hph[kind]
         r = self._r[kind]
         want2 = min(max(r_hat / r, 1e-4), 1e4)
-        if abs(want2 / scale2 - 1.0) <= 3.0 * math.sqrt(2.0 / n):
+        spread = math.sqrt(2.0 / n) * (1.0 + self._hph[kind] / (r * scale2))
+        if abs(want2 / scale2 - 1.0) <= 3.0 * spread:
             return
         self.r_scale[kind] = math.sqrt(want2)
         self._event(
