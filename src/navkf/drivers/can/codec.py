@@ -25,6 +25,13 @@ Contract of :meth:`FrameCodec.decode`:
 arrived), ``messages.<NAME>`` per decoded message type; the driver shows
 them in ``status.sources`` beside its own counters.
 
+Receive-time stamps (``stamp_signal = ""``): the samples' stamps are the
+receive times given as ``arrival_ns`` passed through an
+:class:`~navkf.drivers.dejitter.ArrivalClock` per sample kind (accelerometer,
+aid), so frames delivered in bursts keep their sensor's rhythm; the same for a
+live bus and a CAN log. ``receive_lateness_ms`` in ``counters``: how late the
+latest-delivered frame was (0 for a bus that delivers on time).
+
 Found by ``protocol`` in :data:`CODECS` (``name → (module, class)``), imported
 on first use like the drivers.
 """
@@ -37,6 +44,7 @@ from collections import Counter
 import can
 
 from navkf.drivers.can.options import CanOptions
+from navkf.drivers.dejitter import ArrivalClock
 from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, DecodeError
 from navkf.samples import AccelSample, PositionFix, Truth
@@ -69,6 +77,13 @@ class FrameCodec(ABC):
         """``ignored`` (+ ``ignored.<kind>``), ``lost_frames``, ``messages.<NAME>``..."""
         self.events: list[str] = []
         """Notes a user must see once (a level assumption, a counter resync...)."""
+        self.receive_stamps = not options.stamp_signal
+        """The samples are stamped with receive times (de-jittered, see the module doc)."""
+        self.missed = 0
+        """Set by :meth:`decode_frame`: the frames of this message the sender sent before it
+        that never arrived (a rolling-counter or transfer-id gap), for the receive clock."""
+        self._accel_clock = ArrivalClock()
+        self._aid_clock = ArrivalClock()
 
     def decode(self, msg: can.Message, arrival_ns: int) -> CodecOutput:
         """Samples from one received frame (see the module docstring for the contract).
@@ -85,7 +100,15 @@ class FrameCodec(ABC):
             )
         if msg.is_remote_frame:
             return self.ignore("remote")
-        return self.decode_frame(msg, arrival_ns)
+        self.missed = 0
+        out = self.decode_frame(msg, arrival_ns)
+        if out and self.receive_stamps:
+            for i, sample in enumerate(out):
+                clock = self._accel_clock if type(sample) is AccelSample else self._aid_clock
+                out[i] = sample._replace(stamp_ns=clock.stamp(sample.stamp_ns, self.missed))
+            lateness_ns = max(self._accel_clock.max_lateness_ns, self._aid_clock.max_lateness_ns)
+            self.counters["receive_lateness_ms"] = lateness_ns // 1_000_000
+        return out
 
     @abstractmethod
     def decode_frame(self, msg: can.Message, arrival_ns: int) -> CodecOutput:

@@ -345,6 +345,7 @@ class DbcCodec(FrameCodec):
                 )
             if step > 1:
                 self.counters["lost_frames"] += step - 1
+                self.missed = step - 1
         mapped.last_counter = counter
 
     def _stamp_ns(self, mapped: _Mapped, values: dict[str, Any], arrival_ns: int) -> int:

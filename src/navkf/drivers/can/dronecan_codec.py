@@ -333,6 +333,7 @@ class DronecanCodec(FrameCodec):
         gap = 0 if last is None or transfer_id == last else (transfer_id - last - 1) % 32
         if gap:
             self.counters["lost_transfers"] += gap
+            self.missed = gap
 
     def _stamp_ns(self, payload: Any, name: str, arrival_ns: int) -> int:
         if not self._use_message_stamp:
