@@ -19,7 +19,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,17 +134,21 @@ def run_can_daemon(
     duration_s: float,
     interface: str = "slcan",
     channel: str | None = None,
+    feed: Callable[[], None] | None = None,
+    sim_to: str | None = None,
 ) -> CanRun:
     """Daemon on ``relay.b``; ``navkf sim --to can:slcan:<relay.a> --duration D SIM_ARGS``.
 
-    Without a relay: both on ``interface:channel`` (``socketcan``, ``vcan0``).
+    Without a relay: both on ``interface:channel`` (``socketcan``, ``vcan0``);
+    ``sim_to`` sends the emulator elsewhere (the other end of a link). ``feed``:
+    called instead of the emulator once the daemon runs (another sender).
     """
     if relay is not None:
         daemon_channel, sim_to = relay.b, f"can:{interface}:{relay.a}"
     else:
         assert channel is not None
         daemon_channel = channel
-        sim_to = f"can:{interface}:{channel}"
+        sim_to = sim_to or f"can:{interface}:{channel}"
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     log_dir = tmp / "logs"
@@ -179,15 +183,19 @@ def run_can_daemon(
             while not statuses and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert statuses, "no status from the daemon"
-            sim = subprocess.Popen(
-                navkf_cmd("sim", "--to", sim_to, "--duration", f"{duration_s:g}", *sim_args),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                env=_env(),
-            )
-            run.sim_stdout, run.sim_stderr = sim.communicate(timeout=duration_s + 60)
-            run.sim_rc = sim.returncode
+            if feed is not None:
+                feed()
+                run.sim_rc = 0
+            else:
+                sim = subprocess.Popen(
+                    navkf_cmd("sim", "--to", sim_to, "--duration", f"{duration_s:g}", *sim_args),
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    env=_env(),
+                )
+                run.sim_stdout, run.sim_stderr = sim.communicate(timeout=duration_s + 60)
+                run.sim_rc = sim.returncode
             # the last frames are in flight: wait until the estimates stop (bounded)
             deadline = time.monotonic() + 20.0
             seen, quiet_since = len(estimates), time.monotonic()
