@@ -120,6 +120,12 @@ class _LiveLine:
     help="Simulated seconds, then the sim source ends.",
 )
 @click.option("-q", "--quiet", is_flag=True, help="Warnings and errors only.")
+@click.option(
+    "-v",
+    "--verbose",
+    is_flag=True,
+    help="Also the libraries' own log lines (python-can, cantools...): navkf's only by default.",
+)
 def run(
     config_path: Path | None,
     check: bool,
@@ -138,6 +144,7 @@ def run(
     sim_aid_rate_hz: float | None,
     sim_duration_s: float | None,
     quiet: bool,
+    verbose: bool,
 ) -> None:
     """Run the estimator service.
 
@@ -179,9 +186,15 @@ def run(
         click.echo("navkf run: configuration OK", err=True)
         return
 
+    # navkf's own one-line messages; a library's (python-can's "Created a socket" on every
+    # bus reopen...) only with -v: a warning of theirs is still shown
+    level = logging.WARNING if quiet else logging.INFO
     logging.basicConfig(
-        stream=sys.stderr, format="%(message)s", level=logging.WARNING if quiet else logging.INFO
+        stream=sys.stderr,
+        format="%(message)s" if not verbose else "%(name)s: %(message)s",
+        level=level if verbose else logging.WARNING,
     )
+    logging.getLogger("navkf").setLevel(level)
     # Handlers before the slow part (importing Zenoh, building the service): a SIGTERM
     # from systemd or a Ctrl-C there is a clean stop too, not a kill or "aborted".
     stop_requested = False

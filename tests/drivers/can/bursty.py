@@ -31,12 +31,11 @@ T0_NS = 1_750_000_000 * 10**9
 
 
 def sensor_samples(
-    duration_s: float, *, seed: int = 7, aid_rate_hz: float = 5.0
+    duration_s: float, *, seed: int = 7, aid_rate_hz: float = 5.0, rate_hz: float = 100.0
 ) -> list[AccelSample | PositionFix]:
-    """The scenario's samples at sensor time, from ``T0_NS``."""
-    block = Simulator(SimConfig(seed=seed, aid_rate_hz=aid_rate_hz)).generate(
-        round(duration_s * 100) + 1
-    )
+    """The scenario's samples at sensor time, from ``T0_NS`` (accelerometer at ``rate_hz``)."""
+    config = SimConfig(seed=seed, aid_rate_hz=aid_rate_hz, rate_hz=rate_hz)
+    block = Simulator(config).generate(round(duration_s * rate_hz) + 1)
     return [
         s._replace(stamp_ns=s.stamp_ns + T0_NS)
         for s in block_samples(block)

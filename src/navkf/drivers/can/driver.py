@@ -212,6 +212,7 @@ class CanDriver(Driver):
             return []
         out: list[Sample] = []
         timeout = RECV_TIMEOUT_S
+        wall_s = 0.0  # the skew check's wall clock: once per poll, not per frame (a syscall)
         for _ in range(BATCH):
             try:
                 msg = self._can.recv(timeout)
@@ -233,7 +234,9 @@ class CanDriver(Driver):
                 break
             timeout = 0.0  # drain what is queued, do not wait again
             self.counters["received"] += 1
-            arrival_ns = self._arrival_ns(msg)
+            if not wall_s:
+                wall_s = time.time()
+            arrival_ns = self._arrival_ns(msg, wall_s)
             if msg.is_error_frame:
                 self._bus_health(msg)
             try:
@@ -245,12 +248,11 @@ class CanDriver(Driver):
         return out
 
     @staticmethod
-    def _arrival_ns(msg: can.Message) -> int:
-        now_ns = time.time_ns()
+    def _arrival_ns(msg: can.Message, wall_s: float) -> int:
         stamp = msg.timestamp
-        if stamp and abs(stamp - now_ns * 1e-9) < MAX_TIMESTAMP_SKEW_S:
+        if stamp and abs(stamp - wall_s) < MAX_TIMESTAMP_SKEW_S:
             return round(stamp * 1e9)
-        return now_ns
+        return time.time_ns()  # not wall-clock time: when navkf read it
 
     def _bus_health(self, msg: can.Message) -> None:
         state = classify_error_frame(msg)
