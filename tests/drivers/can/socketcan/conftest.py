@@ -35,7 +35,7 @@ from tests.uml import host_has_af_can, in_uml, run_in_uml, uml_problem
 HERE = Path(__file__).parent
 REPO = HERE.parents[3]
 REPORT_ENV = "NAVKF_UML_REPORT"
-UML_TIMEOUT_S = 270.0  # under pytest-timeout's 300 s for the test that boots it
+UML_TIMEOUT_S = 420.0  # the whole inner run, boot to power-off (the tests' timeout: + 60 s)
 
 
 def _vcan0_problem() -> str | None:
@@ -99,6 +99,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     mode = _mode(config)
     mine = [item for item in items if _ours(item)]
     mode.nodeids = [item.nodeid for item in mine]
+    for item in mine:  # the first test waits for the whole kernel run
+        item.add_marker(pytest.mark.timeout(UML_TIMEOUT_S + 60))
     if mode.where == "skip":
         for item in mine:
             item.add_marker(pytest.mark.skip(reason=f"no SocketCAN: {mode.reason}"))
