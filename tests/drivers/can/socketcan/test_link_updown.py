@@ -50,7 +50,7 @@ def test_interface_down_and_up_while_running(tmp_path: Path) -> None:
             f"sleep {DOWN_FOR_S}; ip link set up {IFACE} && echo up"
         )
         done = subprocess.run(["sh", "-c", script], capture_output=True, text=True, timeout=60)
-        toggled.extend(done.stdout.split() + [done.stderr.strip()])
+        toggled.extend([*done.stdout.split(), done.stderr.strip()])
 
     def feed() -> None:
         nonlocal failed
