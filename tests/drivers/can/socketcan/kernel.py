@@ -18,11 +18,14 @@ import can
 
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import parse_can_options
-from navkf.samples import AccelSample, PositionFix
+from navkf.logs import LogReader
+from navkf.samples import AccelSample, Estimate, PositionFix
+from navkf.topics import ESTIMATE_TOPIC
 
 __all__ = [
     "candump",
     "encode",
+    "logged_estimates",
     "netns",
     "read_candump",
     "receivers",
@@ -107,6 +110,12 @@ def candump(iface: str, path: Path, *, prefix: Sequence[str] = ()) -> Iterator[P
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=10)
+
+
+def logged_estimates(mcap: Path) -> list[Estimate]:
+    """The estimates of a daemon's MCAP log (what it computed, whatever a subscriber got)."""
+    with LogReader(mcap) as reader:
+        return [s for _, s in reader.iter_samples([ESTIMATE_TOPIC]) if isinstance(s, Estimate)]
 
 
 def read_candump(path: Path) -> list[can.Message]:

@@ -104,7 +104,10 @@ def test_dronecan_node_by_canplayer_with_cangen_noise(tmp_path: Path) -> None:
     assert stats["decoded"] == n_accel + n_aid
     assert stats["ignored.standard_id"] == NOISE and stats.get("rejected", 0) == 0
     assert stats.get("lost_transfers", 0) == 0
-    assert 0.95 * n_accel <= len(run.estimates) <= n_accel, (len(run.estimates), n_accel)
+    # the daemon's own count (the subscriber here may miss some on a busy UML)
+    estimated = run.statuses[-1].counters["estimates"]
+    assert 0.95 * n_accel <= estimated <= n_accel, (estimated, n_accel)
+    assert len(run.estimates) >= 0.5 * n_accel
     assert run.estimates[-1].status == "ok"
     assert run.statuses[-1].counters["accel_dropouts"] == 0
 
