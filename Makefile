@@ -9,7 +9,7 @@ NATIVE := $(VENV)/.native
 NATIVE_SRC := setup.py $(shell find src/navkf -name '*.py')
 PURE   := build/pure
 
-.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv
+.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv can-kernel
 
 venv: $(NATIVE)
 
@@ -39,7 +39,26 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-unit: $(NATIVE)
+# The SocketCAN tests' real kernel CAN stack where this kernel has none (tests/uml.py: Debian's
+# User-Mode Linux, kmod) and their peer (can-utils): installed with apt-get when missing and
+# possible; else the reason is printed and those tests skip saying so.
+CAN_KERNEL_PKGS := user-mode-linux kmod can-utils iproute2
+can-kernel:
+	@if command -v linux.uml >/dev/null && command -v modprobe >/dev/null && \
+	    command -v candump >/dev/null && command -v slcand >/dev/null && command -v ip >/dev/null; then :; \
+	elif ! command -v apt-get >/dev/null; then \
+	  echo "can-kernel: no apt-get here: install $(CAN_KERNEL_PKGS) (or their equivalents) for the SocketCAN tests; they skip without"; \
+	elif [ "$$(id -u)" != 0 ] && ! sudo -n true 2>/dev/null; then \
+	  echo "can-kernel: not root and no password-less sudo: run 'sudo apt-get install $(CAN_KERNEL_PKGS)' for the SocketCAN tests; they skip without"; \
+	else \
+	  sudo=$$([ "$$(id -u)" = 0 ] || echo "sudo -n"); \
+	  echo "can-kernel: apt-get install $(CAN_KERNEL_PKGS)"; \
+	  { $$sudo apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y -q \
+	      --no-install-recommends $(CAN_KERNEL_PKGS) >/dev/null; } || \
+	  echo "can-kernel: apt-get failed: the SocketCAN tests will skip saying why"; \
+	fi
+
+unit: $(NATIVE) can-kernel
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # The pure-Python fallback: a copy of src/ without the compiled modules, first on the path

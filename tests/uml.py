@@ -22,7 +22,8 @@ hang), never a pass. Processes inside UML are traced system calls: expect a
 slow machine (one CPU, every syscall a few µs more).
 
 Requirements: ``linux.uml`` (package ``user-mode-linux``), ``modprobe``
-(``kmod``), ``ip`` (``iproute2``); :func:`uml_problem` says which is missing.
+(``kmod``), ``ip`` (``iproute2``), the tests' peer :data:`CAN_UTILS`
+(``can-utils``); :func:`uml_problem` says which is missing.
 ``make can-kernel`` installs the Debian packages where ``apt-get`` exists.
 """
 
@@ -43,6 +44,7 @@ from pathlib import Path
 
 __all__ = [
     "CAN_MODULES",
+    "CAN_UTILS",
     "DEBIAN_PACKAGES",
     "UmlResult",
     "host_has_af_can",
@@ -55,6 +57,8 @@ KERNEL = "linux.uml"
 MODULE_ROOT = Path("/usr/lib/uml/modules")
 CAN_MODULES = ("can", "can-raw", "can-dev", "vcan", "vxcan", "slcan", "can-gw")
 DEBIAN_PACKAGES = ("user-mode-linux", "kmod", "can-utils")
+CAN_UTILS = ("candump", "canplayer", "cangen", "slcand")
+"""The can-utils programs the SocketCAN tests use as the independent peer."""
 IN_UML_ENV = "NAVKF_IN_UML"
 """Set to ``1`` in the command's environment inside the kernel."""
 
@@ -85,7 +89,7 @@ def _module_dir() -> Path | None:
 
 def uml_problem() -> str | None:
     """Why a User-Mode Linux CAN kernel cannot be booted here (None: it can)."""
-    missing = [tool for tool in (KERNEL, "modprobe", "ip") if shutil.which(tool) is None]
+    missing = [t for t in (KERNEL, "modprobe", "ip", *CAN_UTILS) if shutil.which(t) is None]
     if missing:
         return (
             f"no {', '.join(missing)} on PATH (Debian: apt-get install "

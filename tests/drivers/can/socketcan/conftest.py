@@ -30,10 +30,9 @@ from typing import Any
 
 import pytest
 
-from tests.uml import host_has_af_can, in_uml, run_in_uml, uml_problem
+from tests.uml import CAN_UTILS, host_has_af_can, in_uml, run_in_uml, uml_problem
 
 HERE = Path(__file__).parent
-REPO = HERE.parents[3]
 REPORT_ENV = "NAVKF_UML_REPORT"
 UML_TIMEOUT_S = 420.0  # the whole inner run, boot to power-off (the tests' timeout: + 60 s)
 
@@ -42,6 +41,9 @@ def _vcan0_problem() -> str | None:
     """Why this kernel cannot give the tests ``vcan0`` (None: it can)."""
     if not host_has_af_can():
         return "this kernel has no AF_CAN (SocketCAN)"
+    missing = [tool for tool in CAN_UTILS if shutil.which(tool) is None]
+    if missing:
+        return f"no {', '.join(missing)} (Debian: apt-get install can-utils, or `make can-kernel`)"
     if not Path("/sys/class/net/vcan0").exists():
         ip = shutil.which("ip")
         if ip is None:
@@ -106,17 +108,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.skip(reason=f"no SocketCAN: {mode.reason}"))
 
 
-def _run_in_uml(mode: _Mode) -> None:
+def _run_in_uml(mode: _Mode, rootdir: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="navkf-uml-report-") as tmp:
         report = Path(tmp) / "report.json"
         env = {
             k: v
             for k, v in os.environ.items()
-            if k in ("PATH", "LANG", "LC_ALL", "TZ", "PYTHONHASHSEED", "MAVLINK20")
+            if k in ("PATH", "PYTHONPATH", "LANG", "LC_ALL", "TZ", "PYTHONHASHSEED", "MAVLINK20")
         }
         env.update({"HOME": tmp, REPORT_ENV: str(report), "PYTHONDONTWRITEBYTECODE": "1"})
-        argv = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", *mode.nodeids]
-        run = run_in_uml(argv, cwd=REPO, env=env, timeout_s=UML_TIMEOUT_S)
+        argv = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q"]
+        argv += ["--rootdir", str(rootdir), *mode.nodeids]  # node ids are relative to it
+        run = run_in_uml(argv, cwd=rootdir, env=env, timeout_s=UML_TIMEOUT_S)
         mode.run_text = run.describe()
         if run.rc is None:
             mode.run_failed = mode.run_text
@@ -136,7 +139,7 @@ def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> bool | None:
     if mode.where != "uml":
         return None
     if mode.results is None:
-        _run_in_uml(mode)
+        _run_in_uml(mode, pyfuncitem.config.rootpath)
     assert mode.results is not None
     if mode.run_failed:
         pytest.fail(f"the User-Mode Linux run failed:\n{mode.run_failed}", pytrace=False)
