@@ -9,7 +9,8 @@ counters, checksums and stamps) for ``--seconds``. From the daemon's last
 status in its log: frames received and decoded; lost = sent − received (the
 kernel drops what the socket's receive buffer cannot hold). Also measured
 inside the kernel: the cost of one ``time.time_ns()`` (a traced system call
-there) and the daemon's CPU seconds per frame (``/proc/PID/stat``).
+there), the CPU per frame of python-can's own ``recv`` alone (no navkf) at the
+first rate, and the daemon's CPU seconds per frame (``/proc/PID/stat``).
 
 Sustained rate: the highest R with < 0.5 % lost. Run from the repository:
 
@@ -112,6 +113,29 @@ def _one_rate(tmp: Path, rate_hz: float, seconds: float) -> dict[str, float]:
     }
 
 
+def _bare_recv_us(tmp: Path, rate_hz: float, seconds: float) -> float:
+    """CPU µs per frame of python-can's socketcan ``recv`` alone (no navkf), frames at R."""
+    import resource
+
+    import can
+
+    log = tmp / "bare.log"
+    n = _frames_log(log, rate_hz, seconds)
+    with can.Bus(interface="socketcan", channel="vcan0") as bus:
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        cpu0 = usage.ru_utime + usage.ru_stime
+        player = subprocess.Popen(["canplayer", "-I", str(log), "vcan0=vcan0"])
+        got = 0
+        while got < n:
+            if bus.recv(0.5) is not None:
+                got += 1
+            elif player.poll() is not None:
+                break  # the player is done and nothing more came
+        player.wait(timeout=60)
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+    return (usage.ru_utime + usage.ru_stime - cpu0) / max(got, 1) * 1e6
+
+
 def inner(rates: list[float], seconds: float, out: Path) -> None:
     t0 = time.perf_counter()
     for _ in range(2000):
@@ -119,10 +143,11 @@ def inner(rates: list[float], seconds: float, out: Path) -> None:
     time_ns_us = (time.perf_counter() - t0) / 2000 * 1e6
     results = []
     with tempfile.TemporaryDirectory(prefix="navkf-bench-") as tmp:
+        bare_us = _bare_recv_us(Path(tmp), rates[0], seconds)
         for rate in rates:
             results.append(_one_rate(Path(tmp), rate, seconds))
             print(json.dumps(results[-1]), flush=True)
-    out.write_text(json.dumps({"time_ns_us": time_ns_us, "runs": results}))
+    out.write_text(json.dumps({"time_ns_us": time_ns_us, "bare_recv_us": bare_us, "runs": results}))
 
 
 def main() -> int:
@@ -153,6 +178,10 @@ def main() -> int:
             return 1
         result = json.loads(result_path.read_text())
     print(f"inside User-Mode Linux: time.time_ns() = {result['time_ns_us']:.1f} µs")
+    print(
+        f"python-can's socketcan recv alone at {rates[0]:g} frames/s: "
+        f"{result['bare_recv_us']:.0f} µs CPU per frame"
+    )
     print(f"{'offered fps':>12} {'received':>9} {'lost %':>7} {'CPU µs/frame':>13} {'CPU %':>6}")
     sustained = 0.0
     for r in result["runs"]:
