@@ -9,8 +9,8 @@ counters, checksums and stamps) for ``--seconds``. From the daemon's last
 status in its log: frames received and decoded; lost = sent − received (the
 kernel drops what the socket's receive buffer cannot hold). Also measured
 inside the kernel: the cost of one ``time.time_ns()`` (a traced system call
-there), the CPU per frame of python-can's own ``recv`` alone (no navkf) at the
-first rate, and the daemon's CPU seconds per frame (``/proc/PID/stat``).
+there) and, on the same frames, what python-can's own ``recv`` loop alone (no
+navkf) loses. (CPU times inside UML are tick-sampled and not reported.)
 
 Sustained rate: the highest R with < 0.5 % lost. Run from the repository:
 
@@ -55,11 +55,6 @@ def _frames_log(path: Path, rate_hz: float, seconds: float) -> int:
     return n
 
 
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _one_rate(tmp: Path, rate_hz: float, seconds: float) -> dict[str, float]:
     from tests.conftest import free_port
 
@@ -87,10 +82,8 @@ def _one_rate(tmp: Path, rate_hz: float, seconds: float) -> dict[str, float]:
         while not list(logs.glob("*.mcap")) and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(2.0)  # the bus is open once the log exists and the loop runs
-        cpu0 = _cpu_s(daemon.pid)
         subprocess.run(["canplayer", "-I", str(log), "vcan0=vcan0"], check=True, timeout=600)
         time.sleep(2.0)  # the daemon drains its socket
-        cpu_s = _cpu_s(daemon.pid) - cpu0
         daemon.send_signal(signal.SIGTERM)
         daemon.communicate(timeout=60)
     finally:
@@ -108,22 +101,16 @@ def _one_rate(tmp: Path, rate_hz: float, seconds: float) -> dict[str, float]:
         "received": received,
         "decoded": int(can_stats.get("decoded", 0)),
         "lost_fraction": (sent - received) / sent,
-        "cpu_us_per_frame": cpu_s / max(received, 1) * 1e6,
-        "cpu_fraction": cpu_s / seconds,
     }
 
 
-def _bare_recv_us(tmp: Path, rate_hz: float, seconds: float) -> float:
-    """CPU µs per frame of python-can's socketcan ``recv`` alone (no navkf), frames at R."""
-    import resource
-
+def _bare_recv(tmp: Path, rate_hz: float, seconds: float) -> dict[str, float]:
+    """python-can's socketcan ``recv`` alone (no navkf) on the same frames: lost fraction."""
     import can
 
-    log = tmp / "bare.log"
+    log = tmp / f"bare-{rate_hz:g}.log"
     n = _frames_log(log, rate_hz, seconds)
     with can.Bus(interface="socketcan", channel="vcan0") as bus:
-        usage = resource.getrusage(resource.RUSAGE_SELF)
-        cpu0 = usage.ru_utime + usage.ru_stime
         player = subprocess.Popen(["canplayer", "-I", str(log), "vcan0=vcan0"])
         got = 0
         while got < n:
@@ -132,8 +119,7 @@ def _bare_recv_us(tmp: Path, rate_hz: float, seconds: float) -> float:
             elif player.poll() is not None:
                 break  # the player is done and nothing more came
         player.wait(timeout=60)
-        usage = resource.getrusage(resource.RUSAGE_SELF)
-    return (usage.ru_utime + usage.ru_stime - cpu0) / max(got, 1) * 1e6
+    return {"sent": n, "received": got, "lost_fraction": (n - got) / n}
 
 
 def inner(rates: list[float], seconds: float, out: Path) -> None:
@@ -141,13 +127,15 @@ def inner(rates: list[float], seconds: float, out: Path) -> None:
     for _ in range(2000):
         time.time_ns()
     time_ns_us = (time.perf_counter() - t0) / 2000 * 1e6
-    results = []
+    results: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory(prefix="navkf-bench-") as tmp:
-        bare_us = _bare_recv_us(Path(tmp), rates[0], seconds)
         for rate in rates:
             results.append(_one_rate(Path(tmp), rate, seconds))
+            results[-1]["bare_lost_fraction"] = _bare_recv(Path(tmp), rate, seconds)[
+                "lost_fraction"
+            ]
             print(json.dumps(results[-1]), flush=True)
-    out.write_text(json.dumps({"time_ns_us": time_ns_us, "bare_recv_us": bare_us, "runs": results}))
+    out.write_text(json.dumps({"time_ns_us": time_ns_us, "runs": results}))
 
 
 def main() -> int:
@@ -179,15 +167,13 @@ def main() -> int:
         result = json.loads(result_path.read_text())
     print(f"inside User-Mode Linux: time.time_ns() = {result['time_ns_us']:.1f} µs")
     print(
-        f"python-can's socketcan recv alone at {rates[0]:g} frames/s: "
-        f"{result['bare_recv_us']:.0f} µs CPU per frame"
+        f"{'offered fps':>12} {'daemon received':>16} {'lost %':>7} {'python-can alone lost %':>24}"
     )
-    print(f"{'offered fps':>12} {'received':>9} {'lost %':>7} {'CPU µs/frame':>13} {'CPU %':>6}")
     sustained = 0.0
     for r in result["runs"]:
         print(
-            f"{r['rate_hz']:12.0f} {r['received']:9d} {100 * r['lost_fraction']:7.2f} "
-            f"{r['cpu_us_per_frame']:13.0f} {100 * r['cpu_fraction']:6.0f}"
+            f"{r['rate_hz']:12.0f} {r['received']:16d} {100 * r['lost_fraction']:7.2f} "
+            f"{100 * r['bare_lost_fraction']:24.2f}"
         )
         if r["lost_fraction"] < LOSS_LIMIT:
             sustained = max(sustained, r["rate_hz"])

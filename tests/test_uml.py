@@ -63,10 +63,10 @@ def test_kernel_has_socketcan_and_reports_the_command(tmp_path: Path) -> None:
 def test_a_command_over_its_budget_is_stopped(tmp_path: Path) -> None:
     _needs_uml()
     env = {"PATH": os.environ["PATH"], "HOME": str(tmp_path)}
-    run = run_in_uml(["sh", "-c", "echo started; sleep 600"], cwd=tmp_path, env=env, timeout_s=35)
+    run = run_in_uml(["sh", "-c", "echo started; sleep 600"], cwd=tmp_path, env=env, timeout_s=30)
     assert run.rc == 124, run.describe()  # timeout(1) inside, 25 s before the outer bound
     assert run.output == "started\n" and not run.timed_out
-    assert run.elapsed_s < 35
+    assert run.elapsed_s < 30
 
 
 INNER_TESTS = """
