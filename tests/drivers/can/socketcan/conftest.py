@@ -97,6 +97,7 @@ def _ours(item: pytest.Item) -> bool:
     return Path(str(item.path)).is_relative_to(HERE)
 
 
+@pytest.hookimpl(trylast=True)  # after -k / -m deselection: only what will run goes inside
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     mode = _mode(config)
     mine = [item for item in items if _ours(item)]
