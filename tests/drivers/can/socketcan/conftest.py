@@ -3,9 +3,10 @@
 Every test in this directory needs AF_CAN, ``vcan`` and root (it creates
 interfaces, namespaces, line disciplines). Where it runs:
 
-* **natively** when this kernel has AF_CAN and ``vcan0`` exists or can be
-  created (``ip link add dev vcan0 type vcan``), or inside the UML kernel;
-* **inside User-Mode Linux** (:mod:`tests.uml`) when this kernel has no AF_CAN:
+* **natively** when this kernel has AF_CAN, this is root and ``vcan0`` exists
+  or can be created (``ip link add dev vcan0 type vcan``), or inside the UML
+  kernel (where the tests are root, whoever booted it);
+* **inside User-Mode Linux** (:mod:`tests.uml`) otherwise (no AF_CAN, not root):
   the first such test boots the kernel once and runs every selected test of
   this directory there (``python -m pytest NODEIDS`` on the same checkout and
   venv); each test here then reports its own inner outcome: an inner pass
@@ -41,6 +42,8 @@ def _vcan0_problem() -> str | None:
     """Why this kernel cannot give the tests ``vcan0`` (None: it can)."""
     if not host_has_af_can():
         return "this kernel has no AF_CAN (SocketCAN)"
+    if os.geteuid() != 0:  # the tests create interfaces, namespaces, line disciplines
+        return "not root here"
     missing = [tool for tool in CAN_UTILS if shutil.which(tool) is None]
     if missing:
         return f"no {', '.join(missing)} (Debian: apt-get install can-utils, or `make can-kernel`)"
