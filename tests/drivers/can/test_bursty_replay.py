@@ -51,6 +51,8 @@ def test_bursty_log_gives_an_estimate_per_sample_on_either_stamp(
     assert gaps_ms.max() > 40 and np.median(gaps_ms) < 1  # the log really is bursty
     log = write_candump(tmp_path / f"{protocol}.log", frames)
     runs = {stamp: replay(tmp_path, log, protocol, stamp) for stamp in ("", SENSOR_STAMP[protocol])}
+    for stamp, estimates in runs.items():  # `pytest -s` shows the counts
+        print(f"{protocol} stamp_signal={stamp!r}: {len(estimates)} estimates of {n_accel}")
     for stamp, estimates in runs.items():
         assert 0.95 * n_accel <= len(estimates) <= n_accel, (stamp, len(estimates), n_accel)
         span_s = (estimates[-1].stamp_ns - estimates[0].stamp_ns) / 1e9
