@@ -26,8 +26,8 @@ from navkf.drivers.can.dronecan_codec import (
     float16_step,
 )
 from navkf.drivers.can.options import parse_can_options
-from navkf.errors import DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth
+from navkf.errors import ConfigError, DecodeError
+from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 
 T0_NS = 1_700_000_000_000_000_000
 
@@ -422,3 +422,59 @@ def test_not_for_us_is_ignored_and_counted() -> None:
     assert dec.counters["ignored"] == len(theirs) + len(other)
     err = can.Message(arbitration_id=0x20000004, is_extended_id=True, is_error_frame=True)
     assert feed(dec, [err]) == ([], ["error_frame"])
+
+
+# -- the aid option: Fix2.ned_velocity, RawIMU.integration_interval (issue 19) --------------
+def _fix2(v_down: float, cov: list[float]) -> Any:
+    fix = dronecan.uavcan.equipment.gnss.Fix2()
+    fix.status = 3
+    fix.height_msl_mm = 123456
+    fix.ned_velocity = [0.5, -0.25, v_down]
+    fix.covariance = cov
+    return fix
+
+
+def test_fix2_ned_velocity_is_the_vertical_velocity_with_its_own_variance() -> None:
+    p_v = [[4.0, 1.5, 0.25], [1.5, 9.0, -0.5], [0.25, -0.5, 16.0]]  # position block
+    v_v = [[0.04, 0.01, 0.0], [0.01, 0.09, 0.02], [0.0, 0.02, 0.16]]  # velocity block: σd 0.4
+    full = [[0.0] * 6 for _ in range(6)]
+    for i in range(3):
+        for j in range(3):
+            full[i][j], full[3 + i][3 + j] = p_v[i][j], v_v[i][j]
+    encodings = {
+        36: [full[i][j] for i in range(6) for j in range(6)],
+        21: [full[i][j] for i in range(6) for j in range(i, 6)],
+        6: [4.0, 9.0, 16.0, 0.04, 0.09, 0.16],
+    }
+    for n, cov in encodings.items():
+        (pos, vel), reasons = feed(
+            codec(aid=["gps", "gps_velocity"]), frames_of(_fix2(1.25, cov), 9)
+        )
+        assert reasons == [] and type(pos) is PositionFix and type(vel) is VelocityFix, n
+        assert (pos.std_m, vel.std_mps) == (pytest.approx(4.0), pytest.approx(0.4, rel=1e-3)), (
+            n
+        )  # float16
+        assert vel.velocity_mps == pytest.approx(-1.25)  # NED down 1.25 m/s: up -1.25
+    (vel,), _ = feed(codec(aid="gps_velocity", axis="down"), frames_of(_fix2(1.25, [16.0]), 9))
+    assert (vel.velocity_mps, vel.std_mps) == (pytest.approx(1.25), 4.0)  # scalar: every σ²
+    (vel,), _ = feed(codec(aid="gps_velocity", velocity_std_mps=0.7), frames_of(_fix2(-2.0, []), 9))
+    assert (vel.velocity_mps, vel.std_mps) == (pytest.approx(2.0), 0.7)
+    (only,), _ = feed(codec(), frames_of(_fix2(1.25, []), 9))  # default: the position, as before
+    assert type(only) is PositionFix
+    with pytest.raises(ConfigError, match="protocol 'dbc' carries 'gps' only"):
+        parse_can_options({"protocol": "dbc", "aid": ["gps", "gps_velocity"]}, "x")
+    with pytest.raises(ConfigError, match="axis must be up or down"):
+        parse_can_options({"protocol": "dronecan", "aid": "gps_velocity", "axis": "east"}, "x")
+
+
+def test_raw_imu_integration_interval_is_the_span_of_a_decimated_stream() -> None:
+    c = codec()
+    spans = []
+    for k, (dt_s, interval_s) in enumerate(((0.0, 0.004), (0.1, 0.004), (0.2, 0.01), (0.21, 0.01))):
+        imu = dronecan.uavcan.equipment.ahrs.RawIMU()
+        imu.integration_interval = interval_s
+        imu.accelerometer_integral = [0.0, 0.0, -G_MPS2 * interval_s]
+        (out,), _ = feed(c, frames_of(imu, 9, transfer_id=k), T0_NS + round(dt_s * 1e9))
+        spans.append(out.span_s)
+    # first: no previous sample; 4 ms of a 100 ms interval; 10 ms of 100 ms; 10 ms of 10 ms
+    assert spans == [0.0, pytest.approx(0.004), pytest.approx(0.01), 0.0]

@@ -39,11 +39,11 @@ import can
 from navkf.drivers.can.options import CanOptions
 from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth
+from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 
 __all__ = ["CODECS", "CodecOutput", "FrameCodec", "codec_class", "make_codec"]
 
-CodecOutput = list[AccelSample | PositionFix]
+CodecOutput = list[AccelSample | PositionFix | VelocityFix]
 
 #: ``protocol`` → (module, class)
 CODECS: dict[str, tuple[str, str]] = {

@@ -27,6 +27,12 @@ What is mapped (axis vocabulary and gravity: :mod:`navkf.drivers.axis`):
   at least 2D (horizontal). A body axis's aid is the line through
   ``line_origin`` at ``line_bearing_deg`` (``body_y``: + 90°), ``body_z`` the
   depth (``down``);
+* with ``aid`` holding ``"gps_velocity"``: ``Fix2.ned_velocity`` (NED, m/s)
+  → :class:`VelocityFix`, up-positive on ``up`` (``down``: as sent); σ² from
+  the velocity block (elements 3..5) of the same covariance, else
+  ``velocity_std_mps``. ``RawIMU.integration_interval`` becomes
+  ``AccelSample.span_s`` where it is shorter than 0.8 × the time since the
+  node's previous sample (a decimated stream), else 0 (the whole interval);
 * ``uavcan.equipment.ahrs.Solution`` (1000): the node's attitude
   (``orientation_xyzw``, body → NED), held until the next one.
 
@@ -80,7 +86,7 @@ from navkf.drivers.axis import (
 from navkf.drivers.can.codec import CodecOutput, FrameCodec
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth
+from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 
 __all__ = [
     "EMULATOR_NODE_ID",
@@ -152,14 +158,21 @@ class _Partial:
         return 0x20 if len(self.frames) % 2 else 0
 
 
-def _symmetric_3x3(cov: Sequence[float]) -> list[list[float]] | None:
-    """The position block of a 6x6 covariance in UAVCAN's encodings (None: unknown size)."""
+_SPAN_SHORT = 0.8
+"""An integral below this share of the time since the node's last sample is a short average."""
+
+
+def _symmetric_3x3(cov: Sequence[float], start: int = 0) -> list[list[float]] | None:
+    """A 3x3 block of a 6x6 covariance in UAVCAN's encodings (None: unknown size).
+
+    ``start`` 0: the position block; 3: the velocity block.
+    """
     n = len(cov)
     full: list[list[float]]
     if n == 1:
         return [[cov[0] if i == j else 0.0 for j in range(3)] for i in range(3)]
     if n == 6:
-        return [[cov[i] if i == j else 0.0 for j in range(3)] for i in range(3)]
+        return [[cov[start + i] if i == j else 0.0 for j in range(3)] for i in range(3)]
     if n == 21:  # upper triangle of the 6x6, row by row
         full = [[0.0] * 6 for _ in range(6)]
         k = 0
@@ -167,9 +180,9 @@ def _symmetric_3x3(cov: Sequence[float]) -> list[list[float]] | None:
             for j in range(i, 6):
                 full[i][j] = full[j][i] = cov[k]
                 k += 1
-        return [row[:3] for row in full[:3]]
+        return [row[start : start + 3] for row in full[start : start + 3]]
     if n == 36:
-        return [[cov[6 * i + j] for j in range(3)] for i in range(3)]
+        return [[cov[6 * (start + i) + start + j] for j in range(3)] for i in range(3)]
     return None
 
 
@@ -203,6 +216,9 @@ class DronecanCodec(FrameCodec):
         self._last_transfer_id: dict[tuple[int, int], int] = {}
         self._attitude: dict[int, Dcm] = {}  # latest Solution by source node
         self._noted_level = False
+        self._velocity = "gps_velocity" in options.aid
+        self._position = "gps" in options.aid
+        self._last_imu_ns: dict[int, int] = {}  # previous RawIMU stamp by node (span_s)
         self._noted_float16 = False
         # emulator side
         self._tx_node_id = options.node_id or EMULATOR_NODE_ID
@@ -322,7 +338,10 @@ class DronecanCodec(FrameCodec):
         if dtid == RAW_IMU_DTID:
             return [self._accel(payload, node, arrival_ns)]
         if dtid == FIX2_DTID:
-            return [self._fix(payload, node, arrival_ns)]
+            out: CodecOutput = [self._fix(payload, node, arrival_ns)] if self._position else []
+            if self._velocity:
+                out.append(self._fix_velocity(payload, node, arrival_ns))
+            return out
         self._solution(payload, node)
         return []
 
@@ -379,7 +398,17 @@ class DronecanCodec(FrameCodec):
                     f"level ({why})"
                 )
         accel = kinematic_accel_mps2(f_body, c_bn, self._axis, self.options.line_bearing_deg)
-        return AccelSample(stamp_ns, accel, self.source)
+        previous = self._last_imu_ns.get(node)
+        self._last_imu_ns[node] = stamp_ns
+        span_s = 0.0
+        if (
+            interval_s > 0.0
+            and previous is not None
+            and stamp_ns > previous
+            and interval_s < _SPAN_SHORT * (stamp_ns - previous) * 1e-9
+        ):
+            span_s = interval_s  # one short average of a longer interval
+        return AccelSample(stamp_ns, accel, self.source, span_s)
 
     def _fix(self, payload: Any, node: int, arrival_ns: int) -> PositionFix:
         stamp_ns = self._stamp_ns(payload, "Fix2", arrival_ns)
@@ -417,6 +446,32 @@ class DronecanCodec(FrameCodec):
                 f"Fix2 position variance {var} along {self._axis}", reason="bad_covariance"
             )
         return PositionFix(stamp_ns, position, math.sqrt(var), self.source)
+
+    def _fix_velocity(self, payload: Any, node: int, arrival_ns: int) -> VelocityFix:
+        stamp_ns = self._stamp_ns(payload, "Fix2", arrival_ns)
+        if int(payload.status) < _STATUS_3D_FIX:
+            raise DecodeError(
+                f"Fix2 from node {node} has status {int(payload.status)}: no 3D fix",
+                reason="no_fix",
+            )
+        v_down = float(payload.ned_velocity[2])
+        if not (math.isfinite(v_down) and abs(v_down) < 1e3):
+            raise DecodeError(f"Fix2 vertical velocity {v_down} m/s", reason="out_of_range")
+        cov = [float(v) for v in payload.covariance]
+        std = self.options.velocity_std_mps
+        if cov:
+            block = _symmetric_3x3(cov, 3)
+            if block is None:
+                raise DecodeError(
+                    f"Fix2 covariance of {len(cov)} elements (expected 0, 1, 6, 21 or 36)",
+                    reason="bad_covariance",
+                )
+            var = block[2][2]
+            if not (var > 0.0 and math.isfinite(var)):
+                raise DecodeError(f"Fix2 velocity variance {var} (down)", reason="bad_covariance")
+            std = math.sqrt(var)
+        velocity = -v_down if self._line_axis == "up" else v_down
+        return VelocityFix(stamp_ns, velocity, std, self.source)
 
     def _solution(self, payload: Any, node: int) -> None:
         x, y, z, w = (float(v) for v in payload.orientation_xyzw)

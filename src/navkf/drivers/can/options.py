@@ -19,6 +19,7 @@ from typing import Any, Literal
 from can.interfaces import VALID_INTERFACES
 
 from navkf.drivers.axis import AXES, Axis
+from navkf.drivers.flightlog import VERTICAL_ONLY, aid_kinds
 from navkf.errors import ConfigError
 from navkf.options import build
 from navkf.validation import check_fields
@@ -103,6 +104,10 @@ class CanOptions:
       the bus receive time. DroneCAN uses its messages' own timestamp fields
       whenever it is not "" (any non-empty value means "the message's").
     * ``position_std_m``: the aid σ when the message carries none.
+    * ``aid`` (DroneCAN): ``"gps"`` (default: ``Fix2``'s position, as before)
+      and/or ``"gps_velocity"`` (``Fix2.ned_velocity`` along a vertical axis,
+      σ from the velocity block of its covariance, else ``velocity_std_mps``).
+      DBC maps the position only.
     """
 
     interface: str = "socketcan"
@@ -121,6 +126,8 @@ class CanOptions:
     position_std_m: float = 2.5
     line_origin: tuple[float, float] = (0.0, 0.0)
     line_bearing_deg: float = 0.0
+    aid: str | tuple[str, ...] = ("gps",)
+    velocity_std_mps: float = 0.5
 
     def __post_init__(self) -> None:
         check_fields(self)  # position_std_m: navkf.validation.RANGES
@@ -157,6 +164,27 @@ class CanOptions:
             out.append(f"line_origin must be [lat, lon] in degrees, got {list(self.line_origin)}")
         if not math.isfinite(self.line_bearing_deg):
             out.append(f"line_bearing_deg must be finite, got {self.line_bearing_deg}")
+        try:
+            kinds = aid_kinds(self.aid) or ()
+        except ValueError as exc:
+            out.append(str(exc))
+            return out
+        object.__setattr__(self, "aid", kinds)  # one form: a tuple of kinds
+        carried = ("gps",) if self.protocol == "dbc" else ("gps", "gps_velocity")
+        missing = [k for k in kinds if k not in carried]
+        if missing:
+            out.append(
+                f"aid {', '.join(map(repr, missing))}: protocol {self.protocol!r} carries "
+                f"{' and '.join(map(repr, carried))} only"
+            )
+        vertical_only = [k for k in kinds if k in VERTICAL_ONLY]
+        if vertical_only and self.axis not in ("up", "down"):
+            out.append(
+                f"aid {', '.join(map(repr, vertical_only))} measures the vertical: "
+                f"axis must be up or down, not {self.axis!r}"
+            )
+        if not (math.isfinite(self.velocity_std_mps) and 1e-3 <= self.velocity_std_mps <= 1e4):
+            out.append(f"velocity_std_mps must be in 0.001 .. 1e+04, got {self.velocity_std_mps!r}")
         return out
 
 
