@@ -100,3 +100,22 @@ def test_report_of_the_px4_hop_compares_navkf_with_ekf2(shared_data: Path, tmp_p
     navkf, ekf2 = rows["navkf closed_loop"], rows["PX4 EKF2"]
     assert 0.1 < navkf.rms_mps < 0.3 and 0.1 < ekf2.rms_mps < 0.3
     assert 250 < navkf.n < 350 and abs(navkf.n - ekf2.n) <= 2
+
+
+def test_the_reference_table_says_when_navkf_fused_the_doppler(
+    shared_data: Path, tmp_path: Path
+) -> None:
+    from navkf.replay.imports import prepared
+
+    hop = shared_data / "pyulog_sample_px4_events.ulg"
+    held_out = tmp_path / "aids.toml"
+    held_out.write_text('[sources.px4]\ndriver = "ulog"\naid = ["gps", "baro"]\n')
+    said = "navkf fused this Doppler (aid gps_velocity): not an independent check"
+    for config, fused in ((None, True), (held_out, False)):
+        with prepared(hop, config) as (path, conversion):
+            assert conversion is not None
+            assert ("gps_velocity" in conversion.aids) is fused
+            result = write_report(path, tmp_path / f"r{fused}", name="hop.ulg")
+        assert (said in result.reference_table()) is fused
+        assert (said in (tmp_path / f"r{fused}" / "reference.md").read_text()) is fused
+        assert "| PX4 EKF2 |" in result.reference_table()

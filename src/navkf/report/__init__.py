@@ -35,6 +35,7 @@ from navkf.report.reference import (
     reference_rows,
 )
 from navkf.report.series import EstimateSeries, LogSeries
+from navkf.samples import VelocityFix
 
 ZOOM_S = 60.0
 """Logs longer than twice this also get ``states_zoom.png`` of their last ``ZOOM_S`` seconds."""
@@ -67,7 +68,10 @@ class ReportResult:
         return format_rms_table(self.rms, self.settle_s) if self.rms else ""
 
     def reference_table(self) -> str:
-        return format_reference_table(self.reference, self.settle_s) if self.reference else ""
+        if not self.reference:
+            return ""
+        fused = any(type(s) is VelocityFix for _, s in self.log.inputs)
+        return format_reference_table(self.reference, self.settle_s, doppler_fused=fused)
 
 
 def default_report_dir(path: str | os.PathLike[str]) -> Path:
@@ -122,7 +126,9 @@ def write_report(
         reference = reference_rows(series.estimates, references, from_ns)
         if reference:
             table_path = out / "reference.md"
-            table_path.write_text(format_reference_table(reference, settle) + "\n")
+            fused = any(type(s) is VelocityFix for _, s in log.inputs)
+            table = format_reference_table(reference, settle, doppler_fused=fused)
+            table_path.write_text(table + "\n")
             reference_tables.append(table_path)
     if series.truth is None:
         _remove_stale(out, [*figures, *reference_tables])

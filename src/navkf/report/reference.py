@@ -174,10 +174,26 @@ def reference_rows(
     return rows
 
 
-def format_reference_table(rows: list[ReferenceRow], from_s: float) -> str:
-    """A Markdown table (printed by ``navkf report`` and saved as ``reference.md``)."""
+def format_reference_table(
+    rows: list[ReferenceRow], from_s: float, *, doppler_fused: bool = False
+) -> str:
+    """A Markdown table (printed by ``navkf report`` and saved as ``reference.md``).
+
+    ``doppler_fused``: navkf fused the same Doppler (aid ``gps_velocity``), so
+    the table says it is no independent check.
+    """
+    fused = (
+        [
+            "",
+            "navkf fused this Doppler (aid gps_velocity): not an independent check; for one, "
+            'map the others only (--config with [sources.<name>] aid = ["gps", "baro"])',
+        ]
+        if doppler_fused
+        else []
+    )
     lines = [
         f"vertical velocity against the {DOPPLER}, from {from_s:.1f} s on",
+        *fused,
         "",
         "| estimator | RMS (m/s) | samples |",
         "|---|---:|---:|",
