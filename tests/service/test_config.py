@@ -211,12 +211,23 @@ def _doc_rows() -> dict[str, list[str]]:
     return rows
 
 
+def _leaves(prefix: str, table: dict[str, object]) -> dict[str, object]:
+    """``{dotted key: value}`` of a table's leaves (sub-tables such as ``[filter.aids.gps]``)."""
+    out: dict[str, object] = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out |= _leaves(f"{prefix}.{key}", value)
+        else:
+            out[f"{prefix}.{key}"] = value
+    return out
+
+
 def _numeric_keys() -> dict[str, object]:
     """``{documented key: default}`` of every key of the config with a number default."""
     table = load_config().table
     out: dict[str, object] = {}
-    for section in ("filter", "log", "bus"):
-        out |= {f"{section}.{k}": v for k, v in table[section].items()}
+    for section in ("filter", "log", "bus", "ros2"):
+        out |= _leaves(section, table[section])
     out |= {f"sources.<name>.{k}": v for k, v in table["sources"]["sim"].items()}
     # optional keys, unset by default (absent from the effective table)
     out |= {"filter.initial_position_m": 0.0, "filter.initial_bias_std_mps2": 1.0}
@@ -226,9 +237,10 @@ def _numeric_keys() -> dict[str, object]:
 
 def test_every_key_is_documented() -> None:
     rows = _doc_rows()
-    keys = [f"filter.{k}" for k in filter_keys()]
     table = load_config().table
-    for section in ("vehicle", "zenoh", "log", "bus"):
+    keys = list(_leaves("filter", table["filter"]))
+    keys += [f"filter.{k}" for k in filter_keys() if not isinstance(table["filter"].get(k), dict)]
+    for section in ("vehicle", "zenoh", "log", "bus", "ros2"):
         keys += [f"{section}.{k}" for k in table[section]]
     keys += ["zenoh.config_file"]
     keys += [f"sources.<name>.{k}" for k in ("driver", *table["sources"]["sim"])]
@@ -296,7 +308,12 @@ def _set(key: str, value: float) -> dict[str, dict[str, object]]:
     values = {leaf: value, **companions.get(leaf, {})}
     if section == "sources.<name>":
         return {"sources": {"sim": {"driver": "sim", **values}}}
-    return {section: values}
+    top, *inner = section.split(".")
+    if leaf == "delay_s":  # an aid's delay must be within the history kept
+        return {top: {"max_aid_delay_s": 60.0, inner[0]: {inner[1]: values}}}
+    for name in reversed(inner):  # a sub-table: [filter.aids.gps], [filter.zero_velocity]
+        values = {name: values}
+    return {top: values}
 
 
 def _problems_with(tmp_path: Path, key: str, value: float) -> list[str]:
@@ -372,3 +389,50 @@ def test_a_log_recorded_with_the_retired_rate_hz_still_replays(tmp_path: Path) -
     # a user's file is not a recording: there it is an unknown key
     with pytest.raises(ConfigError, match=r"filter\.rate_hz: unknown key"):
         resolve_filter(write(tmp_path, "[filter]\nrate_hz = 7.0\n"))
+
+
+def test_ros2_is_off_by_default_and_its_namespace_is_the_vehicle() -> None:
+    config = load_config()
+    assert not config.ros2.enabled
+    assert (config.ros2.domain_id, config.ros2.namespace, config.ros2.node_name) == (
+        0,
+        "/demo",
+        "navkf",
+    )
+    assert (config.ros2.frame_id, config.ros2.child_frame_id) == ("map", "base_link")
+    on = load_config(None, Overrides(vehicle="rover_2", ros2=True))
+    assert on.ros2.enabled
+    assert on.ros2.namespace == "/rover_2"
+    assert on.table["ros2"]["namespace"] == "/rover_2"
+
+
+def test_ros2_keys_are_checked_as_ros_2_names(tmp_path: Path) -> None:
+    path = write(tmp_path, "[ros2]\ndomain_id = 233\ncolour = 1\n")
+    assert sorted(p.split(": ", 1)[1] for p in problems_of(path)) == [
+        "ros2.colour: unknown key (known: child_frame_id, domain_id, enabled, frame_id, "
+        "namespace, node_name)",
+        "ros2.domain_id: must be an integer >= 0 and <= 232, got 233",
+    ]
+    path = write(
+        tmp_path,
+        '[ros2]\nenabled = true\ndomain_id = 232\nnamespace = "robots/"\n'
+        'node_name = "nav-kf"\nframe_id = ""\nchild_frame_id = "base link"\n',
+    )
+    problems = [p.split(": ", 1)[1] for p in problems_of(path)]
+    assert len(problems) == 4, problems  # every one at once
+    assert problems[0].startswith("ros2.namespace: 'robots/' is not a ROS 2 namespace")
+    assert problems[1].startswith("ros2.node_name: 'nav-kf' is not a ROS 2 name")
+    assert problems[2] == "ros2.frame_id: '': a frame id is a non-empty word"
+    assert problems[3] == "ros2.child_frame_id: 'base link': a frame id is a non-empty word"
+
+
+def test_a_vehicle_name_that_is_no_ros_2_name_needs_a_namespace_only_when_enabled(
+    tmp_path: Path,
+) -> None:
+    load_config(None, Overrides(vehicle="rover-7"))  # [ros2] off: nothing to say
+    (problem,) = problems_of(None, Overrides(vehicle="rover-7", ros2=True))
+    assert problem.startswith("ros2.namespace: '/rover-7' is not a ROS 2 namespace")
+    assert "set [ros2] namespace" in problem
+    path = write(tmp_path, '[ros2]\nnamespace = "/fleet/rover7"\n')
+    config = load_config(path, Overrides(vehicle="rover-7", ros2=True))
+    assert config.ros2.namespace == "/fleet/rover7"

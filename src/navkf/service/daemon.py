@@ -6,6 +6,8 @@ Threads and queues::
       (one per source,      (bounded,          │ Pipeline.feed → Estimate
        never block)          drops counted)    ├─▶ Zenoh put  navkf/V/estimate (every step)
                                                ├─▶ Zenoh put  navkf/V/status   (1 Hz)
+                                               ├─▶ ROS 2 (rmw_zenoh) ~/odometry, ~/accel_bias,
+                                               │   ~/status ([ros2] enabled: service/ros2.py)
                                                ├─▶ LogSink queue ──▶ MCAP writer thread
                                                │   (bounded, drops counted)
                                                └─▶ LiveView queue ──▶ Foxglove WebSocket
@@ -36,6 +38,7 @@ did, so the process always exits:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import threading
 import time
@@ -46,16 +49,18 @@ from typing import Any
 from navkf import wire
 from navkf.bus import SampleBus
 from navkf.drivers import Driver, make_driver
-from navkf.errors import ConfigError, LogError, NavkfError
+from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.service import systemd
+from navkf.service.cause import StatusCause
 from navkf.service.clock import SensorClock, SourceMeter
 from navkf.service.config import ServiceConfig
 from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
-from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
+from navkf.service.ros2 import Ros2Face, Ros2Names
+from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
 from navkf.tomlfile import dump_toml
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 from navkf.zenoh_config import open_session
@@ -92,8 +97,9 @@ def log_path(directory: Path, vehicle: str, now_ns: int | None = None) -> Path:
 class Service:
     """Sources → bus → pipeline → Zenoh + MCAP, for one vehicle.
 
-    ``start()`` opens everything (raising :class:`NavkfError` before any
-    source runs if Zenoh or the log cannot be opened); ``run()`` is the
+    ``start()`` opens everything: Zenoh, the sources, then the log (raising
+    :class:`NavkfError`, with every source stopped and no log file left, if one
+    of them cannot be opened); ``run()`` is the
     estimation loop and returns after ``request_stop()``, ``duration_s``, or
     when every source has ended; it always shuts down cleanly.
     """
@@ -108,6 +114,8 @@ class Service:
         self._driver_kinds = {spec.name: spec.driver for spec in config.sources}
         self.pipeline = Pipeline(config.pipeline)
         self.transport: ServiceTransport | None = None
+        self.ros2: Ros2Face | None = None
+        """The ROS 2 node on the same session (``[ros2] enabled``)."""
         self.sink: LogSink | None = None
         self.live: LiveView | None = None
         """The Foxglove live view (``[foxglove] enabled``): what the log logs, as it happens."""
@@ -121,6 +129,8 @@ class Service:
         self.clock = SensorClock()
         self.meters: dict[str, SourceMeter] = {}
         self._events: list[str] = []
+        self.cause = StatusCause(config.pipeline.navigator)
+        """Why the status word is what it is: an event on each change, the standing cause."""
         self._stop = threading.Event()
         self._last_log_ns = 0
         self._started = False
@@ -133,12 +143,18 @@ class Service:
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
-        """Open Zenoh and the log, then start the sources."""
+        """Open Zenoh, then the sources, then the log (a step that fails leaves no file)."""
         try:
-            session = open_session(self.config.zenoh)
+            try:
+                session = open_session(self.config.zenoh)
+            except TransportError as exc:
+                self._refuse_duplicate_on_port(exc)
+                raise
             try:
                 self._refuse_duplicate(session)
                 self.transport = ServiceTransport(session, self.config.vehicle)
+                if self.config.ros2.enabled:
+                    self.ros2 = self._open_ros2(session)
             except BaseException:
                 with contextlib.suppress(Exception):  # the error that brought us here wins
                     session.close()  # type: ignore[no-untyped-call]
@@ -147,10 +163,13 @@ class Service:
             if not self._stop.is_set():
                 if self.config.foxglove.enabled:  # before the log: a port in use leaves no file
                     self.live = self._open_live_view()
-                if self.config.log.enabled:
-                    self.sink = self._open_log()
+                # the sources before the log: one that cannot open (a port in use, no such
+                # CAN interface) leaves no empty log. What they read meanwhile waits on the
+                # bus and is logged when the loop takes it, as every input is.
                 for driver in self.drivers:
                     driver.start(self.bus)
+                if self.config.log.enabled:
+                    self.sink = self._open_log()
         except BaseException:
             self._shutdown()
             raise
@@ -171,6 +190,24 @@ class Service:
             f", foxglove {self.live.url}" if self.live else "",
         )
 
+    def _open_ros2(self, session: Any) -> Ros2Face:
+        settings = self.config.ros2
+        names = Ros2Names(
+            settings.domain_id,
+            settings.namespace,
+            settings.node_name,
+            settings.frame_id,
+            settings.child_frame_id,
+        )
+        face = Ros2Face(session, names, hardware_id=self.config.vehicle)
+        log.info(
+            "navkf run: ROS 2 node %s on domain %d (rmw_zenoh keys): %s",
+            names.node_fqn,
+            names.domain_id,
+            ", ".join(e.topic for e in face.endpoints),
+        )
+        return face
+
     def _refuse_duplicate(self, session: Any) -> None:
         """Another daemon publishing this vehicle's keys would interleave with ours: refuse."""
         vehicle = self.config.vehicle
@@ -180,6 +217,27 @@ class Service:
                 f"vehicle {vehicle!r} is already running: another daemon holds the liveliness "
                 f"token {found}; stop it or give this one another [vehicle] name"
             )
+
+    def _refuse_duplicate_on_port(self, exc: TransportError) -> None:
+        """A listen port in use: if this vehicle's daemon holds it, the duplicate's exit 2.
+
+        Two daemons of one vehicle with the same ``listen`` collide on the port before
+        they can see each other's token; asking whoever holds the port makes that the
+        same refusal as :meth:`_refuse_duplicate` (else: the port error, exit 1).
+        """
+        zenoh = self.config.zenoh
+        if "Address already in use" not in str(exc) or (
+            zenoh.config_file is not None and "listen" not in zenoh.explicit
+        ):
+            return
+        found = alive_behind(zenoh.listen, self.config.vehicle, zenoh.tls, DUPLICATE_CHECK_S)
+        if found is not None:
+            endpoint, token = found
+            raise ConfigError(
+                f"vehicle {self.config.vehicle!r} is already running: another daemon holds "
+                f"the liveliness token {token} and listens on {endpoint}, this one's listen "
+                "endpoint; stop it or give this one another [vehicle] name"
+            ) from exc
 
     def _open_live_view(self) -> LiveView:
         """The log's topics (truth if ``log.truth``), served whether or not a log is written."""
@@ -338,6 +396,12 @@ class Service:
         if self.live is not None:  # after the last status: the viewer sees it too
             live, self.live = self.live, None
             live.close()
+        if self.ros2 is not None:  # its tokens go before the session closes
+            ros2, self.ros2 = self.ros2, None
+            try:
+                ros2.close()
+            except Exception as exc:
+                log.warning("closing the ROS 2 node: %s", _describe(exc))
         if self.transport is not None:
             transport, self.transport = self.transport, None
             try:
@@ -417,6 +481,8 @@ class Service:
         payload = wire.encode(estimate)
         if self.transport is not None:
             self.transport.publish_estimate(payload)
+        if self.ros2 is not None:
+            self.ros2.publish_estimate(estimate)
         self.latest = estimate
         if self.sink is not None or self.live is not None:
             self._record((ESTIMATE_TOPIC, payload, self._log_time(), estimate.stamp_ns))
@@ -442,6 +508,8 @@ class Service:
         if self.transport is not None:
             self._events.extend(self.transport.check_routers())  # outages show in the status
             counters.update(self.transport.counters)
+        if self.ros2 is not None:
+            counters.update(self.ros2.counters)
         if self.sink is not None:
             counters.update(self.sink.counters())
         if self.live is not None:
@@ -459,7 +527,7 @@ class Service:
                 self._finished_reported.add(driver.source)
                 self._events.append(f"source {driver.source} ended")
         events, self._events = [*base.events, *self._events], []
-        return Status(
+        status = Status(
             base.stamp_ns,
             "invalid" if self.failure is not None else base.status,
             counters,
@@ -469,12 +537,27 @@ class Service:
             sources,
             events,
         )
+        # the word's cause, from the pipeline's ages and the sources' states just composed
+        self.cause.filter_events(base.events, mono)
+        failure = None if self.failure is None else f"estimation stopped: {_describe(self.failure)}"
+        changes = self.cause.update(status, mono, failure=failure)
+        return dataclasses.replace(status, events=[*events, *changes]) if changes else status
 
     def _publish_status(self, mono_ns: int) -> None:
         status = self.status(mono_ns)
         payload = wire.encode(status)
         if self.transport is not None:
-            self.transport.publish_status(payload)
+            # a get (`navkf health`, `navkf echo` when estimates stop) also hears why, however
+            # long ago the word changed: the standing cause as the answer's last event
+            standing = self.cause.standing
+            answer = (
+                None
+                if standing is None
+                else wire.encode(dataclasses.replace(status, events=[*status.events, standing]))
+            )
+            self.transport.publish_status(payload, answer)
+        if self.ros2 is not None:
+            self.ros2.publish_status(status)
         if self.sink is not None or self.live is not None:
             self._record((STATUS_TOPIC, payload, self._log_time(), status.stamp_ns))
         if self.on_status is not None:
