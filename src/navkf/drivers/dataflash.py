@@ -17,7 +17,9 @@ Mapping (defaults: the vertical channel, no configuration needed):
   follows it (same instance and ``TimeUS``), else the last one seen, else
   ``position_std_m``; aid ``baro``: ``BARO`` ``Alt`` (instance
   ``baro_instance``), σ = ``baro_std_m`` (default 2 m, ArduPilot's
-  ``EK3_ALT_M_NSE``);
+  ``EK3_ALT_M_NSE``); aid ``gps_velocity``: ``GPS.VZ`` (NED, down-positive;
+  negated along ``up``), σ = ``GPA.SAcc``, else ``velocity_std_mps`` (0.7
+  m/s, ``EK3_VELD_M_NSE``); ``aid`` unset: every kind the log has (vertical);
 * time: ``TimeUS`` (µs since boot) is the sensor time; ArduCopter ≤ 3.2 stamps
   records ``TimeMS`` (ms since boot) instead, and its ``GPS`` record's
   ``TimeMS`` is the GNSS time of week (it has a ``Week`` column), so the boot

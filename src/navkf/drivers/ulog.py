@@ -11,8 +11,13 @@ Mapping (defaults: the vertical channel, no configuration needed):
 * aid ``gps``: ``vehicle_gps_position`` (else ``sensor_gps``): MSL altitude
   with σ = ``epv`` for up/down, latitude/longitude onto the line with σ =
   ``eph`` otherwise; fixes with ``fix_type`` < 3 are rejected (``no_3d_fix``);
-  aid ``baro``: ``vehicle_air_data.baro_alt_meter``, σ = ``baro_std_m``
-  (default 3.5 m, PX4's ``EKF2_BARO_NOISE``);
+  aid ``baro``: ``vehicle_air_data.baro_alt_meter`` (else ``sensor_baro``
+  through the standard atmosphere), σ = ``baro_std_m`` (default 3.5 m, PX4's
+  ``EKF2_BARO_NOISE``); aid ``gps_velocity``: the GNSS topic's ``vel_d_m_s``
+  (NED down, negated along ``up``; rows with ``vel_ned_valid``), σ =
+  ``s_variance_m_s``, else ``velocity_std_mps`` (0.3 m/s); ``aid`` unset:
+  every kind the log has (vertical axes); ``accelerometer_integral_dt`` →
+  ``AccelSample.span_s`` where shorter than the sample interval;
 * time: sensor time = the sample's own time in µs since boot
   (``timestamp_sample`` where the topic has it, else ``timestamp``); log time =
   ``timestamp`` (when PX4 published it), so a late GNSS fix reaches the
