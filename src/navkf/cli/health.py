@@ -28,6 +28,7 @@ from navkf.cli.zenoh_options import ClientOptions, client_options
 from navkf.errors import ConfigError, NavkfError
 from navkf.samples import Status
 from navkf.service.cause import cause_of
+from navkf.terminal import printable
 
 __all__ = ["health"]
 
@@ -113,12 +114,13 @@ def health(
     took_ms = (time.monotonic() - started) * 1e3
     estimates = status.counters.get("estimates", 0)
     line = (
-        f"navkf health: {name} status {status.status}, {estimates} estimates, "
+        f"navkf health: {printable(name)} status {printable(status.status)}, "
+        f"{estimates} estimates, "
         f"answered in {took_ms:.0f} ms"
     )
     why = cause_of(status)
     if status.status == "invalid":
-        raise NavkfError(f"health: {name} status invalid: {why}")
+        raise NavkfError(f"health: {printable(name)} status invalid: {printable(why)}")
     if status.status != "ok":
-        line += f"; {why}"
+        line += f"; {printable(why)}"
     click.echo(line)

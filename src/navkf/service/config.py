@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import ipaddress
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -28,7 +27,9 @@ from typing import Any, Literal
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
+from navkf.listen_address import listen_host_problem
 from navkf.options import build
+from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig
 from navkf.ros2.graph import name_problem, namespace_problem
 from navkf.tomlfile import read_toml
@@ -49,6 +50,8 @@ __all__ = [
 SECTIONS = ("vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove", "ros2")
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+MAX_NAME_CHARS = 64
+"""Longest vehicle or source name: log file names hold it (a file name has at most 255 bytes)."""
 _ZENOH_EXPLICIT = ("mode", "listen", "connect")
 
 
@@ -254,13 +257,14 @@ def _foxglove_listen(value: str, where: str, problems: list[str]) -> tuple[str, 
         why = "expected HOST:PORT, e.g. 127.0.0.1:8765 or [::1]:8765 (port 0..65535)"
     elif host != "localhost":
         try:
-            address = ipaddress.ip_address(host)
+            ipaddress.ip_address(host)
         except ValueError:
             why = f"host {host!r} is not an IP address or localhost"
         else:
-            if address.is_unspecified:
-                why = (
-                    f"{host} listens on every interface: name one interface's address "
+            why = listen_host_problem(host)
+            if why is not None:
+                why += (
+                    "; name loopback or one interface's address "
                     "(the live view has no authentication)"
                 )
     if why is not None:
@@ -328,7 +332,12 @@ def _apply_overrides(table: dict[str, Any], ov: Overrides, problems: list[str]) 
 
 # -- semantic checks -----------------------------------------------------------------------------
 def _check_name(value: str, where: str, problems: list[str]) -> None:
-    if not _NAME_RE.match(value):
+    if len(value) > MAX_NAME_CHARS:
+        problems.append(
+            f"{where}: a name of {len(value)} characters; at most {MAX_NAME_CHARS} "
+            "(it becomes a Zenoh key chunk and part of file names)"
+        )
+    elif not _NAME_RE.match(value):
         problems.append(
             f"{where}: {value!r} is not a valid name (letters, digits, '_', '-', '.'; "
             "it becomes a Zenoh key chunk)"
@@ -341,12 +350,7 @@ def default_log_dir() -> Path:
     ``$STATE_DIRECTORY/logs`` under systemd (``StateDirectory=navkf``), else
     ``$XDG_STATE_HOME/navkf/logs``, else ``~/.local/state/navkf/logs``.
     """
-    state = os.environ.get("STATE_DIRECTORY")
-    if state:
-        return Path(state.split(":")[0]) / "logs"
-    xdg = os.environ.get("XDG_STATE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".local" / "state"
-    return base / "navkf" / "logs"
+    return state_dir() / "logs"
 
 
 def _check_sources(

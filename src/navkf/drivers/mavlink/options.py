@@ -78,6 +78,8 @@ class MavlinkOptions:
     before): ``baro`` from ``SCALED_PRESSURE`` / ``HIGHRES_IMU.pressure_alt``
     (σ ``baro_std_m``), ``gps_velocity`` from ``GPS_INPUT`` / ``HIL_GPS`` ``vd``
     (σ ``speed_accuracy``, else ``velocity_std_mps``).
+    ``signing_state``: the file keeping the key's signing timestamps across
+    restarts (``""``: ``STATE_DIR/signing/<digest of the key>.json``).
     """
 
     url: str = "udpin:127.0.0.1:14550"
@@ -92,6 +94,7 @@ class MavlinkOptions:
     line_bearing_deg: float = 0.0
     signing_key: str = ""
     allow_unsigned: tuple[str, ...] = ()
+    signing_state: str = ""
     accel_scale_mps2_per_lsb: float = MG_MPS2
     max_time_drift_s: float = 5.0
     aid: str | tuple[str, ...] = ("gps",)
@@ -137,6 +140,8 @@ class MavlinkOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and 1e-3 <= value <= 1e4):
                 raise ValueError(f"{name} must be in 0.001 .. 1e+04, got {value!r}")
+        if self.signing_state and not self.signing_key:
+            raise ValueError("signing_state needs signing_key")
         if self.allow_unsigned and not self.signing_key:
             raise ValueError(
                 "allow_unsigned needs signing_key: without signing every packet is accepted"

@@ -37,8 +37,9 @@ from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopi
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.mapper import MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.drivers.mavlink.signing import SignatureCheck, load_key
+from navkf.drivers.mavlink.signing import SignatureCheck, is_signed, load_key
 from navkf.errors import ConfigError, LogError
+from navkf.inputs import TLOG, read_input
 from navkf.options import build
 from navkf.samples import AccelSample
 
@@ -128,10 +129,7 @@ class TlogReader:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
-        try:
-            self._data = self.path.expanduser().read_bytes()
-        except OSError as exc:
-            raise LogError(f"{self.path}: cannot read it ({exc.strerror or exc})") from None
+        self._data = read_input(self.path, TLOG, error=LogError)
         self.repaired_times = 0
         """Records whose damaged time was replaced by the previous one (see :data:`OUTLIER_S`)."""
 
@@ -242,14 +240,17 @@ class TlogImporter(LogImporter):
                 name = msg._type
                 header = msg._header
                 if signing is not None:
-                    refused = signing.check(packet, name, header.srcSystem, header.srcComponent)
+                    refused = signing.check(
+                        packet, name, header.srcSystem, header.srcComponent, log_ns
+                    )
                     if refused:
                         self.reject(refused)
                         mapper.reject(name, refused, total=False)
                         yield log_ns, RawRecord(RAW_TOPIC, raw_json(msg, packet, refused))
                         continue
                 yield log_ns, RawRecord(RAW_TOPIC, raw_json(msg, packet))
-                for sample in mapper.map(msg, log_ns):
+                signed = signing is not None and is_signed(packet)
+                for sample in mapper.map(msg, log_ns, signed=signed):
                     kind = "accel" if type(sample) is AccelSample else "position"
                     entry = span.get(kind)
                     if entry is None:
