@@ -6,7 +6,7 @@ navkf's filter and RTS smoother with the Doppler held out, against the Doppler a
 the autopilot's own EKF on the same window, and navkf's σ coverage.
 
     .venv/bin/python benchmarks/bench_flights.py [--data ../shared/data] [--fuse-doppler]
-        [--aids gps,baro] [--filter "TOML"] [--no-doppler-sigma] [--events]
+        [--aids gps,baro] [--filter "TOML"] [--doppler-noise measured|receiver|none] [--events]
 """
 
 from __future__ import annotations
@@ -36,9 +36,11 @@ def main() -> int:
     parser.add_argument("--filter", default="", help="a [filter] TOML snippet to apply")
     parser.add_argument("--events", action="store_true", help="print navkf's last events")
     parser.add_argument(
-        "--no-doppler-sigma",
-        action="store_true",
-        help="σ coverage against navkf's σ alone (the Doppler taken as truth)",
+        "--doppler-noise",
+        choices=("measured", "receiver", "none"),
+        default="measured",
+        help="the Doppler's own noise in σ coverage: measured from its series (default), "
+        "the receiver's figure, or none (the Doppler taken as truth)",
     )
     args = parser.parse_args()
     data = args.data.resolve()
@@ -72,7 +74,7 @@ def main() -> int:
                 aids=tuple(aids),
                 fuse_doppler=args.fuse_doppler,
                 filter_toml=args.filter,
-                doppler_sigma=not args.no_doppler_sigma,
+                doppler_noise=args.doppler_noise,
             )
             if isinstance(got, str):
                 print(f"| {label} | {got} | | | | | | | |")

@@ -26,6 +26,7 @@ from navkf.topics import (
     POSITION_TOPIC,
     STATUS_TOPIC,
     TRUTH_TOPIC,
+    VELOCITY_TOPIC,
 )
 
 __all__ = ["STATUS_PERIOD_NS", "LoopResult", "Progress", "Replayer", "run_log"]
@@ -112,7 +113,7 @@ def run_log(
     # alias would make each a generic Python call); write_raw is interpreted either way
     write_raw = writer.write_raw
     wait = pacer.wait if pacer.paced else None
-    accels = positions = truth = 0
+    accels = positions = velocities = truth = 0
     first_ns: int | None = None
     final: Status | None = None
     log_time = last_ns = 0
@@ -134,8 +135,10 @@ def run_log(
         last_ns = log_time
         if topic == ACCEL_TOPIC:
             accels += 1
-        else:
+        elif topic == POSITION_TOPIC:
             positions += 1
+        else:
+            velocities += 1
         write_raw(topic, data, log_time, sample.stamp_ns)
         estimate, status = replayer.feed(sample)  # type: ignore[arg-type]
         if estimate is not None:
@@ -152,7 +155,15 @@ def run_log(
     if tick is not None:
         tick(log_time)
     return LoopResult(
-        {t: n for t, n in ((ACCEL_TOPIC, accels), (POSITION_TOPIC, positions)) if n},
+        {
+            t: n
+            for t, n in (
+                (ACCEL_TOPIC, accels),
+                (POSITION_TOPIC, positions),
+                (VELOCITY_TOPIC, velocities),
+            )
+            if n
+        },
         truth,
         0.0 if first_ns is None else (last_ns - first_ns) * 1e-9,
         final,

@@ -11,8 +11,12 @@ end, where navkf and the autopilot both have a value):
   (PX4 EKF2 ``vehicle_local_position.vz``, ArduPilot ``NKF1``/``XKF1`` ``VD``) against the
   Doppler — the EKF fuses the Doppler it is scored against, navkf does not;
 * σ coverage: the share of Doppler samples within 1σ / 3σ of navkf's filtered velocity,
-  σ² = navkf's velocity variance + the receiver's own Doppler variance (``s_variance_m_s``,
-  ``GPA.SAcc``): the Doppler is no truth (``doppler_sigma=False``: navkf's σ alone);
+  σ² = navkf's velocity variance + the Doppler's own noise variance: the Doppler is no
+  truth. That noise is measured from the Doppler series itself (``doppler_noise =
+  "measured"``: its second differences over the window, ``var(v_i - 2 v_{i-1} + v_{i-2}) =
+  6 σ²`` for white noise, a slow motion cancelling); the receiver's own figure
+  (``"receiver"``: ``s_variance_m_s``, ``GPA.SAcc``) is 2-10× the measured one on the PX4
+  logs; ``"none"``: navkf's σ alone;
 * ``zero_mps``: the RMS of assuming the vehicle still (the Doppler's own RMS).
 
 A GNSS solution describes an instant 0.1-0.2 s before its stamp, so the Doppler is
@@ -114,7 +118,7 @@ def score_flight(
     aids: tuple[str, ...] = ("gps", "baro"),
     fuse_doppler: bool = False,
     filter_toml: str = "",
-    doppler_sigma: bool = True,
+    doppler_noise: str = "measured",
 ) -> FlightScore | str:
     """The flight's :class:`FlightScore`, or why there is none (one line).
 
@@ -169,12 +173,18 @@ def score_flight(
     s = at_stamps(smoothed.stamp_ns, smoothed.x[:, 1], t)
     e = at_stamps(ekf.stamp_ns, ekf.velocity_mps, t)
     sf = at_stamps(stamp, std, t)
-    dop_t, dop_std = doppler_std(conv)
-    sd = at_stamps(dop_t, dop_std, t_stamp) if dop_t.size else np.zeros_like(t, dtype=float)
-    sd = np.where(np.isfinite(sd), sd, 0.0)
+    if doppler_noise == "measured":
+        d2 = truth[2:] - 2.0 * truth[1:-1] + truth[:-2]
+        sd = np.full(t.shape, math.sqrt(float(np.mean(d2 * d2)) / 6.0) if d2.size else 0.0)
+    elif doppler_noise == "receiver":
+        dop_t, dop_std = doppler_std(conv)
+        sd = at_stamps(dop_t, dop_std, t_stamp) if dop_t.size else np.zeros(t.shape)
+        sd = np.where(np.isfinite(sd), sd, 0.0)
+    else:
+        sd = np.zeros(t.shape)
     ok = np.isfinite(f) & np.isfinite(s) & np.isfinite(e)
     err = (f - truth)[ok]
-    sigma = np.sqrt(sf[ok] ** 2 + (sd[ok] ** 2 if doppler_sigma else 0.0))
+    sigma = np.sqrt(sf[ok] ** 2 + sd[ok] ** 2)
     return FlightScore(
         log.name,
         rms(err),

@@ -52,7 +52,7 @@ from navkf.drivers import Driver, make_driver
 from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
 from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
+from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth, VelocityFix
 from navkf.service import systemd
 from navkf.service.cause import StatusCause
 from navkf.service.clock import SensorClock, SourceMeter
@@ -439,7 +439,7 @@ class Service:
 
     def _log_input(self, sample: Sample) -> bool:
         """Count, meter and log one input (``False`` for a sample that is not an input)."""
-        if not isinstance(sample, AccelSample | PositionFix):
+        if not isinstance(sample, AccelSample | PositionFix | VelocityFix):
             if isinstance(sample, Truth):
                 self.counters["truth"] += 1
                 if self.config.log.truth and (self.sink is not None or self.live is not None):
