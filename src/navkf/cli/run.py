@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import sys
@@ -40,20 +41,25 @@ class _LiveLine:
         drops = sum(status.counters.get(k, 0) for k in ("bus_dropped", "log_dropped"))
         if drops:
             parts.append(f"dropped {drops}")
-        sys.stderr.write("\r\x1b[K" + "  ".join(parts))
-        sys.stderr.flush()
+        self._write("\r\x1b[K" + "  ".join(parts))
         self.shown = True
 
     def filter(self, record: logging.LogRecord) -> bool:
         """As a logging filter: wipe the live line so a log line starts clean."""
         if self.shown:
-            sys.stderr.write("\r\x1b[K")
+            self._write("\r\x1b[K")
             self.shown = False
         return True
 
     def end(self) -> None:
         if self.shown:
-            sys.stderr.write("\n")
+            self._write("\n")
+
+    @staticmethod
+    def _write(text: str) -> None:
+        # the terminal may be gone (closed: SIGHUP, then EIO): the daemon finishes regardless
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.write(text)
             sys.stderr.flush()
 
 
@@ -126,6 +132,12 @@ class _LiveLine:
     help="Simulated seconds, then the sim source ends.",
 )
 @click.option("-q", "--quiet", is_flag=True, help="Warnings and errors only.")
+@click.option(
+    "-v",
+    "--verbose",
+    is_flag=True,
+    help="Also the libraries' own log lines (python-can, cantools...): navkf's only by default.",
+)
 def run(
     config_path: Path | None,
     check: bool,
@@ -145,14 +157,15 @@ def run(
     sim_aid_rate_hz: float | None,
     sim_duration_s: float | None,
     quiet: bool,
+    verbose: bool,
 ) -> None:
     """Run the estimator service.
 
     Reads samples from the configured sources (by default the built-in
     simulator, in real time), publishes every estimate on Zenoh key
     navkf/<vehicle>/estimate and a status on navkf/<vehicle>/status at 1 Hz,
-    and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT or
-    SIGTERM. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
+    and logs inputs, estimates and status to MCAP. Stops cleanly on SIGINT,
+    SIGTERM or SIGHUP. Watch it with `navkf echo`, or live in Foxglove with --foxglove.
     With --ros2 it is also a ROS 2 node that rmw_zenoh_cpp machines on the same
     Zenoh network see (`ros2 topic echo /<vehicle>/navkf/odometry`).
     """
@@ -189,9 +202,15 @@ def run(
         click.echo("navkf run: configuration OK", err=True)
         return
 
+    # navkf's own one-line messages; a library's (python-can's "Created a socket" on every
+    # bus reopen...) only with -v: a warning of theirs is still shown
+    level = logging.WARNING if quiet else logging.INFO
     logging.basicConfig(
-        stream=sys.stderr, format="%(message)s", level=logging.WARNING if quiet else logging.INFO
+        stream=sys.stderr,
+        format="%(message)s" if not verbose else "%(name)s: %(message)s",
+        level=level if verbose else logging.WARNING,
     )
+    logging.getLogger("navkf").setLevel(level)
     # Handlers before the slow part (importing Zenoh, building the service): a SIGTERM
     # from systemd or a Ctrl-C there is a clean stop too, not a kill or "aborted".
     stop_requested = False
@@ -203,7 +222,9 @@ def run(
         if service is not None:
             service.request_stop()
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP (the terminal of a `navkf run &` closed) is a stop too: the log is finished
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {sig: signal.signal(sig, on_signal) for sig in stops}
     live = _LiveLine(config.vehicle) if sys.stderr.isatty() and not quiet else None
     try:
         from navkf.service.daemon import Service
