@@ -1,7 +1,7 @@
 """The filter's own likelihood over one log: the prediction-error decomposition.
 
 Every aid the closed-loop filter fuses as a Kalman update contributes its innovation
-``ν`` and innovation variance ``S = H P Hᵀ + R`` (``Navigator.last_innovation``); with
+``ν`` and innovation variance ``S = H P Hᵀ + R`` (``Navigator.innovation_log``); with
 the filter's model true, the ``ν`` are independent ``N(0, S)``, so the negative
 log-likelihood of the log is ``½ Σ (log 2πS + ν²/S)`` over the accepted aids.
 
@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navkf.estimator.config import AidOutcome
 from navkf.estimator.navigator import AID_CODES
 from navkf.filter_config import filter_config
 from navkf.logs.source import LogSource
@@ -48,7 +47,6 @@ HOLD_OUT_EVERY = 5
 """Every fifth fix of each kind is held out (not fused), scored for coverage."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
-_ACCEPTED = AidOutcome.ACCEPTED
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,47 +175,41 @@ def evaluate(
     innovations: list[tuple[int, int, float, float]] = []
     held_list: list[tuple[int, int, float, float]] = []
     feed = pipeline.feed
-    deferred = pipeline.deferred_outcomes
-
-    def take(stamp_ns: int) -> None:
-        nonlocal total
-        kind, nu, s = navigator.last_innovation
-        total += _LOG_2PI + math.log(s) + nu * nu / s
-        fused[kind] += 1
-        if record:
-            innovations.append((stamp_ns, kind, nu, s))
+    # every aid fused as a Kalman update appends its (kind, ν, S): several may be fused by
+    # one sample (buffered aids the accelerometer releases)
+    fused_log: list[tuple[int, float, float]] = []
+    navigator.innovation_log = fused_log
 
     for sample in samples:
         t = type(sample)
-        if t is AccelSample:
-            feed(sample)
-            if deferred:
-                for outcome in deferred:  # buffered aids the step released
-                    if outcome is _ACCEPTED:
-                        take(sample.stamp_ns)
-            continue
-        if t is PositionFix:
-            assert isinstance(sample, PositionFix)
-            code, value, std = AID_CODES[sample.kind], sample.position_m, sample.std_m
-        else:
-            assert isinstance(sample, VelocityFix)
-            code, value, std = AID_CODES["gps_velocity"], sample.velocity_mps, sample.std_mps
-        seen[code] += 1
-        if seen[code] % HOLD_OUT_EVERY == 0:
-            instant_ns = sample.stamp_ns - delay_ns[code]
-            scored = _score(navigator, code, instant_ns, value, std * scale[code])
-            if scored is not None:
-                nu, s = scored
-                held[code] += 1
-                r = nu * nu / s
-                in1[code] += r <= 1.0
-                in3[code] += r <= 9.0
-                if record:
-                    held_list.append((sample.stamp_ns, code, nu, s))
-            continue
+        if t is not AccelSample:
+            if t is PositionFix:
+                assert isinstance(sample, PositionFix)
+                code, value, std = AID_CODES[sample.kind], sample.position_m, sample.std_m
+            else:
+                assert isinstance(sample, VelocityFix)
+                code, value, std = AID_CODES["gps_velocity"], sample.velocity_mps, sample.std_mps
+            seen[code] += 1
+            if seen[code] % HOLD_OUT_EVERY == 0:
+                instant_ns = sample.stamp_ns - delay_ns[code]
+                scored = _score(navigator, code, instant_ns, value, std * scale[code])
+                if scored is not None:
+                    nu, s = scored
+                    held[code] += 1
+                    r = nu * nu / s
+                    in1[code] += r <= 1.0
+                    in3[code] += r <= 9.0
+                    if record:
+                        held_list.append((sample.stamp_ns, code, nu, s))
+                continue
         feed(sample)
-        if pipeline.last_outcome is _ACCEPTED:
-            take(sample.stamp_ns)
+        if fused_log:
+            for kind, nu, s in fused_log:
+                total += _LOG_2PI + math.log(s) + nu * nu / s
+                fused[kind] += 1
+                if record:
+                    innovations.append((sample.stamp_ns, kind, nu, s))
+            fused_log.clear()
     return LogEval(
         0.5 * total,
         dict(zip(AID_KINDS, fused, strict=True)),
