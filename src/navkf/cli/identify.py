@@ -12,8 +12,8 @@ from navkf.cli.options import (
     force_option,
     input_file,
     out_file_option,
+    write_filter_outputs,
 )
-from navkf.errors import NavkfError
 
 __all__ = ["identify"]
 
@@ -84,15 +84,6 @@ def identify(
         check_out_dir(plot_dir, force)
     ident = identify_log(source, config_path=config_path, from_s=from_s, to_s=to_s)
     click.echo(describe(ident))
-    text = filter_toml(ident)
-    if out is None:
-        click.echo(text, nl=False)
-    try:
-        if out is not None:
-            out.write_text(text, encoding="utf-8")
-            click.echo(f"  wrote {out}")
-        if plot_dir is not None:
-            plot_dir.mkdir(parents=True, exist_ok=True)
-            click.echo(f"  wrote {plot_adev(ident, plot_dir)}")
-    except OSError as exc:
-        raise NavkfError(f"cannot write {exc.filename or out}: {exc.strerror or exc}") from exc
+    write_filter_outputs(
+        filter_toml(ident), out, plot_dir, lambda folder: [plot_adev(ident, folder)]
+    )

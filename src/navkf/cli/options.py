@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -225,3 +225,24 @@ def dask_option(what: str) -> Callable[[F], F]:
         help=f"Send {what} to this Dask scheduler (needs navkf[cluster]); the workers must "
         "reach the LOG paths.",
     )
+
+
+def write_filter_outputs(
+    text: str,
+    out: Path | None,
+    plot_dir: Path | None,
+    plot: Callable[[Path], Iterable[Path]],
+) -> None:
+    """Write a fitted [filter] table to ``out`` (else stdout) and the figures to ``plot_dir``."""
+    if out is None:
+        click.echo(text, nl=False)
+    try:
+        if out is not None:
+            out.write_text(text, encoding="utf-8")
+            click.echo(f"  wrote {out}")
+        if plot_dir is not None:
+            plot_dir.mkdir(parents=True, exist_ok=True)
+            for path in plot(plot_dir):
+                click.echo(f"  wrote {path}")
+    except OSError as exc:
+        raise NavkfError(f"cannot write {exc.filename or out}: {exc.strerror or exc}") from exc

@@ -16,8 +16,9 @@ from navkf.cli.options import (
     input_file,
     jobs_option,
     out_file_option,
+    write_filter_outputs,
 )
-from navkf.errors import ConfigError, NavkfError
+from navkf.errors import ConfigError
 
 __all__ = ["tune"]
 
@@ -98,16 +99,4 @@ def tune(
     elapsed = time.perf_counter() - started
     click.echo(f"tuned {len(logs)} log(s) in {elapsed:.1f} s")
     click.echo(describe(result))
-    text = filter_toml(result)
-    if out is None:
-        click.echo(text, nl=False)
-    try:
-        if out is not None:
-            out.write_text(text, encoding="utf-8")
-            click.echo(f"  wrote {out}")
-        if plot_dir is not None:
-            plot_dir.mkdir(parents=True, exist_ok=True)
-            for path in plot(result, plot_dir):
-                click.echo(f"  wrote {path}")
-    except OSError as exc:
-        raise NavkfError(f"cannot write {exc.filename or out}: {exc.strerror or exc}") from exc
+    write_filter_outputs(filter_toml(result), out, plot_dir, lambda folder: plot(result, folder))
