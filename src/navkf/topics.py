@@ -21,6 +21,7 @@ __all__ = [
     "ACCEL_TOPIC",
     "ESTIMATE_TOPIC",
     "INPUT_TOPICS",
+    "REQUIRED_INPUT_TOPICS",
     "KEY_ROOT",
     "POSITION_TOPIC",
     "ROS2_ACCEL_BIAS",
@@ -55,6 +56,8 @@ SMOOTHED_TOPIC: Final = "/navkf/smoothed"
 """RTS-smoothed estimates (``navkf replay --smooth``): the estimate schema, never live."""
 INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC, VELOCITY_TOPIC))
 """What the estimator consumes."""
+REQUIRED_INPUT_TOPICS: frozenset[str] = frozenset((ACCEL_TOPIC, POSITION_TOPIC))
+"""Inputs every log needs; a velocity aid is optional, its absence not worth a word."""
 
 # -- ROS 2 topics (private to the node: ~ = /<namespace>/<node>) -------------------------------
 ROS2_ODOMETRY: Final = "~/odometry"

@@ -28,7 +28,7 @@ from navkf import wire
 from navkf.errors import ConfigError, LogError
 from navkf.logs import LogReader, LogWriter, rotated_path
 from navkf.logs.writer import MAGIC
-from navkf.samples import AccelSample, Estimate, PositionFix, Status
+from navkf.samples import AccelSample, Estimate, PositionFix, Status, VelocityFix
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
 
@@ -132,6 +132,7 @@ def test_sim_log_opens_and_plots_per_the_contract(tmp_path: Path) -> None:
     with LogWriter(path) as writer:
         for sample in sim_samples(2.0):
             writer.write(sample)
+        writer.write(VelocityFix(9, -0.4, 0.1, "gnss"))  # the simulator has no velocity aid
         writer.write(Estimate(10, 1, 0.1, 0.2, 0.3, 1.0, 0.5, 0.01, "ok"), 11)
         writer.write(Status(12, "degraded", {"accel_accepted": 5}, aid_age_s=0.5))
     with open(path, "rb") as stream:

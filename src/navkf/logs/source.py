@@ -19,7 +19,7 @@ from navkf.closing import Closing
 from navkf.errors import DecodeError, LogError
 from navkf.logs.reader import LogReader
 from navkf.samples import Sample
-from navkf.topics import ACCEL_TOPIC, INPUT_TOPICS, POSITION_TOPIC
+from navkf.topics import ACCEL_TOPIC, INPUT_TOPICS, POSITION_TOPIC, REQUIRED_INPUT_TOPICS
 
 __all__ = ["LogSource", "Record", "Refusal"]
 
@@ -160,7 +160,7 @@ class LogSource(Closing):
                 clauses.append(f"{ok} {topic} messages read")
             elif topic in self.topics:
                 clauses.append(f"no {topic} messages")
-            else:
+            elif topic in REQUIRED_INPUT_TOPICS:
                 clauses.append(f"no {topic} channel")
         problems = [
             f"{k} {v}"
