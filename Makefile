@@ -9,7 +9,7 @@ NATIVE := $(VENV)/.native
 NATIVE_SRC := setup.py $(shell find src/navkf -name '*.py')
 PURE   := build/pure
 
-.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv wheel can-kernel
+.PHONY: demo test lint typecheck unit unit-pure golden native bench bench-latency clean venv wheel can-kernel
 
 venv: $(NATIVE)
 
@@ -81,6 +81,11 @@ unit-pure: $(NATIVE)
 	NAVKF_EXPECT_PURE=1 PYTHONPATH=$(CURDIR)/$(PURE) $(BIN)/python -m pytest $(PYTEST_ARGS) $(PURE_TESTS)
 
 test: lint typecheck unit unit-pure
+
+# Rewrite the golden estimates tests/replay/test_golden.py pins (after an intended change of
+# any estimate: the diff of tests/golden/ is what moved; docs/testing.md)
+golden: $(NATIVE)
+	$(BIN)/python -m tests.replay.golden tests/golden
 
 bench: $(NATIVE)
 	$(BIN)/python benchmarks/bench_estimator.py
