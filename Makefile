@@ -68,13 +68,16 @@ unit: $(NATIVE) can-kernel
 
 # The pure-Python fallback: a copy of src/ without the compiled modules, first on the path
 # (NAVKF_EXPECT_PURE makes the suite check that it really runs pure). It runs every test of
-# what the compiled modules compute and of what computes with them, plus the daemon end to
-# end; the driver, deployment and fault tests exercise I/O code that is the same in both
+# what the compiled modules compute and of what computes with them (the golden replay of
+# tests/replay/test_golden.py among them), the daemon end to end, the driver tests whose
+# estimates are checked (PX4 logs, a user DBC) and the fuzzed daemons (MAVLink, CAN); the
+# other driver, deployment and fault tests exercise I/O code that is the same in both
 # modes and run once, compiled (`make unit-pure PURE_TESTS=tests` runs everything).
 PURE_TESTS ?= tests/estimator tests/replay tests/report tests/logs tests/sim tests/identify \
 	tests/test_pipeline.py tests/test_pipeline_values.py tests/test_wire.py tests/test_bus.py \
 	tests/test_demo.py tests/test_demo_figures.py tests/test_pacing.py tests/test_imports.py \
-	tests/service/test_daemon.py
+	tests/service/test_daemon.py tests/drivers/test_ulog.py tests/drivers/can/test_user_dbc.py \
+	tests/drivers/can/test_fuzz_daemon.py tests/drivers/mavlink/test_fuzz_daemon.py
 unit-pure: $(NATIVE)
 	rm -rf $(PURE) && mkdir -p $(PURE) && cp -r src/navkf $(PURE)/
 	find $(PURE) \( -name '*.so' -o -name '__pycache__' \) -prune -exec rm -rf {} +

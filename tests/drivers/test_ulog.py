@@ -95,10 +95,10 @@ def fly(path: Path, options: dict[str, object] | None = None, *, flip: bool = Fa
 
 # (file, aid) -> bound on the velocity RMS vs GPS Doppler over the window [m/s]
 VELOCITY_BOUND = {
-    (EVENTS, "gps"): 0.35,  # measured 0.24 (EKF2 0.26); saying "0 m/s" gives 0.53
-    (EVENTS, "baro"): 0.40,  # measured 0.31
-    (SMALL, "gps"): 0.80,  # measured 0.64: a 17 mg accelerometer offset 6.5 s can't observe
-    (SMALL, "baro"): 0.60,  # measured 0.46
+    (EVENTS, "gps"): 0.35,  # measured 0.249 (EKF2 0.263); saying "0 m/s" gives 0.544
+    (EVENTS, "baro"): 0.25,  # measured 0.181
+    (SMALL, "gps"): 0.15,  # measured 0.084 (EKF2 0.185, "0 m/s" 0.109): zero-velocity updates
+    (SMALL, "baro"): 0.15,  # measured 0.084
 }
 
 
@@ -127,6 +127,9 @@ def test_px4_logs_replay_with_no_configuration(shared_data: Path, name: str, aid
     assert inside >= 0.95
     assert 0.05 < v_rms < VELOCITY_BOUND[(name, aid)]
     assert 0.05 < ekf2_rms < 0.3  # the comparison itself is sane: EKF2 tracks the Doppler
+    # what docs/logs.md says of these logs: navkf's 1-D filter closer to the held-out Doppler
+    # than PX4's EKF2 (which fuses that Doppler) and than saying "0 m/s"
+    assert v_rms < ekf2_rms and v_rms < _rms(f.gps_vup[w])
 
 
 def test_the_flight_checks_catch_a_sign_flip(shared_data: Path) -> None:
