@@ -84,5 +84,5 @@ def test_what_it_cannot_write_is_a_type_error_not_a_broken_document() -> None:
 
 
 def test_parse_toml_names_where_the_bad_text_came_from() -> None:
-    with pytest.raises(ConfigError, match="^log metadata navkf.replay: invalid TOML"):
+    with pytest.raises(ConfigError, match=r"^log metadata navkf\.replay: invalid TOML"):
         parse_toml('[filter]\nname = "a\x7fb"\n', "log metadata navkf.replay")

@@ -40,9 +40,7 @@ def _first_difference(got: str, want: str) -> str:
 
 
 @pytest.mark.parametrize("approach", golden.APPROACH_NAMES)
-def test_the_replay_is_the_golden_file_bit_for_bit(
-    replayed: dict[str, str], approach: str
-) -> None:
+def test_the_replay_is_the_golden_file_bit_for_bit(replayed: dict[str, str], approach: str) -> None:
     path = golden.golden_path(approach)
     assert path.is_file(), f"{path} is missing: run `make golden`"
     want = path.read_text(encoding="utf-8")
@@ -74,7 +72,8 @@ def test_the_golden_files_are_estimates_of_the_simulated_motion(tmp_path: Path) 
         stamps = [int(r["stamp_ns"]) for r in rows]
         assert stamps == sorted(truth)[-len(stamps) :]  # one estimate per 100 Hz step
         assert len(stamps) >= len(truth) - 1
-        assert [int(r["seq"]) for r in rows] == list(range(int(rows[0]["seq"]), int(rows[0]["seq"]) + len(rows)))
+        first_seq = int(rows[0]["seq"])
+        assert [int(r["seq"]) for r in rows] == list(range(first_seq, first_seq + len(rows)))
         late = [r for r in rows if int(r["stamp_ns"]) >= 10_000_000_000]
         err = [float(r["position_m"]) - truth[int(r["stamp_ns"])].position_m for r in late]
         rms[approach] = math.sqrt(float(np.mean(np.square(err))))
@@ -150,6 +149,5 @@ def test_the_compiled_and_the_pure_build_give_the_same_bytes(
         theirs[name] = text
     assert list(theirs) == list(golden.APPROACH_NAMES)
     for name in golden.APPROACH_NAMES:
-        assert theirs[name] == replayed[name], (
-            f"{name}: {mode} and {other} differ at {_first_difference(replayed[name], theirs[name])}"
-        )
+        where = _first_difference(replayed[name], theirs[name])
+        assert theirs[name] == replayed[name], f"{name}: {mode} and {other} differ at {where}"
