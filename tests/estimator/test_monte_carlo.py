@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -151,13 +153,31 @@ def posterior(P: Array, H: Array, R: Array) -> Array:
     return out
 
 
+ESTIMATOR_DOC = Path(__file__).resolve().parents[2] / "docs" / "estimator.md"
+
+
+def docs_dare_rows() -> dict[tuple[str, str], list[str]]:
+    """docs/estimator.md's *Steady state = DARE* table: (aid, discretization) → its cells."""
+    text = ESTIMATOR_DOC.read_text(encoding="utf-8")
+    table = re.search(r"\| aid \| discretization \| max rel\. diff.*\n\|[-|]+\n((?:\|.*\n)+)", text)
+    assert table is not None, "docs/estimator.md: the DARE table is missing or reformatted"
+    rows = {}
+    for line in table[1].splitlines():
+        aid, discretization, *cells = (c.strip() for c in line.strip("|").split("|"))
+        rows[aid, discretization] = cells
+    return rows
+
+
 def report_dare(aid: str, discretization: str, prior: Array, X: Array, post: Array) -> None:
+    """Print the figures and check that docs/estimator.md's DARE table quotes them."""
     worst = float(np.max(np.abs(prior - X) / np.abs(X)))
-    before, after = (np.sqrt(np.diag(P)).round(4).tolist() for P in (prior, post))
+    before, after = (", ".join(f"{s:.4f}" for s in np.sqrt(np.diag(P))) for P in (prior, post))
     print(
         f"aid {aid}, {discretization}: max |P⁻ - X|/|X| = {worst:.1e}; "
         f"σ (p, v, b) before aid {before}, after {after}"
     )
+    got = [f"{worst:.1e}", before, after]
+    assert docs_dare_rows()[aid, discretization] == got, "docs/estimator.md DARE table drifted"
 
 
 @pytest.mark.parametrize("discretization", ["first_order", "van_loan"])
