@@ -9,7 +9,7 @@ NATIVE := $(VENV)/.native
 NATIVE_SRC := setup.py $(shell find src/navkf -name '*.py')
 PURE   := build/pure
 
-.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv wheel can-kernel
+.PHONY: demo test lint typecheck unit unit-pure golden native bench bench-latency clean venv wheel can-kernel
 
 venv: $(NATIVE)
 
@@ -68,19 +68,27 @@ unit: $(NATIVE) can-kernel
 
 # The pure-Python fallback: a copy of src/ without the compiled modules, first on the path
 # (NAVKF_EXPECT_PURE makes the suite check that it really runs pure). It runs every test of
-# what the compiled modules compute and of what computes with them, plus the daemon end to
-# end; the driver, deployment and fault tests exercise I/O code that is the same in both
+# what the compiled modules compute and of what computes with them (the golden replay of
+# tests/replay/test_golden.py among them), the daemon end to end, the driver tests whose
+# estimates are checked (PX4 logs, a user DBC) and the fuzzed daemons (MAVLink, CAN); the
+# other driver, deployment and fault tests exercise I/O code that is the same in both
 # modes and run once, compiled (`make unit-pure PURE_TESTS=tests` runs everything).
 PURE_TESTS ?= tests/estimator tests/replay tests/report tests/logs tests/sim tests/identify \
 	tests/test_pipeline.py tests/test_pipeline_values.py tests/test_wire.py tests/test_bus.py \
 	tests/test_demo.py tests/test_demo_figures.py tests/test_pacing.py tests/test_imports.py \
-	tests/service/test_daemon.py
+	tests/service/test_daemon.py tests/drivers/test_ulog.py tests/drivers/can/test_user_dbc.py \
+	tests/drivers/can/test_fuzz_daemon.py tests/drivers/mavlink/test_fuzz_daemon.py
 unit-pure: $(NATIVE)
 	rm -rf $(PURE) && mkdir -p $(PURE) && cp -r src/navkf $(PURE)/
 	find $(PURE) \( -name '*.so' -o -name '__pycache__' \) -prune -exec rm -rf {} +
 	NAVKF_EXPECT_PURE=1 PYTHONPATH=$(CURDIR)/$(PURE) $(BIN)/python -m pytest $(PYTEST_ARGS) $(PURE_TESTS)
 
 test: lint typecheck unit unit-pure
+
+# Rewrite the golden estimates tests/replay/test_golden.py pins (after an intended change of
+# any estimate: the diff of tests/golden/ is what moved; docs/testing.md)
+golden: $(NATIVE)
+	$(BIN)/python -m tests.replay.golden tests/golden
 
 bench: $(NATIVE)
 	$(BIN)/python benchmarks/bench_estimator.py
