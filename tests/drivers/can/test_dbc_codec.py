@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import struct
 from importlib import resources
 from pathlib import Path
 
@@ -278,3 +280,266 @@ def test_the_shipped_dbc_loads_with_cantools_from_the_package() -> None:
     db = cantools.database.load_string(path.read_text("utf-8"), database_format="dbc")
     assert isinstance(db, cantools.database.can.Database)
     assert [m.name for m in db.messages] == ["NAVKF_ACCEL", "NAVKF_POSITION"]
+
+
+# -- a vehicle's DBC (multiplexed, extended ID, offset, σ signal) and the edges of each check ---
+VEHICLE_DBC = Path(__file__).with_name("vehicle.dbc")
+VEHICLE = cantools.database.load_file(VEHICLE_DBC)
+
+
+def vehicle_codec(**options: object) -> DbcCodec:
+    return codec(
+        dbc=str(VEHICLE_DBC),
+        accel={"message": "VCU_Motion", "signal": "LongAccel", "scale_to_si": 0.01},
+        position={"message": "GNSS_Track", "signal": "TrackPos", "std_signal": "TrackPosSigma"},
+        stamp_signal="SensorTime_us",
+        **options,
+    )
+
+
+def vehicle_frame(name: str, values: dict[str, float]) -> can.Message:
+    msg = VEHICLE.get_message_by_name(name)  # type: ignore[union-attr]
+    return can.Message(
+        arbitration_id=msg.frame_id, is_extended_id=msg.is_extended_frame, data=msg.encode(values)
+    )
+
+
+def test_a_vehicle_dbc_multiplexed_page_and_extended_id_decode_and_encode_like_cantools() -> None:
+    c = vehicle_codec()
+    page1 = {"MotionMux": 1, "LongAccel": -250.0, "VCU_AliveCtr": 3, "SensorTime_us": 5_000}
+    (s,) = c.decode(vehicle_frame("VCU_Motion", page1), 0)
+    assert s == AccelSample(5_000_000, pytest.approx(-2.5, abs=1e-12), "can")  # type: ignore[arg-type]
+    page2 = {"MotionMux": 2, "YawRate": 1.5, "VCU_AliveCtr": 4, "SensorTime_us": 5_100}
+    assert c.decode(vehicle_frame("VCU_Motion", page2), 0) == []
+    assert c.counters["ignored.other_mux"] == 1 and c.counters["ignored"] == 1
+    track = {"TrackPos": 123.45, "TrackPosSigma": 1.25, "SensorTime_us": 5_200}
+    (p,) = c.decode(vehicle_frame("GNSS_Track", track), 0)
+    assert isinstance(p, PositionFix) and p.source == "can" and p.stamp_ns == 5_200_000
+    assert (p.position_m, p.std_m) == (pytest.approx(123.45, abs=1e-9), pytest.approx(1.25))
+    # navkf's encoder selects the page and writes what cantools writes for the same values
+    (f,) = vehicle_codec().encode(AccelSample(7_000_123_456, -2.5))
+    assert f.arbitration_id == 1234 and not f.is_extended_id
+    assert f.timestamp == pytest.approx(7.000123456, abs=1e-9)
+    expected = {"MotionMux": 1, "LongAccel": -250.0, "VCU_AliveCtr": 0, "SensorTime_us": 7_000_123}
+    assert bytes(f.data) == vehicle_frame("VCU_Motion", expected).data
+    (f,) = vehicle_codec().encode(PositionFix(9_000_000, 123.45, 1.25))
+    assert f.is_extended_id and f.arbitration_id == 2566869556 & 0x1FFFFFFF
+    track_expected = {"TrackPos": 123.45, "TrackPosSigma": 1.25, "SensorTime_us": 9_000}
+    assert bytes(f.data) == vehicle_frame("GNSS_Track", track_expected).data
+
+
+def test_an_encoded_stamp_is_the_microsecond_below_the_sample_time() -> None:
+    enc, dec = codec(), codec(stamp_signal="TIMESTAMP")
+    (f,) = enc.encode(AccelSample(1_234_999, 0.0))
+    (s,) = dec.decode(f, 0)
+    assert s.stamp_ns == 1_234_000
+
+
+@pytest.mark.parametrize("length", [0, 7, 9, 12, 64])
+def test_a_frame_shorter_or_longer_than_the_dbc_message_is_wrong_dlc(length: int) -> None:
+    c = codec(stamp_signal="TIMESTAMP")
+    good = accel_payload(1.0, 0, 10)
+    data = (good * 8)[:length]
+    msg = can.Message(arbitration_id=ACCEL_ID, data=data, is_extended_id=False, is_fd=length > 8)
+    with pytest.raises(DecodeError) as info:
+        c.decode(msg, 0)
+    assert info.value.reason == "wrong_dlc"
+    assert f"NAVKF_ACCEL: {length} bytes, the DBC says 8" in str(info.value)
+    assert c.counters["messages.NAVKF_ACCEL"] == 0
+
+
+def test_an_aid_stamp_that_unwraps_before_zero_is_a_bad_stamp() -> None:
+    c = codec(stamp_signal="TIMESTAMP")
+    c.decode(frame(ACCEL_ID, accel_payload(0.0, 0, 100)), 0)  # the sensor clock at 100 µs
+    pos = DB.get_message_by_name("NAVKF_POSITION")
+    values = {"POSITION": 1.0, "POSITION_STD": 1.0, "COUNTER": 0, "CHECKSUM": 0}
+    values["TIMESTAMP"] = (1 << 24) - 100  # 24-bit: nearest the clock is -100 µs
+    raw = pos.encode(values)
+    values["CHECKSUM"] = crc8_sae_j1850(POSITION_ID.to_bytes(2, "little") + raw)
+    with pytest.raises(DecodeError) as info:
+        c.decode(frame(POSITION_ID, pos.encode(values)), 0)
+    assert info.value.reason == "bad_stamp" and "NAVKF_POSITION: stamp before 0" in str(info.value)
+    values["TIMESTAMP"], values["COUNTER"] = 50, 1  # 50 µs: before the accel's, not before 0
+    raw = pos.encode({**values, "CHECKSUM": 0})
+    values["CHECKSUM"] = crc8_sae_j1850(POSITION_ID.to_bytes(2, "little") + raw)
+    (p,) = c.decode(frame(POSITION_ID, pos.encode(values)), 0)
+    assert p.stamp_ns == 50_000
+
+
+def raw_accel_frame(raw_accel: int, counter: int) -> can.Message:
+    msg = DB.get_message_by_name("NAVKF_ACCEL")
+    values = {"ACCEL_X": raw_accel, "COUNTER": counter, "CHECKSUM": 0, "TIMESTAMP": 20 + counter}
+    raw = msg.encode(values, scaling=False, strict=False)
+    values["CHECKSUM"] = crc8_sae_j1850(ACCEL_ID.to_bytes(2, "little") + raw)
+    return frame(ACCEL_ID, msg.encode(values, scaling=False, strict=False))
+
+
+def test_the_dbc_range_is_inclusive_on_both_sides_for_decode_and_encode() -> None:
+    c = codec(stamp_signal="TIMESTAMP")
+    for k, (raw, ok) in enumerate(
+        [(500_000, True), (500_001, False), (-500_000, True), (-500_001, False)]
+    ):
+        if ok:
+            (s,) = c.decode(raw_accel_frame(raw, k), 0)
+            assert s.accel_mps2 == pytest.approx(raw * 0.001)
+        else:
+            with pytest.raises(DecodeError) as info:
+                c.decode(raw_accel_frame(raw, k), 0)
+            assert info.value.reason == "out_of_range"
+            assert f"NAVKF_ACCEL.ACCEL_X = {raw * 0.001:g}" in str(info.value)
+    enc = codec()
+    for value in (500.0, -500.0):
+        (f,) = enc.encode(AccelSample(0, value))
+        (s,) = codec().decode(f, 0)
+        assert s.accel_mps2 == pytest.approx(value)
+    for value in (500.5, -500.5, math.nan, math.inf):
+        with pytest.raises(DecodeError, match="cannot be sent: outside") as info:
+            enc.encode(AccelSample(0, value))
+        assert info.value.reason == "out_of_range"
+
+
+def test_the_position_range_is_checked_on_encode_too() -> None:
+    with pytest.raises(DecodeError, match=r"NAVKF_POSITION\.POSITION = 30000") as info:
+        codec().encode(PositionFix(0, 30_000.0, 1.0))
+    assert info.value.reason == "out_of_range"
+    with pytest.raises(DecodeError, match=r"NAVKF_POSITION\.POSITION_STD = 20") as info:
+        codec().encode(PositionFix(0, 1.0, 20.0))
+
+
+FLOAT_DBC = (
+    'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n'
+    'BO_ 16 IMU: 4 A\n SG_ AX : 0|32@1- (1,0) [0|0] "m/s^2" A\n\n'
+    'BO_ 17 POS: 4 A\n SG_ P : 0|16@1- (0.01,0) [-300|300] "m" A\n'
+    ' SG_ S : 16|16@1- ({scale},0) [0|0] "m" A\n\n'
+    "SIG_VALTYPE_ 16 AX : 1;\n"
+)
+
+
+def float_codec(tmp_path: Path, scale: str = "0.01") -> DbcCodec:
+    dbc = tmp_path / "float.dbc"
+    dbc.write_text(FLOAT_DBC.replace("{scale}", scale), encoding="utf-8")
+    return codec(
+        dbc=str(dbc),
+        accel={"message": "IMU", "signal": "AX"},
+        position={"message": "POS", "signal": "P", "std_signal": "S"},
+    )
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_float_signal_is_not_finite(tmp_path: Path, value: float) -> None:
+    c = float_codec(tmp_path)
+    with pytest.raises(DecodeError) as info:
+        c.decode(frame(16, struct.pack("<f", value)), 0)
+    assert info.value.reason == "not_finite" and str(info.value).startswith("IMU.AX: ")
+    (s,) = c.decode(frame(16, struct.pack("<f", 2.5)), 0)
+    assert s.accel_mps2 == 2.5
+
+
+def test_a_negative_sigma_is_refused_and_a_negative_sigma_scale_is_a_config_error(
+    tmp_path: Path,
+) -> None:
+    c = float_codec(tmp_path)
+    (p,) = c.decode(frame(17, struct.pack("<hh", 150, 80)), 0)
+    assert isinstance(p, PositionFix) and (p.position_m, p.std_m) == (1.5, pytest.approx(0.8))
+    with pytest.raises(DecodeError, match="a σ cannot be negative") as info:
+        c.decode(frame(17, struct.pack("<hh", 150, -80)), 0)  # a signed σ signal below 0
+    assert info.value.reason == "out_of_range"
+    with pytest.raises(ConfigError, match=r"POS\.S has a negative scale \(-0\.01\)"):
+        float_codec(tmp_path, "-0.01")
+
+
+@pytest.mark.parametrize(
+    ("signal", "why"),
+    [
+        ('SG_ T : 32|32@1- (1,0) [0|0] "us" A', "signed"),
+        ('SG_ T : 32|32@1+ (1,5) [0|0] "us" A', "offset"),
+    ],
+)
+def test_a_stamp_signal_must_be_unsigned_without_offset(
+    tmp_path: Path, signal: str, why: str
+) -> None:
+    dbc = tmp_path / f"{why}.dbc"
+    dbc.write_text(
+        'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n'
+        f'BO_ 16 IMU: 8 A\n SG_ AX : 0|16@1- (0.01,0) [-300|300] "m/s^2" A\n {signal}\n',
+        encoding="utf-8",
+    )
+    with pytest.raises(ConfigError, match=r"IMU\.T must be an unsigned integer signal"):
+        codec(
+            dbc=str(dbc),
+            accel={"message": "IMU", "signal": "AX"},
+            position={"message": "IMU", "signal": "AX", "std_signal": ""},
+            stamp_signal="T",
+        )
+
+
+def test_each_counter_gap_is_counted_and_said_to_the_receive_clock() -> None:
+    c = codec(stamp_signal="TIMESTAMP")
+    for counter, missed in ((3, 0), (5, 1), (6, 0), (10, 3)):
+        c.decode(frame(ACCEL_ID, accel_payload(0.0, counter, 10 * counter)), 0)
+        assert c.missed == missed
+    assert c.counters["lost_frames"] == 4
+    with pytest.raises(DecodeError, match="NAVKF_ACCEL: counter 10 repeated"):
+        c.decode(frame(ACCEL_ID, accel_payload(0.0, 10, 200)), 0)
+
+
+def test_an_extended_id_checksum_covers_four_id_bytes(tmp_path: Path) -> None:
+    dbc = tmp_path / "ext.dbc"
+    dbc.write_text(
+        'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n'
+        'BO_ 2147484432 EXT: 4 A\n SG_ AX : 0|16@1- (0.01,0) [-300|300] "m/s^2" A\n'
+        ' SG_ COUNTER : 16|4@1+ (1,0) [0|15] "" A\n SG_ CHECKSUM : 24|8@1+ (1,0) [0|255] "" A\n',
+        encoding="utf-8",
+    )
+    c = codec(
+        dbc=str(dbc),
+        accel={"message": "EXT", "signal": "AX"},
+        position={"message": "EXT", "signal": "AX", "std_signal": ""},
+    )
+    (f,) = c.encode(AccelSample(0, 1.5))
+    assert f.is_extended_id and f.arbitration_id == 0x310
+    data = bytes(f.data)
+    zeroed = data[:3] + b"\x00"
+    assert data[3] == crc8_sae_j1850((0x310).to_bytes(4, "little") + zeroed)
+    out = c.decode(f, 0)
+    assert [type(s) for s in out] == [AccelSample, PositionFix]
+    with pytest.raises(DecodeError, match="EXT: bad checksum"):
+        forged = data[:3] + bytes([data[3] ^ 0x80])
+        c.decode(can.Message(arbitration_id=0x310, data=forged, is_extended_id=True), 0)
+
+
+def test_dbc_files_in_another_encoding_load_and_errors_say_where(tmp_path: Path) -> None:
+    latin = tmp_path / "latin1.dbc"
+    text = VEHICLE_DBC.read_text("utf-8").replace("A vehicle's own DBC", "Fahrzeug-DBC für")
+    latin.write_bytes(text.encode("latin-1"))  # a byte that is not UTF-8: replaced, not refused
+    assert [m.name for m in load_dbc(str(latin)).messages][:1] == ["VCU_Motion"]
+    with pytest.raises(ConfigError, match=r"^dbc: '.*missing\.dbc' cannot be read"):
+        load_dbc(str(tmp_path / "missing.dbc"))
+    broken = tmp_path / "broken.dbc"
+    broken.write_text("BO_ x y z\n garbage", encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_dbc(str(broken))
+    (problem,) = info.value.problems
+    assert problem.startswith(f"dbc {str(broken)!r}: not a valid DBC file: ")
+    detail = problem.split("not a valid DBC file: ", 1)[1]
+    assert "line 1" in detail and "\n" not in detail and "  " not in detail
+
+
+def test_a_missing_message_lists_at_most_20_known_or_none(tmp_path: Path) -> None:
+    many = tmp_path / "many.dbc"
+    body = "".join(
+        f'BO_ {k} M{k:02d}: 1 A\n SG_ S : 0|8@1+ (1,0) [0|255] "" A\n\n' for k in range(25)
+    )
+    many.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n' + body, encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        codec(dbc=str(many), accel={"message": "X", "signal": "S"})
+    listing = next(p for p in info.value.problems if "accel.message" in p)
+    known = listing.split("(known: ", 1)[1].rstrip(")")
+    assert known.split(", ") == [f"M{k:02d}" for k in range(20)]
+    empty = tmp_path / "empty.dbc"
+    empty.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"no message 'NAVKF_ACCEL' in the DBC \(known: none\)"):
+        codec(dbc=str(empty))
+    with pytest.raises(ConfigError) as info:
+        codec(dbc=str(many), accel={"message": "M01", "signal": "X"})
+    assert any("no signal 'X' in M01 (known: S)" in p for p in info.value.problems)

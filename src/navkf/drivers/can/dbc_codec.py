@@ -22,8 +22,8 @@ the DBC, a mapped message is checked in this order, each failure one
     accepted and counts ``n - 1`` in ``lost_frames`` (modulo the counter's
     range: a gap longer than the range cannot be told apart);
 ``out_of_range`` / ``not_finite``
-    a mapped signal outside the DBC's ``[min|max]`` (when given) or a
-    non-finite value (float signals);
+    a mapped signal outside the DBC's ``[min|max]`` (when given), a negative
+    σ, or a non-finite value (float signals);
 ``stamp_unresolved`` / ``bad_stamp``
     see below.
 
@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cache
 from importlib import resources
 from typing import Any, cast
 
@@ -78,6 +79,7 @@ CHECKSUM_SIGNAL = "CHECKSUM"
 _DEFAULT_STAMP_SIGNAL = "TIMESTAMP"  # what encode() fills when stamp_signal = "" (navkf.dbc)
 
 
+@cache  # built on first use (not at import: mutation testing reaches it then)
 def _crc8_table() -> tuple[int, ...]:
     table = []
     for byte in range(256):
@@ -88,13 +90,10 @@ def _crc8_table() -> tuple[int, ...]:
     return tuple(table)
 
 
-_CRC8 = _crc8_table()
-
-
 def crc8_sae_j1850(data: bytes) -> int:
     """CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF; ``b"123456789"`` → 0x4B)."""
     crc = 0xFF
-    table = _CRC8
+    table = _crc8_table()
     for byte in data:
         crc = table[crc ^ byte]
     return crc ^ 0xFF
@@ -180,6 +179,11 @@ class DbcCodec(FrameCodec):
                 mapped.std = self._signal(
                     pos_msg, options.position.std_signal, f"{where}.position.std_signal", problems
                 )
+                if mapped.std is not None and mapped.std.scale < 0:
+                    problems.append(
+                        f"{where}.position.std_signal: {pos_msg.name}.{mapped.std.name} has a "
+                        f"negative scale ({mapped.std.scale:g}): every σ would be negative"
+                    )
             mapped.position_factor = options.position.scale_to_si
         for mapped in self._by_id.values():
             self._prepare(mapped, where, problems)
@@ -326,6 +330,11 @@ class DbcCodec(FrameCodec):
                     raise DecodeError(
                         f"{message.name}: {mapped.std.name} is not in this multiplexer page",
                         reason="undecodable",
+                    )
+                if std < 0:  # a signed σ signal: no uncertainty is negative
+                    raise DecodeError(
+                        f"{message.name}.{mapped.std.name} = {std}: a σ cannot be negative",
+                        reason="out_of_range",
                     )
                 std_m = abs(mapped.position_factor) * std
             else:

@@ -1,0 +1,201 @@
+"""Mutation testing (mutmut 3) of each module in tools/mutation_targets.toml against its own tests.
+
+Each module runs in its own scratch project ``build/mutation/<module>/``: a copy of ``src/``
+without the compiled (mypyc) libraries, so that the tests import the mutated ``.py`` and no
+``.so`` can shadow it, ``tests/`` and a ``pyproject.toml`` whose ``[tool.mutmut]`` names the
+module and its tests. A module's run is bounded by ``--budget-s``; what it has not reached by
+then is "not checked". The table: mutants, killed (a test failed, or the mutant timed out),
+survived (including mutants that no selected test reaches), timeout, equivalent (listed with a
+reason in the targets file), score = killed / (mutants - equivalent).
+
+    python tools/mutation.py [--modules src/navkf/drivers/axis.py,...] [--show]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+TARGETS = REPO / "tools" / "mutation_targets.toml"
+SCRATCH = REPO / "build" / "mutation"
+
+# mutmut's exit codes of a mutant's test run (mutmut.stats.status_by_exit_code), by our kinds
+_KILLED = {1, 3}
+_SURVIVED = {0, 5, 33}  # 5, 33: no selected test reaches the mutant: nothing would catch it
+_TIMEOUT = {36, -24, 24, 152, 255}
+_NOT_CHECKED = {None, 2, 34}
+
+
+def load_targets(path: Path = TARGETS) -> tuple[dict[str, list[str]], dict[str, str]]:
+    data = tomllib.loads(path.read_text("utf-8"))
+    modules = {str(k): [str(t) for t in v] for k, v in data.get("modules", {}).items()}
+    equivalent = {str(k): str(v) for k, v in data.get("equivalent", {}).items()}
+    return modules, equivalent
+
+
+def module_name(path: str) -> str:
+    """``src/navkf/drivers/axis.py`` → ``navkf.drivers.axis`` (mutmut's mutant name prefix)."""
+    return path.removeprefix("src/").removesuffix(".py").replace("/", ".")
+
+
+def _copy_pure_src(dest: Path) -> None:
+    """``src/`` without compiled libraries or caches: every module is its ``.py``."""
+    shutil.copytree(
+        REPO / "src",
+        dest,
+        ignore=shutil.ignore_patterns("*.so", "*.pyd", "__pycache__", "*.egg-info"),
+    )
+
+
+def prepare(module: str, tests: list[str]) -> Path:
+    """A fresh scratch project for ``module``; returns its folder."""
+    where = SCRATCH / module_name(module)
+    shutil.rmtree(where, ignore_errors=True)
+    where.mkdir(parents=True)
+    _copy_pure_src(where / "src")
+    (where / "tests").symlink_to(REPO / "tests")
+    shutil.copy2(REPO / "setup.py", where / "setup.py")  # tests/conftest.py reads HOT_PATH
+    config = [
+        "",
+        "[tool.mutmut]",
+        'source_paths = ["src"]',
+        f"only_mutate = [{json.dumps(module)}]",
+        f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+        'pytest_add_cli_args = ["-p", "no:cacheprovider"]',
+        'also_copy = ["setup.py"]',
+        "",
+    ]
+    text = (REPO / "pyproject.toml").read_text("utf-8")
+    (where / "pyproject.toml").write_text(text + "\n".join(config), "utf-8")
+    return where
+
+
+def run_module(module: str, tests: list[str], budget_s: float, children: int) -> Path:
+    where = prepare(module, tests)
+    env = dict(os.environ)
+    # tests/conftest.py finds shared/ beside the repo: the scratch copy is elsewhere
+    env.setdefault("NAVKF_SHARED_DATA", str(REPO.parent / "shared" / "data"))
+    env["MAVLINK20"] = "1"
+    log = where / "mutmut.log"
+    cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(children)]
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            cmd, cwd=where, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        try:
+            proc.wait(timeout=budget_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            print(f"{module}: stopped after the {budget_s:g} s budget", file=sys.stderr)
+    return where
+
+
+def results(where: Path, module: str) -> dict[str, int | None]:
+    meta = where / "mutants" / (module + ".meta")
+    if not meta.exists():
+        tail = (where / "mutmut.log").read_text("utf-8", "replace")[-2000:]
+        raise SystemExit(f"{module}: mutmut produced no results; its log ends:\n{tail}")
+    data = json.loads(meta.read_text("utf-8"))
+    codes: dict[str, int | None] = data["exit_code_by_key"]
+    return codes
+
+
+def tally(codes: dict[str, int | None], equivalent: dict[str, str]) -> Counter[str]:
+    counts: Counter[str] = Counter()
+    for name, code in codes.items():
+        counts["mutants"] += 1
+        if code in _SURVIVED and name in equivalent:
+            counts["equivalent"] += 1
+        elif code in _KILLED:
+            counts["killed"] += 1
+        elif code in _TIMEOUT:
+            counts["timeout"] += 1
+        elif code in _SURVIVED:
+            counts["survived"] += 1
+        elif code in _NOT_CHECKED:
+            counts["not_checked"] += 1
+        else:
+            counts["other"] += 1  # suspicious, segfault, caught by the type check
+    return counts
+
+
+def score(counts: Counter[str]) -> float:
+    scored = counts["mutants"] - counts["equivalent"]
+    return 100.0 * (counts["killed"] + counts["timeout"]) / scored if scored else 100.0
+
+
+def table(rows: list[tuple[str, Counter[str]]]) -> str:
+    head = ("module", "mutants", "killed", "survived", "timeout", "equivalent", "other", "score")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for module, c in rows:
+        other = c["other"] + c["not_checked"]
+        cells = (module, c["mutants"], c["killed"], c["survived"], c["timeout"], c["equivalent"])
+        lines.append(
+            "| " + " | ".join(map(str, cells)) + f" | {other} | {score(c):.1f} % |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--modules", default="", help="comma-separated paths (default: all)")
+    parser.add_argument("--budget-s", type=float, default=1800.0, help="per module, seconds")
+    parser.add_argument("--children", type=int, default=2, help="mutants tested at once")
+    parser.add_argument("--show", action="store_true", help="print each survivor's diff")
+    parser.add_argument("--min-score", type=float, default=0.0, help="exit 1 below this %%")
+    args = parser.parse_args(argv)
+    modules, equivalent = load_targets()
+    chosen = [m.strip() for m in args.modules.replace(" ", ",").split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in modules]
+    if unknown:
+        known = "\n  ".join(modules)
+        raise SystemExit(f"not in {TARGETS.name}: {', '.join(unknown)}; known:\n  {known}")
+    rows: list[tuple[str, Counter[str]]] = []
+    for module in chosen or list(modules):
+        started = time.monotonic()
+        where = run_module(module, modules[module], args.budget_s, args.children)
+        codes = results(where, module)
+        counts = tally(codes, equivalent)
+        rows.append((module, counts))
+        survivors = sorted(n for n, c in codes.items() if c in _SURVIVED and n not in equivalent)
+        print(f"{module}: {time.monotonic() - started:.0f} s, {len(survivors)} survivors")
+        for name in survivors:
+            print(f"  {name}")
+            if args.show:
+                shown = subprocess.run(
+                    [sys.executable, "-m", "mutmut", "show", name],
+                    cwd=where,
+                    capture_output=True,
+                    text=True,
+                    check=False,
+                )
+                print("    " + shown.stdout.strip().replace("\n", "\n    "))
+        stale = [
+            n
+            for n in equivalent
+            if n.startswith(module_name(module) + ".") and codes.get(n, 1) not in _SURVIVED
+        ]
+        for name in stale:
+            print(f"  listed as equivalent but killed or gone (update {TARGETS.name}): {name}")
+    print()
+    print(table(rows))
+    return 1 if any(score(c) < args.min_score for _, c in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
