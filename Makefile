@@ -9,7 +9,8 @@ NATIVE := $(VENV)/.native
 NATIVE_SRC := setup.py $(shell find src/navkf -name '*.py')
 PURE   := build/pure
 
-.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv wheel can-kernel
+.PHONY: demo test lint typecheck unit unit-pure native bench bench-latency clean venv wheel can-kernel \
+	mutation
 
 venv: $(NATIVE)
 
@@ -38,8 +39,8 @@ wheel: $(STAMP)
 	$(BIN)/python -m build --no-isolation --outdir dist .
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks setup.py
-	$(BIN)/ruff format --check src tests benchmarks setup.py
+	$(BIN)/ruff check src tests benchmarks tools setup.py
+	$(BIN)/ruff format --check src tests benchmarks tools setup.py
 
 typecheck: $(STAMP)
 	$(BIN)/mypy
@@ -81,6 +82,15 @@ unit-pure: $(NATIVE)
 	NAVKF_EXPECT_PURE=1 PYTHONPATH=$(CURDIR)/$(PURE) $(BIN)/python -m pytest $(PYTEST_ARGS) $(PURE_TESTS)
 
 test: lint typecheck unit unit-pure
+
+# Mutation testing (mutmut), not part of `make test`: it takes minutes per module. Each module
+# of tools/mutation_targets.toml is mutated against its own tests; a table of the kills at the
+# end (docs/testing.md). `make mutation MODULES=src/navkf/drivers/axis.py` runs one module;
+# MUTATION_BUDGET_S bounds each module's run.
+MODULES ?=
+MUTATION_BUDGET_S ?= 1800
+mutation: $(NATIVE)
+	$(BIN)/python tools/mutation.py --modules "$(MODULES)" --budget-s $(MUTATION_BUDGET_S)
 
 bench: $(NATIVE)
 	$(BIN)/python benchmarks/bench_estimator.py

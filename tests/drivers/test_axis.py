@@ -268,3 +268,17 @@ def test_pressure_altitude_inverts_the_standard_atmosphere(altitude_m: float) ->
 @pytest.mark.parametrize("pressure_pa", [0.0, -1.0, math.nan, -math.inf])
 def test_no_pressure_altitude_without_a_positive_pressure(pressure_pa: float) -> None:
     assert math.isnan(pressure_altitude_m(pressure_pa))
+
+
+def test_the_line_follows_its_bearing_for_gnss_fixes_and_defaults_to_the_true_axes() -> None:
+    assert axis_unit_ned("north") == (1.0, 0.0, 0.0)
+    assert axis_unit_ned("east") == pytest.approx((0.0, 1.0, 0.0), abs=1e-15)
+    north, east = geodetic_to_ned_m(45.001, 7.002, 45.0, 7.0)
+    along = line_position_m(45.001, 7.002, 0.0, "north", (45.0, 7.0), line_bearing_deg=30.0)
+    b = math.radians(30.0)
+    assert along == pytest.approx(math.cos(b) * north + math.sin(b) * east, rel=1e-12)
+
+
+def test_any_positive_pressure_has_an_altitude() -> None:
+    high = pressure_altitude_m(0.5)  # far above the troposphere: the formula extrapolated
+    assert math.isfinite(high) and 39_000.0 < high < 44_330.77  # below the formula's p → 0

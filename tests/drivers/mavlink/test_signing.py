@@ -227,7 +227,7 @@ def test_a_packet_too_short_for_a_signature_block_is_not_signed() -> None:
 
 def test_the_newest_timestamp_advances_so_a_new_stream_far_behind_it_is_a_replay() -> None:
     check = SignatureCheck(SigningKey(KEY))  # a log: no clock
-    assert check.timestamp == 0 and not check.changed
+    assert check.timestamp == 0 and check.changed is False
     t = 50_000_000
     assert check.check(imu(Sender(key=KEY, timestamp=t), 0), "HIGHRES_IMU", 1, 1) is None
     assert check.timestamp == t and check.changed
@@ -238,7 +238,7 @@ def test_the_newest_timestamp_advances_so_a_new_stream_far_behind_it_is_a_replay
     assert check.timestamp == t  # an older stream does not move the newest back
     assert check.counters["signed_accepted"] == 2
     check.snapshot()
-    assert not check.changed
+    assert check.changed is False
 
 
 def test_each_component_and_link_is_its_own_stream() -> None:
@@ -264,12 +264,12 @@ def test_a_timestamp_exactly_at_the_cap_is_accepted_and_each_future_one_counted(
     check = SignatureCheck(SigningKey(KEY))
     at_cap = imu(Sender(system=2, key=KEY, timestamp=t + cap), 0)
     assert check.check(at_cap, "HIGHRES_IMU", 2, 1, now_ns) is None
-    for k in range(2):
-        beyond = imu(Sender(system=3, key=KEY, timestamp=t + 2 * cap + k), 0)
+    for ahead in (10_050_010, 2 * cap):  # 100.5001 s, then 120 s
+        beyond = imu(Sender(system=3, key=KEY, timestamp=t + ahead), 0)
         assert check.check(beyond, "HIGHRES_IMU", 3, 1, now_ns) == "future"
     assert check.counters["future"] == 2
-    (event,) = check.events  # said once
-    assert "system 3 component 1 is 120 s ahead of the local clock" in event
+    (event,) = check.events  # said once, with the whole seconds ahead
+    assert "system 3 component 1 is 101 s ahead of the local clock" in event
 
 
 def test_allowed_unsigned_messages_are_each_counted() -> None:
@@ -348,7 +348,7 @@ def test_a_hex_key_file_is_named_by_its_path_and_a_missing_one_by_the_option(
     text.write_text(f"  {KEY.hex().upper()}\n")
     key = load_key(text)
     assert key.secret == KEY and key.path == str(text) and str(text) in repr(key)
-    with pytest.raises(ConfigError, match="signing_key"):
+    with pytest.raises(ConfigError, match="^signing_key: .*missing.key"):
         load_key(tmp_path / "missing.key")
 
 
