@@ -145,9 +145,7 @@ def table(rows: list[tuple[str, Counter[str]]]) -> str:
     for module, c in rows:
         other = c["other"] + c["not_checked"]
         cells = (module, c["mutants"], c["killed"], c["survived"], c["timeout"], c["equivalent"])
-        lines.append(
-            "| " + " | ".join(map(str, cells)) + f" | {other} | {score(c):.1f} % |"
-        )
+        lines.append("| " + " | ".join(map(str, cells)) + f" | {other} | {score(c):.1f} % |")
     return "\n".join(lines)
 
 

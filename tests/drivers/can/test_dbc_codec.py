@@ -183,6 +183,9 @@ def test_position_24_bit_stamp_is_placed_on_the_accel_clock() -> None:
     with pytest.raises(DecodeError) as info:  # no full clock yet: 100 s mod 16.8 s is ambiguous
         dec.decode(p0, 0)
     assert info.value.reason == "stamp_unresolved"
+    assert str(info.value) == (
+        "NAVKF_POSITION: a 24-bit stamp before any frame with the full sensor clock"
+    )
     (a,) = enc.encode(AccelSample(200_300_000_000, 0.0))
     dec.decode(a, 0)
     # aids 0.15 s old, 7.3 s old, at the clock: each where it belongs, to the µs
@@ -225,7 +228,11 @@ def test_stamps_whose_wraps_disagree_are_a_config_error(tmp_path: Path) -> None:
         ' SG_ T : 32|16@1+ (1000,0) [0|65535000] "us" A\n',
         encoding="utf-8",
     )
-    with pytest.raises(ConfigError, match=r"POS\.T wraps every 6\.5536e\+07 µs, which does not"):
+    with pytest.raises(
+        ConfigError,
+        match=r"POS\.T wraps every 6\.5536e\+07 µs, which does not divide the widest stamp's "
+        r"4\.29497e\+09 µs: after a wrap the two would disagree$",
+    ):
         codec(
             dbc=str(dbc),
             accel={"message": "IMU", "signal": "AX"},
@@ -435,17 +442,22 @@ def test_a_non_finite_float_signal_is_not_finite(tmp_path: Path, value: float) -
     assert s.accel_mps2 == 2.5
 
 
-def test_a_negative_sigma_is_refused_and_a_negative_sigma_scale_is_a_config_error(
+def test_a_sigma_that_is_not_positive_is_refused_and_so_is_a_sigma_scale(
     tmp_path: Path,
 ) -> None:
     c = float_codec(tmp_path)
-    (p,) = c.decode(frame(17, struct.pack("<hh", 150, 80)), 0)
+    (p,) = c.decode(frame(17, struct.pack("<hh", 150, 80)), 7_000_000_000)
     assert isinstance(p, PositionFix) and (p.position_m, p.std_m) == (1.5, pytest.approx(0.8))
-    with pytest.raises(DecodeError, match="a σ cannot be negative") as info:
-        c.decode(frame(17, struct.pack("<hh", 150, -80)), 0)  # a signed σ signal below 0
-    assert info.value.reason == "out_of_range"
-    with pytest.raises(ConfigError, match=r"POS\.S has a negative scale \(-0\.01\)"):
-        float_codec(tmp_path, "-0.01")
+    assert p.stamp_ns == 7_000_000_000  # no stamp signal: the receive time
+    for raw in (-80, 0):  # a signed σ signal below 0; 0 would make the aid exact
+        why = rf"POS\.S = {raw * 0.01}: a σ must be positive"
+        with pytest.raises(DecodeError, match=why) as info:
+            c.decode(frame(17, struct.pack("<hh", 150, raw)), 0)
+        assert info.value.reason == "out_of_range"
+    for scale in ("-0.01", "0"):  # a negative DBC scale makes every σ negative
+        why = rf"POS\.S has the scale {scale}: a σ must be positive"
+        with pytest.raises(ConfigError, match=why):
+            float_codec(tmp_path, scale)
 
 
 @pytest.mark.parametrize(
@@ -543,3 +555,100 @@ def test_a_missing_message_lists_at_most_20_known_or_none(tmp_path: Path) -> Non
     with pytest.raises(ConfigError) as info:
         codec(dbc=str(many), accel={"message": "M01", "signal": "X"})
     assert any("no signal 'X' in M01 (known: S)" in p for p in info.value.problems)
+
+
+MUX_DBC = (
+    'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n'
+    "BO_ 20 MUX: 8 A\n"
+    ' SG_ M M : 0|8@1+ (1,0) [0|255] "" A\n'
+    ' SG_ AX m1 : 8|16@1- (0.01,0) [-300|300] "m/s^2" A\n'
+    ' SG_ P m2 : 8|16@1- (0.01,0) [-300|300] "m" A\n'
+    ' SG_ S m3 : 8|16@1+ (0.01,0) [0|300] "m" A\n'
+    ' SG_ T m1 : 32|32@1+ (10,0) [0|0] "us" A\n\n'
+    "BO_ 21 EMPTY: 1 A\n\n"
+    'VAL_ 20 AX 0 "zero" 100 "one_g_ish" ;\n'
+)
+
+
+def mux_codec(tmp_path: Path, *, std: str = "S", stamp: str = "") -> DbcCodec:
+    dbc = tmp_path / "mux.dbc"
+    dbc.write_text(MUX_DBC, encoding="utf-8")
+    return codec(
+        dbc=str(dbc),
+        accel={"message": "MUX", "signal": "AX"},
+        position={"message": "MUX", "signal": "P", "std_signal": std},
+        stamp_signal=stamp,
+    )
+
+
+def mux_frame(page: int, raw: int, t_raw: int = 0) -> can.Message:
+    return frame(20, struct.pack("<BhxI", page, raw, t_raw)[:8])
+
+
+def test_a_multiplexed_message_is_checked_and_mapped_page_by_page(tmp_path: Path) -> None:
+    c = mux_codec(tmp_path, std="")
+    (a,) = c.decode(mux_frame(1, 100), 1_000)  # a value-table entry still decodes as the number
+    assert isinstance(a, AccelSample) and a.accel_mps2 == pytest.approx(1.0)
+    (p,) = c.decode(mux_frame(2, -150), 2_000)
+    assert isinstance(p, PositionFix) and p.position_m == pytest.approx(-1.5)
+    with pytest.raises(DecodeError, match=r"MUX\.P = 320") as info:  # page 2 is checked too
+        c.decode(mux_frame(2, 32_000), 3_000)
+    assert info.value.reason == "out_of_range"
+    with pytest.raises(DecodeError, match=r"^MUX: ") as info:  # a page the DBC lacks
+        c.decode(mux_frame(9, 0), 4_000)
+    assert info.value.reason == "undecodable"
+    assert c.decode(mux_frame(3, 5), 5_000) == []  # σ alone: nothing mapped
+    assert c.counters["ignored.other_mux"] == 1
+
+
+def test_a_sigma_or_stamp_on_another_page_is_undecodable(tmp_path: Path) -> None:
+    with pytest.raises(DecodeError, match=r"^MUX: S is not in this multiplexer page$") as info:
+        mux_codec(tmp_path).decode(mux_frame(2, 10), 0)
+    assert info.value.reason == "undecodable"
+    c = mux_codec(tmp_path, std="", stamp="T")
+    (a,) = c.decode(mux_frame(1, 10, 123), 0)
+    assert a.stamp_ns == 1_230_000  # 10 µs per bit
+    with pytest.raises(DecodeError, match=r"^MUX: T is not in this multiplexer page$") as info:
+        c.decode(mux_frame(2, 10), 0)
+    assert info.value.reason == "undecodable"
+
+
+def test_a_coarse_stamp_is_encoded_down_to_its_resolution(tmp_path: Path) -> None:
+    enc, dec = mux_codec(tmp_path, std="", stamp="T"), mux_codec(tmp_path, std="", stamp="T")
+    (f,) = enc.encode(AccelSample(1_234_567_891, 1.0))
+    (a,) = dec.decode(f, 0)
+    assert a.stamp_ns == 1_234_560_000
+
+
+def test_position_scale_to_si_divides_on_encode(tmp_path: Path) -> None:
+    scaled = codec(position={"message": "NAVKF_POSITION", "signal": "POSITION", "scale_to_si": 2.0})
+    (f,) = scaled.encode(PositionFix(0, 10.0, 1.0))
+    (p,) = codec().decode(f, 0)  # as the DBC carries it: half
+    assert (p.position_m, p.std_m) == (pytest.approx(5.0), pytest.approx(0.5))
+    (p,) = scaled.decode(f, 0)
+    assert (p.position_m, p.std_m) == (pytest.approx(10.0), pytest.approx(1.0))
+
+
+def test_config_errors_name_the_option_and_list_what_exists(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        codec(
+            accel={"message": "NAVKF_ACCEL", "signal": "AY"},
+            position={"message": "NAVKF_POSITION", "signal": "POS", "std_signal": "SIGMA"},
+            stamp_signal="TIME",
+        )
+    problems = info.value.problems
+    assert (
+        "sources.can.accel.signal: no signal 'AY' in NAVKF_ACCEL "
+        "(known: ACCEL_X, COUNTER, CHECKSUM, TIMESTAMP)"
+    ) in problems
+    assert any(p.startswith("sources.can.position.signal: no signal 'POS'") for p in problems)
+    assert any(p.startswith("sources.can.position.std_signal: no signal 'SIGMA'") for p in problems)
+    assert (
+        "sources.can.stamp_signal: no signal 'TIME' in NAVKF_ACCEL "
+        '(every mapped message needs it, or set stamp_signal = "")'
+    ) in problems
+    dbc = tmp_path / "mux.dbc"
+    dbc.write_text(MUX_DBC, encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        codec(dbc=str(dbc), accel={"message": "EMPTY", "signal": "X"})
+    assert any("no signal 'X' in EMPTY (known: none)" in p for p in info.value.problems)

@@ -336,7 +336,7 @@ def test_a_malformed_signing_state_is_refused_saying_what_is_wrong(data: object,
 
 def test_signing_key_length_and_what_it_shows() -> None:
     for length in (0, 31, 33, 64):
-        with pytest.raises(ValueError, match="^a MAVLink signing key is 32 bytes$"):
+        with pytest.raises(ValueError, match=r"^a MAVLink signing key is 32 bytes$"):
             SigningKey(bytes(length))
     assert repr(SigningKey(KEY)) == "SigningKey(<32 bytes from memory>)"
 
@@ -348,7 +348,7 @@ def test_a_hex_key_file_is_named_by_its_path_and_a_missing_one_by_the_option(
     text.write_text(f"  {KEY.hex().upper()}\n")
     key = load_key(text)
     assert key.secret == KEY and key.path == str(text) and str(text) in repr(key)
-    with pytest.raises(ConfigError, match="^signing_key: .*missing.key"):
+    with pytest.raises(ConfigError, match=r"^signing_key: .*missing.key"):
         load_key(tmp_path / "missing.key")
 
 
@@ -379,18 +379,18 @@ def test_a_state_file_of_exactly_the_maximum_size_is_read_one_byte_more_refused(
     with pytest.raises(ValueError, match=f"^larger than {limit} bytes$"):
         store_bytes(tmp_path, exact + b" ").load()
     # bytes, not characters: half as many two-byte characters are as large
-    with pytest.raises(ValueError, match="^larger than"):
+    with pytest.raises(ValueError, match=r"^larger than"):
         store_bytes(tmp_path, b'"' + "é".encode() * (limit // 2) + b'"').load()
 
 
 def test_an_unreadable_state_file_says_why(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="^not JSON"):
+    with pytest.raises(ValueError, match=r"^not JSON"):
         store_bytes(tmp_path, b"{").load()
     (tmp_path / "folder").mkdir()
-    with pytest.raises(ValueError, match="^not a regular file$"):
+    with pytest.raises(ValueError, match=r"^not a regular file$"):
         TimestampStore(tmp_path / "folder").load()
     (tmp_path / "file").write_bytes(b"")
-    with pytest.raises(ValueError, match="^Not a directory$"):
+    with pytest.raises(ValueError, match=r"^Not a directory$"):
         TimestampStore(tmp_path / "file" / "state.json").load()
     assert TimestampStore(tmp_path / "none.json").load() is None
 

@@ -1,4 +1,4 @@
-"""Which MAVLink system is followed: the first sensor stream, then a takeover only by a clear majority."""
+"""The MAVLink system followed: the first sensor stream, then a takeover by a clear majority."""
 
 from __future__ import annotations
 

@@ -22,8 +22,8 @@ the DBC, a mapped message is checked in this order, each failure one
     accepted and counts ``n - 1`` in ``lost_frames`` (modulo the counter's
     range: a gap longer than the range cannot be told apart);
 ``out_of_range`` / ``not_finite``
-    a mapped signal outside the DBC's ``[min|max]`` (when given), a negative
-    σ, or a non-finite value (float signals);
+    a mapped signal outside the DBC's ``[min|max]`` (when given), a σ that
+    is not positive, or a non-finite value (float signals);
 ``stamp_unresolved`` / ``bad_stamp``
     see below.
 
@@ -179,10 +179,10 @@ class DbcCodec(FrameCodec):
                 mapped.std = self._signal(
                     pos_msg, options.position.std_signal, f"{where}.position.std_signal", problems
                 )
-                if mapped.std is not None and mapped.std.scale < 0:
+                if mapped.std is not None and not mapped.std.scale > 0:
                     problems.append(
-                        f"{where}.position.std_signal: {pos_msg.name}.{mapped.std.name} has a "
-                        f"negative scale ({mapped.std.scale:g}): every σ would be negative"
+                        f"{where}.position.std_signal: {pos_msg.name}.{mapped.std.name} has the "
+                        f"scale {mapped.std.scale:g}: a σ must be positive"
                     )
             mapped.position_factor = options.position.scale_to_si
         for mapped in self._by_id.values():
@@ -331,9 +331,9 @@ class DbcCodec(FrameCodec):
                         f"{message.name}: {mapped.std.name} is not in this multiplexer page",
                         reason="undecodable",
                     )
-                if std < 0:  # a signed σ signal: no uncertainty is negative
+                if not std > 0:  # a signed σ signal, or 0 (an aid taken as exact)
                     raise DecodeError(
-                        f"{message.name}.{mapped.std.name} = {std}: a σ cannot be negative",
+                        f"{message.name}.{mapped.std.name} = {std}: a σ must be positive",
                         reason="out_of_range",
                     )
                 std_m = abs(mapped.position_factor) * std
