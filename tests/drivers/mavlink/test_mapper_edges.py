@@ -7,6 +7,7 @@ from typing import Any
 
 import pytest
 
+from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import (
     ATTITUDE_STALE_S,
     ATTITUDE_SWITCH_EVENTS,
@@ -14,7 +15,6 @@ from navkf.drivers.mavlink.mapper import (
     MAX_SPECIFIC_FORCE_MPS2,
     MavlinkMapper,
 )
-from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.options import MavlinkOptions
 from navkf.samples import AccelSample, PositionFix, VelocityFix
 from tests.drivers.mavlink.packets import G, Sender, decode
@@ -90,7 +90,8 @@ def test_specific_force_up_to_the_bound_is_taken_beyond_rejected() -> None:
     edge = MAX_SPECIFIC_FORCE_MPS2 * 0.999_999
     (a,) = at(m, s.highres_imu(1_000, (0.0, 0.0, -edge)), T0)
     assert isinstance(a, AccelSample)
-    assert at(m, s.highres_imu(2_000, (0.0, 0.0, -MAX_SPECIFIC_FORCE_MPS2 * 1.000_001)), T0 + 1) == []
+    beyond = MAX_SPECIFIC_FORCE_MPS2 * 1.000_001
+    assert at(m, s.highres_imu(2_000, (0.0, 0.0, -beyond)), T0 + 1) == []
     assert at(m, s.highres_imu(3_000, (MAX_SPECIFIC_FORCE_MPS2, 10.0, 0.0)), T0 + 2) == []
     assert rejected(m, "HIGHRES_IMU") == {"absurd_value": 2}
 
@@ -199,8 +200,10 @@ def test_latitude_and_longitude_bounds(lat: float, lon: float, taken: bool) -> N
         assert rejected(m, "GPS_INPUT") == {"absurd_value": 1}
 
 
-@pytest.mark.parametrize(("axis", "fix", "taken"), [("up", 2, False), ("up", 3, True),
-                                                    ("north", 1, False), ("north", 2, True)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("axis", "fix", "taken"),
+    [("up", 2, False), ("up", 3, True), ("north", 1, False), ("north", 2, True)],
+)
 def test_a_vertical_aid_needs_a_3d_fix_a_horizontal_one_a_2d_fix(
     axis: str, fix: int, taken: bool
 ) -> None:
