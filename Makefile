@@ -89,7 +89,7 @@ test: lint typecheck unit unit-pure
 # MUTATION_BUDGET_S bounds each module's run.
 MODULES ?=
 MUTATION_BUDGET_S ?= 1800
-mutation: $(NATIVE)
+mutation: $(STAMP)
 	$(BIN)/python tools/mutation.py --modules "$(MODULES)" --budget-s $(MUTATION_BUDGET_S)
 
 bench: $(NATIVE)
