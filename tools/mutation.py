@@ -48,10 +48,10 @@ def module_name(path: str) -> str:
     return path.removeprefix("src/").removesuffix(".py").replace("/", ".")
 
 
-def _copy_pure_src(dest: Path) -> None:
+def _copy_pure_src(dest: Path, source: Path = REPO / "src") -> None:
     """``src/`` without compiled libraries or caches: every module is its ``.py``."""
     shutil.copytree(
-        REPO / "src",
+        source,
         dest,
         ignore=shutil.ignore_patterns("*.so", "*.pyd", "__pycache__", "*.egg-info"),
     )
