@@ -4,19 +4,23 @@ from __future__ import annotations
 
 import os
 import signal
+import stat
 import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from navkf.cli.log import log as log_command
 from navkf.errors import LogError, LogFormatError
 from navkf.logs import LogReader, LogWriter, recover
+from navkf.logs.reader import LogProblem
 from navkf.logs.recover import RECOVERED_METADATA
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
@@ -255,3 +259,299 @@ def test_recover_fsyncs_the_output_before_renaming_it(
     assert "replace" in names and "fsync" in names[: names.index("replace")]
     # the file fsynced before the rename was the complete output
     assert ("fsync", size) in events[: names.index("replace")]
+
+
+# -- every record field survives recovery ----------------------------------------------------
+
+Record = tuple[str, str, str, str, bytes, dict[str, str], int, int, int, bytes]
+
+
+def _records(path: Path) -> tuple[list[Record], list[int]]:
+    """Every message with every field a reader can see, in log-time order, and its channel id:
+    (topic, message encoding, schema name, schema encoding, schema data, channel metadata,
+    sequence, log time, publish time, data)."""
+    records: list[Record] = []
+    channel_ids: list[int] = []
+    with open(path, "rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+            records.append(
+                (
+                    channel.topic,
+                    channel.message_encoding,
+                    schema.name if schema else "",
+                    schema.encoding if schema else "",
+                    bytes(schema.data) if schema else b"",
+                    dict(channel.metadata),
+                    message.sequence,
+                    message.log_time,
+                    message.publish_time,
+                    bytes(message.data),
+                )
+            )
+            channel_ids.append(message.channel_id)
+    return records, channel_ids
+
+
+def _assert_same_channels(source_ids: list[int], recovered_ids: list[int]) -> None:
+    """Channel ids may be renumbered, but one source channel is one recovered channel."""
+    mapping: dict[int, int] = {}
+    for a, b in zip(source_ids, recovered_ids, strict=True):
+        assert mapping.setdefault(a, b) == b, f"source channel {a} split over {mapping[a]}, {b}"
+    assert len(set(mapping.values())) == len(mapping), "two source channels merged"
+
+
+def _summary_counts(path: Path) -> tuple[int, int]:
+    """(schemas, channels) in the file's summary."""
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    return len(summary.schemas), len(summary.channels)
+
+
+def _daemon_log(path: Path, killed: Path) -> None:
+    """A log written as the daemon writes it: log time = receive time (here 5 s after the
+    sensor stamp, with jitter), publish time = the sensor stamp, per-channel sequences and
+    the service metadata. ``killed`` is the file as a SIGKILL half way through leaves it:
+    a snapshot of the unfinished file, cut inside its last chunk."""
+    samples = sim_samples(6.0, seed=3)
+    metadata = {"navkf.service": {"vehicle": "v3", "config_toml": "[filter]\n"}}
+    with LogWriter(path, metadata=metadata, chunk_size=4 * 1024, flush_interval_s=None) as w:
+        for i, sample in enumerate(samples):
+            w.write(sample, log_time_ns=sample.stamp_ns + 5_000_000_000 + (i * 7919) % 3_000_000)
+            if i == len(samples) // 2:
+                w.flush()
+                killed.write_bytes(path.read_bytes())
+    with LogReader(killed) as reader:
+        last = reader.chunks[-1]
+    with open(killed, "r+b") as stream:
+        stream.truncate(last.offset + 30)
+
+
+def test_recovered_daemon_log_equals_the_original_in_every_record_field(tmp_path: Path) -> None:
+    """A daemon log's publish time is the sensor stamp, not the log time: recovery must keep
+    it, the sequences and the channels, or replay of the recovered file is silently wrong."""
+    original, killed = tmp_path / "daemon.mcap", tmp_path / "killed.mcap"
+    _daemon_log(original, killed)
+    out = tmp_path / "out.mcap"
+    report = recover(killed, out)
+    _assert_valid_indexed(out)
+    want, want_ids = _records(original)
+    got, got_ids = _records(out)
+    assert 0.3 * len(want) < len(got) < 0.6 * len(want)  # about half: the kill's snapshot
+    assert got == want[: len(got)]
+    _assert_same_channels(want_ids[: len(got)], got_ids)
+    # the fields that distinguish a daemon log really were there to be kept
+    assert all(r[8] < r[7] for r in got), "publish time is the stamp, before the log time"
+    assert {r[6] for r in got if r[0] == "/navkf/accel"} == set(range(report.kept["/navkf/accel"]))
+    assert report.first_ns == got[0][7] and report.last_ns == got[-1][7]
+    assert report.kept_messages == len(got) and not report.source_finished
+    assert report.kept == {t: sum(1 for r in got if r[0] == t) for t in {r[0] for r in got}}
+    assert _summary_counts(out) == _summary_counts(original)
+    with open(out, "rb") as stream:
+        reader = make_reader(stream)
+        header = reader.get_header()
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert header.library.endswith(" (recovered by navkf)") and len(header.library) > 21
+    assert metadata["navkf.service"] == {"vehicle": "v3", "config_toml": "[filter]\n"}
+    assert metadata[RECOVERED_METADATA]["source_finished"] == "false"
+    assert metadata[RECOVERED_METADATA]["messages"] == str(len(got))
+    assert metadata[RECOVERED_METADATA]["problems"] == str(sum(report.problem_counts.values()))
+    assert sum(report.problem_counts.values()) >= 2  # unfinished, and the cut chunk
+
+
+def _foreign_log(path: Path) -> None:
+    """An MCAP file as another tool writes it: channels with metadata, two channels sharing
+    a schema, one with none, sequences that do not start at 0, publish ≠ log time, and the
+    schemas and channels inside the chunks."""
+    with open(path, "wb") as stream:
+        writer = Writer(stream, chunk_size=2048, compression=CompressionType.NONE)
+        writer.start(profile="ros2", library="othertool 1.2")
+        imu = writer.register_schema("sensor_msgs/Imu", "ros2msg", b"float64 x\n")
+        gps = writer.register_schema("sensor_msgs/NavSatFix", "ros2msg", b"float64 lat\n")
+        channels = [
+            writer.register_channel("/imu/front", "cdr", imu, {"frame_id": "imu_front"}),
+            writer.register_channel("/imu/rear", "cdr", imu, {"frame_id": "imu_rear", "q": "1"}),
+            writer.register_channel("/gps", "cdr", gps, {}),
+            writer.register_channel("/raw", "application/octet-stream", 0, {"note": "no schema"}),
+        ]
+        for i in range(400):
+            cid = channels[i % len(channels)]
+            writer.add_message(
+                cid,
+                log_time=1_000_000_000 + i * 1_000_000,
+                data=bytes([i % 251]) * (1 + i % 13),
+                publish_time=900_000_000 + i * 999_000,
+                sequence=1000 + 3 * i,
+            )
+        writer.finish()  # type: ignore[no-untyped-call]
+
+
+def test_recovered_foreign_log_keeps_channel_metadata_schemas_and_sequences(
+    tmp_path: Path,
+) -> None:
+    original = tmp_path / "foreign.mcap"
+    _foreign_log(original)
+    with LogReader(original) as reader:
+        chunks = reader.chunks
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(original.read_bytes()[: chunks[-2].offset + 30])
+    out = tmp_path / "out.mcap"
+    report = recover(cut, out)
+    want, want_ids = _records(original)
+    got, got_ids = _records(out)
+    assert len(want) // 2 < len(got) < len(want)
+    assert got == want[: len(got)]
+    _assert_same_channels(want_ids[: len(got)], got_ids)
+    # two channels on one schema stay two channels on one schema; no schema is invented
+    assert _summary_counts(out) == (2, 4)
+    assert {r[5]["frame_id"] for r in got if "frame_id" in r[5]} == {"imu_front", "imu_rear"}
+    with open(out, "rb") as stream:
+        header = make_reader(stream).get_header()
+    assert (header.profile, header.library) == ("ros2", "othertool 1.2 (recovered by navkf)")
+    assert report.kept == {"/imu/front": len(got) // 4 + (len(got) % 4 > 0)} | {
+        t: sum(1 for r in got if r[0] == t) for t in ("/imu/rear", "/gps", "/raw")
+    }
+
+
+def test_recover_writes_the_compression_asked_for(tmp_path: Path) -> None:
+    src = tmp_path / "src.mcap"
+    _sim_log(src, 1.0, compression="none")
+    for compression, stored in (("zstd", "zstd"), ("lz4", "lz4"), ("none", "")):
+        out = tmp_path / f"{compression}.mcap"
+        recover(src, out, compression=compression)
+        with open(out, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+        assert summary is not None and summary.chunk_indexes
+        assert {c.compression for c in summary.chunk_indexes} == {stored}
+        assert mcap_messages(out) == mcap_messages(src)
+    with pytest.raises(LogError, match="compression must be one of zstd, lz4, none: 'gzip'"):
+        recover(src, tmp_path / "gzip.mcap", compression="gzip")
+    assert not (tmp_path / "gzip.mcap").exists()
+
+
+def test_an_intact_unfinished_log_is_lossless(tmp_path: Path) -> None:
+    """A file whose writer was killed between chunks lost nothing that reached the disk."""
+    src = tmp_path / "src.mcap"
+    snapshot = tmp_path / "snapshot.mcap"
+    samples = sim_samples(2.0)
+    with LogWriter(src, flush_interval_s=None) as writer:
+        for sample in samples:
+            writer.write(sample)
+        writer.flush()
+        snapshot.write_bytes(src.read_bytes())
+    report = recover(snapshot, tmp_path / "out.mcap")
+    assert report.problem_counts == {"unfinished": 1}
+    assert report.lossless and not report.source_finished
+    assert report.kept_messages == len(samples) and report.discarded_bytes == 0
+    assert report.valid_bytes == report.source_bytes == snapshot.stat().st_size
+    # a lost chunk alone, or any other problem alone, is a loss
+    assert not replace(report, lost_spans=[(1, 2)]).lossless
+    assert not replace(report, problem_counts={"unfinished": 1, "crc_mismatch": 1}).lossless
+    assert replace(report, problem_counts={}).lossless
+
+
+def test_describe_says_how_many_problems_it_does_not_list(tmp_path: Path) -> None:
+    src = tmp_path / "src.mcap"
+    _sim_log(src, 1.0)
+    report = recover(src, tmp_path / "out.mcap")
+    assert "more problems" not in report.describe() and "no messages" not in report.describe()
+    assert "log time 0.000 .. 1.000 s" in report.describe()
+    problem = LogProblem("crc_mismatch", "bad crc", str(src), 10)
+    shown = replace(report, problems=[problem], problem_counts={"crc_mismatch": 3})
+    text = shown.describe()
+    assert "problem [crc_mismatch]: bad crc" in text
+    assert "... and 2 more problems ({'crc_mismatch': 3})" in text
+    exact = replace(report, problems=[problem], problem_counts={"crc_mismatch": 1})
+    assert "more problems" not in exact.describe()
+    empty = replace(report, kept={}, first_ns=None, last_ns=None)
+    assert "kept 0 messages (no messages)" in empty.describe()
+    assert "messages (no messages)" in replace(report, last_ns=None).describe()
+    assert "messages (no messages)" in replace(report, first_ns=None).describe()
+
+
+def test_recover_fsyncs_the_folder_after_the_rename(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The rename itself must be durable: a power loss after recover() returned must not
+    bring back a folder without the output."""
+    src = tmp_path / "src.mcap"
+    _sim_log(src, 1.0)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    events: list[tuple[str, int, bool]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        info = os.fstat(fd)
+        events.append(("fsync", info.st_ino, stat.S_ISDIR(info.st_mode)))
+        real_fsync(fd)
+
+    def replace_(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> None:
+        events.append(("replace", 0, False))
+        real_replace(a, b)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace_)
+    fds_before = len(os.listdir("/proc/self/fd"))
+    recover(src, out_dir / "out.mcap")
+    assert len(os.listdir("/proc/self/fd")) == fds_before, "a descriptor was left open"
+    renamed = [e[0] for e in events].index("replace")
+    folder = ("fsync", out_dir.stat().st_ino, True)
+    assert folder in events[renamed:], events
+    assert ("fsync", tmp_path.stat().st_ino, True) not in events  # that folder did not change
+
+
+def test_a_folder_that_cannot_be_fsynced_does_not_fail_the_recovery(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Some file systems refuse to open or fsync a folder: the output is there all the same."""
+    src = tmp_path / "src.mcap"
+    _sim_log(src, 1.0)
+    real_fsync, real_open = os.fsync, os.open
+
+    def fsync(fd: int) -> None:
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise OSError(22, "Invalid argument")
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    fds_before = len(os.listdir("/proc/self/fd"))
+    recover(src, tmp_path / "a.mcap")
+    assert len(os.listdir("/proc/self/fd")) == fds_before
+    assert mcap_messages(tmp_path / "a.mcap") == mcap_messages(src)
+
+    def refuse_folders(path: str | os.PathLike[str], flags: int, *args: int) -> int:
+        if Path(path).is_dir():
+            raise OSError(13, "Permission denied")
+        return real_open(path, flags, *args)
+
+    monkeypatch.setattr(os, "open", refuse_folders)
+    recover(src, tmp_path / "b.mcap")
+    assert mcap_messages(tmp_path / "b.mcap") == mcap_messages(src)
+
+
+def test_a_failed_write_leaves_neither_output_nor_partial_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = tmp_path / "src.mcap"
+    _sim_log(src, 1.0)
+    with pytest.raises(LogError, match=r"missing/out.mcap.partial: cannot create: No such file"):
+        recover(src, tmp_path / "missing" / "out.mcap")
+
+    def full_disk(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    with pytest.raises(LogError, match=r"out.mcap: cannot write: No space left on device"):
+        recover(src, tmp_path / "out.mcap")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["src.mcap"]
+    monkeypatch.undo()
+
+    # an interruption (Ctrl-C) mid-copy: re-raised as is, nothing left behind
+    def interrupted(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Writer, "add_message", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        recover(src, tmp_path / "out.mcap")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["src.mcap"]

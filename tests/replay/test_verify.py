@@ -179,3 +179,161 @@ def test_killed_log_missing_an_estimate_in_the_middle_is_a_mismatch(
     assert mismatch is not None, result.describe()
     assert mismatch.index == 200 and mismatch.field == "stamp_ns"
     assert mismatch.seq == 202  # the recorded estimate that now stands where 201 was
+
+
+def test_same_value_compares_both_sides() -> None:
+    """Every rule holds whichever side is the recorded one."""
+    pairs_differ = [
+        (1.0, 1),  # a float is not the int of the same value
+        (math.nan, 1.0),  # NaN equals only NaN
+        (math.nan, 0.0),
+        (-0.0, 0.0),
+        (math.inf, -math.inf),
+        (2.0, 3.0),
+        ("3", 3),
+        (True, 1),  # a flag is not a count
+    ]
+    for a, b in pairs_differ:
+        assert not same_value(a, b), (a, b)
+        assert not same_value(b, a), (b, a)
+    for a in (0.0, -0.0, 1.5, -2.5e-300, math.inf, -math.inf, 7, "ok", None):
+        assert same_value(a, a), a
+    assert same_value(float("nan"), -math.nan)  # any NaN is NaN
+
+
+def test_first_mismatch_counts_both_sides_and_finds_the_field() -> None:
+    base = Estimate(1_000, 1, 0.5, 0.25, 0.0, 1.0, 1.0, 1.0, "ok")
+    stream = [base._replace(seq=i + 1, stamp_ns=(i + 1) * 1_000) for i in range(5)]
+    lost = first_mismatch(stream, stream[:2])  # three recorded estimates not replayed
+    assert lost is not None
+    assert (lost.index, lost.field, lost.seq, lost.stamp_ns) == (2, "count", 3, 3_000)
+    assert (lost.expected, lost.got) == (5, 2)
+    extra = first_mismatch(stream[:2], stream)  # three replayed estimates not recorded
+    assert extra is not None
+    assert (extra.index, extra.field, extra.seq, extra.stamp_ns) == (2, "count", 3, 3_000)
+    assert (extra.expected, extra.got) == (2, 5)
+    assert first_mismatch([], []) is None
+    none_replayed = first_mismatch(stream[:1], [])
+    assert none_replayed is not None and (none_replayed.expected, none_replayed.got) == (1, 0)
+    changed = [*stream[:3], stream[3]._replace(status="degraded"), stream[4]]
+    mismatch = first_mismatch(stream, changed)
+    assert mismatch is not None
+    assert (mismatch.index, mismatch.field, mismatch.seq, mismatch.stamp_ns) == (
+        3,
+        "status",
+        4,
+        4_000,
+    )
+    assert (mismatch.expected, mismatch.got) == ("ok", "degraded")
+    # the first differing field in declaration order, not a later one
+    two = stream[0]._replace(position_m=9.0, status="degraded")
+    first = first_mismatch(stream[:1], [two])
+    assert first is not None and (first.field, first.expected, first.got) == (
+        "position_m",
+        0.5,
+        9.0,
+    )
+
+
+def test_mismatch_describe_says_where_and_what() -> None:
+    from navkf.replay.verify import Mismatch
+
+    field = Mismatch(4, "velocity_mps", 5, 1_500_000_000, 0.25, 0.5)
+    assert field.describe() == (
+        "estimate #4 (seq 5, stamp 1.500000000 s): velocity_mps expected 0.25, got 0.5"
+    )
+    count = Mismatch(7, "count", 8, 2_000_000_000, 10, 7)
+    assert count.describe() == (
+        "estimate #7 (seq 8, stamp 2.000000000 s): 10 estimates recorded, 7 replayed"
+    )
+    assert Mismatch(0, "count", None, None, 0, 3).describe() == (
+        "estimate #0: 0 estimates recorded, 3 replayed"
+    )
+    assert Mismatch(2, "status", 3, None, "ok", "x").describe() == (
+        "estimate #2 (seq 3): status expected 'ok', got 'x'"
+    )
+
+
+def test_verify_result_describe_counts_the_unrecorded_estimates(tmp_path: Path) -> None:
+    from navkf.replay.verify import Mismatch, VerifyResult
+
+    result = VerifyResult(tmp_path / "a.mcap", "closed_loop", "defaults", recorded=9, inputs=20)
+    assert result.identical
+    text = result.describe()
+    assert "20 inputs replayed with approach closed_loop (filter config from defaults)" in text
+    assert "identical: all 9 recorded estimates reproduced" in text
+    assert "replayed from inputs logged after" not in text and "MISMATCH" not in text
+    result.unrecorded = 1
+    assert "and 1 estimate replayed from inputs logged after" in result.describe()
+    result.unrecorded = 3
+    assert "and 3 estimates replayed from inputs logged after" in result.describe()
+    result.mismatch = Mismatch(1, "seq", 2, 10, 2, 3)
+    assert not result.identical
+    assert result.describe().endswith(
+        "\n  MISMATCH at estimate #1 (seq 2, stamp 0.000000010 s): seq expected 2, got 3"
+    )
+
+
+def test_verify_log_counts_and_times_what_it_replayed(sim_log: SimLog, tmp_path: Path) -> None:
+    import time
+
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(3.0, seed=2), out)
+    with LogReader(out) as reader:
+        topics = [topic for topic, _, _ in reader.iter_raw()]
+    started = time.perf_counter()
+    result = verify_log(out)
+    elapsed_s = time.perf_counter() - started
+    assert result.identical, result.describe()
+    assert result.inputs == sum(1 for t in topics if t in ("/navkf/accel", "/navkf/position"))
+    assert result.recorded == result.replayed == topics.count("/navkf/estimate") == 301
+    assert not result.cut and result.unrecorded == 0
+    assert 0.0 < result.wall_s <= elapsed_s
+    assert result.problem_counts == {} and result.problems == []
+    assert result.source == out and result.config_origin != ""
+
+
+def test_verify_log_takes_the_approach_named_else_the_recorded_one(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    """A log whose metadata configures one approach but whose estimates name another is
+    verified with the recorded one, and the origin says so; a named approach wins over both."""
+    from navkf.replay import resolve_filter
+
+    source = sim_log(3.0)
+    direct, closed = tmp_path / "direct.mcap", tmp_path / "closed.mcap"
+    replay_log(source, direct, setup=resolve_filter(approach="direct"))
+    replay_log(source, closed)
+    mixed = tmp_path / "mixed.mcap"  # closed_loop metadata, direct estimates
+    with LogReader(closed) as meta:
+        metadata = meta.metadata
+    with LogReader(direct) as reader, LogWriter(mixed, metadata=metadata) as writer:
+        for topic, log_time, data in reader.iter_raw():
+            writer.write_raw(topic, data, log_time)
+    recorded = verify_log(mixed)
+    assert recorded.identical and recorded.approach == "direct"
+    assert recorded.config_origin == (
+        "log metadata navkf.replay, approach direct from the recorded estimates"
+    )
+    plain = verify_log(closed)
+    assert plain.approach == "closed_loop" and plain.config_origin == "log metadata navkf.replay"
+    named = verify_log(mixed, approach="closed_loop")
+    assert named.approach == "closed_loop" and not named.identical
+    assert named.config_origin == "log metadata navkf.replay"
+    given = verify_log(mixed, setup=resolve_filter(approach="direct"))
+    assert given.identical and given.config_origin == "defaults, approach direct from --approach"
+
+
+def test_verify_log_refuses_a_log_whose_estimates_do_not_decode(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    """The estimate channel is there but none of its messages is readable: nothing to verify,
+    not "identical" (and not a count mismatch blamed on the replay)."""
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(2.0), out)
+    bad = tmp_path / "bad.mcap"
+    with LogReader(out) as reader, LogWriter(bad, metadata=reader.metadata) as writer:
+        for topic, log_time, data in reader.iter_raw():
+            writer.write_raw(topic, b"{not json" if topic == "/navkf/estimate" else data, log_time)
+    with pytest.raises(ReplayError, match="has no readable estimates: nothing to verify"):
+        verify_log(bad)
