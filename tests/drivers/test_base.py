@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
+import logging
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterable
@@ -137,3 +141,135 @@ def test_stop_reports_a_reader_thread_that_does_not_end() -> None:
     finally:
         release.set()
     assert driver.finished.wait(5.0)
+
+
+def test_start_opens_the_source_and_a_failed_open_starts_nothing() -> None:
+    class Opening(ScriptedDriver):
+        opened = 0
+        fail = True
+
+        def open(self) -> None:
+            self.opened += 1
+            if self.fail:
+                raise DriverError("no such device")
+
+    driver = Opening([1])
+    with pytest.raises(DriverError, match="no such device"):
+        driver.start(SampleBus(4))
+    assert driver.opened == 1 and not driver.finished.is_set()
+    driver.fail = False  # the link is back: the same driver can start now
+    bus = SampleBus(4)
+    _run(driver, bus)
+    assert driver.opened == 2 and bus.get(0.01) is not None
+
+
+def test_stopping_says_whether_stop_was_asked() -> None:
+    driver = ScriptedDriver([])
+    assert not driver.stopping
+    driver.start(SampleBus(4))
+    driver.stop()
+    assert driver.stopping
+
+
+def test_an_io_error_backs_off_before_polling_again() -> None:
+    """A dead link must not be polled in a busy loop (0.1 s between attempts)."""
+    polled: list[float] = []
+
+    class Flaky(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            polled.append(time.monotonic())
+            return super().poll()
+
+    driver = Flaky(["io", "io", "io", "io", 1])
+    bus = SampleBus(4)
+    _run(driver, bus)
+    gaps = sorted(b - a for a, b in itertools.pairwise(polled[:5]))
+    assert gaps[0] >= 0.1
+    assert gaps[len(gaps) // 2] < 0.19  # the median: a loaded machine may stretch one
+    assert driver.counters["errors"] == 4 and bus.get(0.01) is not None
+
+
+def test_an_idle_source_sleeps_between_polls_and_a_busy_one_does_not() -> None:
+    class Idle(ScriptedDriver):
+        idle_sleep_s = 0.01
+        polls = 0
+
+        def poll(self) -> Iterable[Sample] | None:
+            self.polls += 1
+            return []
+
+    idle = Idle([])
+    idle.start(SampleBus(4))
+    time.sleep(0.2)
+    idle.stop()
+    assert 2 <= idle.polls <= 21  # one poll per idle_sleep_s at most, not a spin
+
+    class Busy(ScriptedDriver):
+        idle_sleep_s = 0.05
+
+    busy = Busy(list(range(20)))
+    bus = SampleBus(32)
+    start = time.monotonic()
+    _run(busy, bus)
+    assert time.monotonic() - start < 0.5  # 20 productive polls: no idle sleep after any
+    assert busy.counters["decoded"] == 20
+
+
+def test_a_crashing_poll_is_logged_with_its_source(caplog: pytest.LogCaptureFixture) -> None:
+    class Buggy(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            raise KeyError("frame")
+
+    with caplog.at_level(logging.ERROR, logger="navkf.drivers"):
+        _run(Buggy([], source="gps1"), SampleBus(4))
+    records = [r for r in caplog.records if r.name == "navkf.drivers"]
+    assert len(records) == 1
+    assert records[0].getMessage() == "source gps1 failed and has ended"
+    assert records[0].exc_info is not None and records[0].exc_info[0] is KeyError
+
+
+def test_stats_of_a_clean_source_carry_only_its_counters() -> None:
+    driver = ScriptedDriver([1, 2])
+    _run(driver, SampleBus(4))
+    assert driver.stats() == {"received": 2, "decoded": 2}
+    assert driver.take_events() == []
+
+
+def test_stop_waits_two_seconds_by_default_for_a_stuck_reader() -> None:
+    release = threading.Event()
+
+    class Stuck(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            release.wait(10.0)
+            return None
+
+    driver = Stuck([])
+    driver.start(SampleBus(4))
+    start = time.monotonic()
+    try:
+        with pytest.raises(DriverError, match="did not end in 2 s"):
+            driver.stop()
+        assert 1.9 <= time.monotonic() - start < 3.5
+    finally:
+        release.set()
+    assert driver.finished.wait(5.0)
+
+
+def test_a_stuck_reader_thread_does_not_keep_the_process_alive() -> None:
+    """The reader is a daemon thread: a source stuck in I/O cannot block the exit."""
+    code = """
+import threading
+from navkf.bus import SampleBus
+from navkf.drivers.base import Driver
+class Stuck(Driver):
+    def poll(self):
+        threading.Event().wait(60)
+Stuck().start(SampleBus(4))
+print("started", flush=True)
+"""
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=10, check=False
+    )
+    assert proc.returncode == 0 and proc.stdout == "started\n", proc.stderr
+    assert time.monotonic() - start < 10
