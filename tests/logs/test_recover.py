@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import stat
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -333,7 +335,12 @@ def test_recovered_daemon_log_equals_the_original_in_every_record_field(tmp_path
     original, killed = tmp_path / "daemon.mcap", tmp_path / "killed.mcap"
     _daemon_log(original, killed)
     out = tmp_path / "out.mcap"
-    report = recover(killed, out)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = recover(killed, out)
+        gc.collect()
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)], "a file left open"
+    assert (report.source, report.output) == (killed, out)
     _assert_valid_indexed(out)
     want, want_ids = _records(original)
     got, got_ids = _records(out)
@@ -463,6 +470,26 @@ def test_describe_says_how_many_problems_it_does_not_list(tmp_path: Path) -> Non
     assert "... and 2 more problems ({'crc_mismatch': 3})" in text
     exact = replace(report, problems=[problem], problem_counts={"crc_mismatch": 1})
     assert "more problems" not in exact.describe()
+    one = replace(report, problems=[problem], problem_counts={"crc_mismatch": 2})
+    assert "... and 1 more problems ({'crc_mismatch': 2})" in one.describe()
+    size = src.stat().st_size
+    assert f"  source: finished, {size} bytes, {size} in complete records, 0 discarded" in text
+    cut = replace(
+        report,
+        source_finished=False,
+        valid_bytes=size - 1000,
+        first_ns=250_000_000,
+        last_ns=4_750_000_000,
+        lost_spans=[(1_500_000_000, 2_250_000_000), (3_000_000_000, 3_125_000_000)],
+    )
+    lines = cut.describe().splitlines()
+    assert "(log time 0.250 .. 4.750 s)" in lines[1]
+    assert lines[-3:] == [
+        f"  source: not finished (no summary), {size} bytes, {size - 1000} in complete records,"
+        " 1000 discarded",
+        "  lost: a chunk covering log time 1.500 .. 2.250 s",
+        "  lost: a chunk covering log time 3.000 .. 3.125 s",
+    ]
     empty = replace(report, kept={}, first_ns=None, last_ns=None)
     assert "kept 0 messages (no messages)" in empty.describe()
     assert "messages (no messages)" in replace(report, last_ns=None).describe()
@@ -530,6 +557,19 @@ def test_a_folder_that_cannot_be_fsynced_does_not_fail_the_recovery(
     assert mcap_messages(tmp_path / "b.mcap") == mcap_messages(src)
 
 
+def _open_files_named(name: str) -> list[str]:
+    """This process's open files whose path contains ``name`` (deleted ones included)."""
+    found = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue  # the descriptor listdir itself used
+        if name in target:
+            found.append(target)
+    return found
+
+
 def test_a_failed_write_leaves_neither_output_nor_partial_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -542,8 +582,20 @@ def test_a_failed_write_leaves_neither_output_nor_partial_file(
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "replace", full_disk)
-    with pytest.raises(LogError, match=r"out.mcap: cannot write: No space left on device"):
+    with pytest.raises(LogError, match=r"out.mcap: cannot write: No space left on device") as e:
         recover(src, tmp_path / "out.mcap")
+    # closed before raising, not whenever the traceback (which holds it) is collected
+    assert not _open_files_named("out.mcap.partial"), e.traceback
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["src.mcap"]
+    monkeypatch.undo()
+
+    def failing_disk(fd: int) -> None:
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(os, "fsync", failing_disk)
+    with pytest.raises(LogError, match=r"out.mcap: cannot write: Input/output error") as e:
+        recover(src, tmp_path / "out.mcap")
+    assert not _open_files_named("out.mcap.partial"), e.traceback
     assert sorted(p.name for p in tmp_path.iterdir()) == ["src.mcap"]
     monkeypatch.undo()
 
@@ -552,6 +604,7 @@ def test_a_failed_write_leaves_neither_output_nor_partial_file(
         raise KeyboardInterrupt
 
     monkeypatch.setattr(Writer, "add_message", interrupted)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt) as e:
         recover(src, tmp_path / "out.mcap")
+    assert not _open_files_named("out.mcap.partial"), e.traceback
     assert sorted(p.name for p in tmp_path.iterdir()) == ["src.mcap"]

@@ -257,6 +257,10 @@ def test_mismatch_describe_says_where_and_what() -> None:
 def test_verify_result_describe_counts_the_unrecorded_estimates(tmp_path: Path) -> None:
     from navkf.replay.verify import Mismatch, VerifyResult
 
+    fresh = VerifyResult(tmp_path / "a.mcap", "closed_loop", "defaults")
+    assert (fresh.recorded, fresh.replayed, fresh.inputs, fresh.unrecorded) == (0, 0, 0, 0)
+    assert (fresh.cut, fresh.wall_s, fresh.mismatch) == (False, 0.0, None)
+    assert (fresh.problem_counts, fresh.problems) == ({}, [])
     result = VerifyResult(tmp_path / "a.mcap", "closed_loop", "defaults", recorded=9, inputs=20)
     assert result.identical
     text = result.describe()
