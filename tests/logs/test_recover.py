@@ -608,3 +608,29 @@ def test_a_failed_write_leaves_neither_output_nor_partial_file(
         recover(src, tmp_path / "out.mcap")
     assert not _open_files_named("out.mcap.partial"), e.traceback
     assert sorted(p.name for p in tmp_path.iterdir()) == ["src.mcap"]
+
+
+def test_messages_of_a_channel_whose_schema_is_missing_are_kept_without_one(
+    tmp_path: Path,
+) -> None:
+    """Hostile or buggy input: a channel names a schema the file lacks. Its messages are data
+    all the same: kept (schemaless, as nothing can be said of their schema), and reported."""
+    src = tmp_path / "orphan.mcap"
+    with open(src, "wb") as stream:
+        writer = Writer(stream, compression=CompressionType.NONE)
+        writer.start()
+        schema = writer.register_schema("a", "ros2msg", b"x")
+        ok = writer.register_channel("/ok", "cdr", schema, {})
+        orphan = writer.register_channel("/orphan", "cdr", 99, {"k": "v"})
+        for i in range(10):
+            writer.add_message(ok if i % 2 else orphan, i, b"d%d" % i, 100 + i, 7 * i)
+        writer.finish()  # type: ignore[no-untyped-call]
+    out = tmp_path / "out.mcap"
+    report = recover(src, out)
+    assert report.kept == {"/ok": 5, "/orphan": 5}
+    assert report.problem_counts == {"unknown_schema": 1} and not report.lossless
+    assert "refers to schema id 99" in report.describe()
+    got, _ = _records(out)
+    kept = [(r[0], r[2], r[5]) for r in got]
+    assert kept == [("/ok", "a", {}) if i % 2 else ("/orphan", "", {"k": "v"}) for i in range(10)]
+    assert [r[6:] for r in got] == [(7 * i, i, 100 + i, b"d%d" % i) for i in range(10)]

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from navkf import wire
+from navkf.errors import LogError
 from navkf.logs import LogReader, LogWriter, recover
 from navkf.replay import ReplayError, first_mismatch, replay_log, verify_log
 from navkf.replay.verify import same_value
@@ -94,8 +95,41 @@ def test_verify_uses_the_recorded_approach(sim_log: SimLog, tmp_path: Path) -> N
 
 
 def test_verify_needs_estimates(sim_log: SimLog) -> None:
-    with pytest.raises(ReplayError, match="nothing to verify"):
+    with pytest.raises(ReplayError, match="no /navkf/estimate in the log: nothing to verify"):
         verify_log(sim_log(2.0))
+
+
+def _copy_topics(source: Path, target: Path, topics: set[str], *, metadata: bool) -> Path:
+    with LogReader(source) as reader:
+        meta = reader.metadata if metadata else None
+        with LogWriter(target, metadata=meta) as writer:
+            for topic, log_time, data in reader.iter_raw(topics):
+                writer.write_raw(topic, data, log_time)
+    return target
+
+
+def test_verify_needs_inputs(sim_log: SimLog, tmp_path: Path) -> None:
+    """Estimates alone cannot be verified: a clear error, not a count mismatch."""
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(2.0), out)
+    only = _copy_topics(out, tmp_path / "only.mcap", {"/navkf/estimate"}, metadata=True)
+    with pytest.raises(LogError, match="no estimator inputs"):
+        verify_log(only)
+
+
+def test_verify_without_filter_metadata_uses_the_defaults(sim_log: SimLog, tmp_path: Path) -> None:
+    """The recorded approach is the default one: the origin is the defaults, unqualified."""
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(2.0), out)
+    bare = _copy_topics(
+        out,
+        tmp_path / "bare.mcap",
+        {"/navkf/accel", "/navkf/position", "/navkf/estimate"},
+        metadata=False,
+    )
+    result = verify_log(bare)
+    assert result.identical and result.approach == "closed_loop"
+    assert result.config_origin == "defaults"
 
 
 def _copy_messages(source: Path, target: Path, keep: Callable[[int, str], bool]) -> Path:
