@@ -23,7 +23,7 @@ from navkf.cli.log import log as log_command
 from navkf.errors import LogError, LogFormatError
 from navkf.logs import LogReader, LogWriter, recover
 from navkf.logs.reader import LogProblem
-from navkf.logs.recover import RECOVERED_METADATA
+from navkf.logs.recover import RECOVERED_METADATA, RecoverReport
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
 NAVKF = [sys.executable, "-c", "import sys; from navkf.cli import main; sys.exit(main())"]
@@ -335,6 +335,7 @@ def test_recovered_daemon_log_equals_the_original_in_every_record_field(tmp_path
     original, killed = tmp_path / "daemon.mcap", tmp_path / "killed.mcap"
     _daemon_log(original, killed)
     out = tmp_path / "out.mcap"
+    before_ns = time.time_ns()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         report = recover(killed, out)
@@ -361,6 +362,8 @@ def test_recovered_daemon_log_equals_the_original_in_every_record_field(tmp_path
     assert header.library.endswith(" (recovered by navkf)") and len(header.library) > 21
     assert metadata["navkf.service"] == {"vehicle": "v3", "config_toml": "[filter]\n"}
     assert metadata[RECOVERED_METADATA]["source_finished"] == "false"
+    assert metadata[RECOVERED_METADATA]["source"] == str(killed)
+    assert before_ns <= int(metadata[RECOVERED_METADATA]["recovered_unix_ns"]) <= time.time_ns()
     assert metadata[RECOVERED_METADATA]["messages"] == str(len(got))
     assert metadata[RECOVERED_METADATA]["problems"] == str(sum(report.problem_counts.values()))
     assert sum(report.problem_counts.values()) >= 2  # unfinished, and the cut chunk
@@ -434,6 +437,12 @@ def test_recover_writes_the_compression_asked_for(tmp_path: Path) -> None:
     with pytest.raises(LogError, match="compression must be one of zstd, lz4, none: 'gzip'"):
         recover(src, tmp_path / "gzip.mcap", compression="gzip")
     assert not (tmp_path / "gzip.mcap").exists()
+
+
+def test_a_report_made_by_hand_has_no_problems_by_default(tmp_path: Path) -> None:
+    report = RecoverReport(tmp_path / "a", tmp_path / "b", True, 10, 10, {"/x": 2}, 1, 2, [])
+    assert (report.problems, report.problem_counts) == ([], {})
+    assert report.lossless and report.kept_messages == 2 and report.discarded_bytes == 0
 
 
 def test_an_intact_unfinished_log_is_lossless(tmp_path: Path) -> None:
@@ -634,3 +643,34 @@ def test_messages_of_a_channel_whose_schema_is_missing_are_kept_without_one(
     kept = [(r[0], r[2], r[5]) for r in got]
     assert kept == [("/ok", "a", {}) if i % 2 else ("/orphan", "", {"k": "v"}) for i in range(10)]
     assert [r[6:] for r in got] == [(7 * i, i, 100 + i, b"d%d" % i) for i in range(10)]
+
+
+def test_a_schema_record_with_the_reserved_id_0_is_not_given_to_schemaless_channels(
+    tmp_path: Path,
+) -> None:
+    """Schema id 0 means "no schema" (MCAP spec): a hostile file that also holds a Schema
+    record numbered 0 must not make its schemaless channels gain that schema."""
+    src = tmp_path / "zero.mcap"
+    with open(src, "wb") as stream:
+        # no CRCs: the patch below must not make the chunk unreadable
+        writer = Writer(stream, compression=CompressionType.NONE, enable_crcs=False)
+        writer.start()
+        writer.register_schema("bogus", "ros2msg", b"evil")
+        raw = writer.register_channel("/raw", "application/octet-stream", 0, {})
+        for i in range(5):
+            writer.add_message(raw, i, b"r%d" % i, i, i)
+        writer.finish()  # type: ignore[no-untyped-call]
+    data = src.read_bytes()
+    numbered_1 = b"\x01\x00" + len(b"bogus").to_bytes(4, "little") + b"bogus"
+    assert data.count(numbered_1) >= 1
+    src.write_bytes(data.replace(numbered_1, b"\x00\x00" + numbered_1[2:]))
+    with LogReader(src) as reader:
+        assert 0 in reader.schemas  # the premise: the reader did see a schema numbered 0
+    out = tmp_path / "out.mcap"
+    report = recover(src, out)
+    assert report.kept == {"/raw": 5}
+    got, _ = _records(out)
+    assert [(r[0], r[2], r[3], r[4], r[9]) for r in got] == [
+        ("/raw", "", "", b"", b"r%d" % i) for i in range(5)
+    ]
+    assert _summary_counts(out) == (0, 1)
