@@ -195,6 +195,29 @@ def test_finished_log_missing_its_last_estimate_is_a_mismatch(
     mismatch = result.mismatch
     assert mismatch is not None and mismatch.field == "count"
     assert (mismatch.expected, mismatch.got) == (estimates_before, estimates_before + 1)
+    # where: the replayed estimate that has no recorded one (seq from 1, 10 ms apart)
+    assert (mismatch.index, mismatch.seq) == (estimates_before, estimates_before + 1)
+    assert mismatch.stamp_ns == estimates_before * 10_000_000
+
+
+def test_recorded_estimates_past_the_last_input_are_a_mismatch(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    """Inputs lost at the end, estimates kept: the recorded estimates nothing reproduces."""
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(6.0, seed=4), out)
+    cut, estimates_before = _cut_after_an_input(out)
+    with LogReader(out) as reader:
+        total = sum(1 for topic, _, _ in reader.iter_raw() if topic == "/navkf/estimate")
+    no_tail = tmp_path / "no-tail.mcap"
+    _copy_messages(out, no_tail, lambda i, topic: i < cut or topic == "/navkf/estimate")
+    result = verify_log(no_tail)
+    mismatch = result.mismatch
+    assert mismatch is not None and mismatch.field == "count", result.describe()
+    assert (mismatch.expected, mismatch.got) == (total, estimates_before)
+    assert (mismatch.index, mismatch.seq) == (estimates_before, estimates_before + 1)
+    assert mismatch.stamp_ns == estimates_before * 10_000_000
+    assert result.recorded == total and result.replayed == estimates_before
 
 
 def test_killed_log_missing_an_estimate_in_the_middle_is_a_mismatch(
