@@ -273,3 +273,21 @@ print("started", flush=True)
     )
     assert proc.returncode == 0 and proc.stdout == "started\n", proc.stderr
     assert time.monotonic() - start < 10
+
+
+def test_a_crash_after_good_frames_ends_the_source_there() -> None:
+    """Nothing more is read or re-emitted once poll has crashed."""
+
+    class CrashesOnce(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            if self.script and self.script[0] == "crash":
+                self.script.pop(0)
+                raise ZeroDivisionError("division by zero")
+            return super().poll()
+
+    bus = SampleBus(8)
+    driver = CrashesOnce([1, "crash", 2])
+    _run(driver, bus)
+    assert [s.stamp_ns for s in iter(lambda: bus.get(0.01), None)] == [1]
+    assert driver.script == [2], "the source was polled after it crashed"
+    assert driver.counters["errors"] == 1 and driver.counters["decoded"] == 1
