@@ -291,3 +291,21 @@ def test_a_crash_after_good_frames_ends_the_source_there() -> None:
     assert [s.stamp_ns for s in iter(lambda: bus.get(0.01), None)] == [1]
     assert driver.script == [2], "the source was polled after it crashed"
     assert driver.counters["errors"] == 1 and driver.counters["decoded"] == 1
+
+
+def test_stop_before_start_just_closes() -> None:
+    driver = ScriptedDriver([1])
+    driver.stop()
+    assert driver.closed and driver.stopping and not driver.finished.is_set()
+
+
+def test_an_exhausted_source_ends_its_thread_cleanly(monkeypatch: pytest.MonkeyPatch) -> None:
+    """End of source is not an error: nothing escapes the reader thread."""
+    escaped: list[type[BaseException] | None] = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: escaped.append(args.exc_type))
+    for script in ([], [1, 2]):
+        driver = ScriptedDriver(list(script))
+        _run(driver, SampleBus(4))
+        assert driver.counters["decoded"] == len(script) and driver.last_error == ""
+        assert driver._thread is not None and not driver._thread.is_alive()
+    assert escaped == []
