@@ -508,3 +508,45 @@ def test_file_size_limit_leaves_a_valid_prefix_the_writer_accounts_for(tmp_path:
     # a clean prefix: unfinished (no room for the summary), nothing torn or corrupt
     assert kinds == {"unfinished"}, kinds
     assert readable == report["messages"] > 0
+
+
+@pytest.mark.parametrize(
+    ("option", "bad", "good"),
+    [
+        ("chunk_size", [0, -1], [1, 4096]),
+        ("flush_interval_s", [0.0, -0.5], [None, 1e-6, 2.0]),
+        ("rotate_bytes", [0, -1], [None, 1, 10_000]),
+        ("rotate_s", [0.0, -1.0], [None, 1e-6, 60.0]),
+        ("compression", ["gzip", ""], ["zstd", "lz4", "none"]),
+    ],
+)
+def test_each_option_is_checked_on_both_sides_of_its_bound(
+    tmp_path: Path, option: str, bad: list[object], good: list[object]
+) -> None:
+    for value in bad:
+        with pytest.raises(ConfigError) as info:
+            LogWriter(tmp_path / "bad.mcap", **{option: value})  # type: ignore[arg-type]
+        assert len(info.value.problems) == 1 and option in str(info.value)
+        assert not list(tmp_path.iterdir()), "a refused writer created a file"
+    for i, value in enumerate(good):
+        with LogWriter(tmp_path / f"good{i}.mcap", **{option: value}) as writer:  # type: ignore[arg-type]
+            writer.write(AccelSample(1, 0.5))
+        assert [[(t, lt) for t, lt, _, _ in mcap_messages(p)] for p in writer.paths] == [
+            [("/navkf/accel", 1)]
+        ]
+
+
+def test_sequences_count_from_0_per_channel(tmp_path: Path) -> None:
+    path = tmp_path / "seq.mcap"
+    with LogWriter(path, chunk_size=512) as writer:
+        for i in range(30):
+            writer.write(AccelSample(2 * i, 0.0))
+            if i % 3 == 0:
+                writer.write(PositionFix(2 * i + 1, 1.0, 2.0))
+    with open(path, "rb") as stream:
+        seen = [
+            (channel.topic, message.sequence)
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=True)
+        ]
+    assert [s for t, s in seen if t == "/navkf/accel"] == list(range(30))
+    assert [s for t, s in seen if t == "/navkf/position"] == list(range(10))
