@@ -550,3 +550,31 @@ def test_sequences_count_from_0_per_channel(tmp_path: Path) -> None:
         ]
     assert [s for t, s in seen if t == "/navkf/accel"] == list(range(30))
     assert [s for t, s in seen if t == "/navkf/position"] == list(range(10))
+
+
+def test_equal_log_times_are_in_order_within_and_across_chunks(tmp_path: Path) -> None:
+    path = tmp_path / "eq.mcap"
+    with LogWriter(path, flush_interval_s=None) as writer:
+        writer.write(AccelSample(5, 0.0))
+        writer.write(AccelSample(5, 1.0))
+        writer.flush()  # the next message starts a chunk at the previous chunk's end time
+        writer.write(AccelSample(5, 2.0))
+        writer.write(AccelSample(4, 3.0))  # this one is out of order
+    assert writer.counters["out_of_order"] == 1
+    assert [lt for _, lt, _, _ in mcap_messages(path)] == [4, 5, 5, 5]
+
+
+def test_a_topic_cannot_be_redeclared_once_it_has_messages(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    with LogWriter(path) as writer:
+        writer.add_topic("/debug/text", "debug.Text", b'{"type": "object"}')
+        writer.add_topic("/debug/text", "debug.Text2", b'{"type": "object"}')  # not yet used
+        writer.write_raw("/debug/text", b'{"text": "hi"}', 3)
+        with pytest.raises(LogError, match="topic '/debug/text' already has messages"):
+            writer.add_topic("/debug/text", "debug.Other", b"{}")
+        writer.write_raw("/debug/text", b'{"text": "again"}', 4)
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    assert [s.name for s in summary.schemas.values()] == ["debug.Text2"]
+    assert [d for _, _, _, d in mcap_messages(path)] == [b'{"text": "hi"}', b'{"text": "again"}']
