@@ -509,3 +509,73 @@ def test_file_size_limit_leaves_a_valid_prefix_the_writer_accounts_for(tmp_path:
     # a clean prefix: unfinished (no room for the summary), nothing torn or corrupt
     assert kinds == {"unfinished"}, kinds
     assert readable == report["messages"] > 0
+
+
+@pytest.mark.parametrize(
+    ("option", "bad", "good"),
+    [
+        ("chunk_size", [0, -1], [1, 4096]),
+        ("flush_interval_s", [0.0, -0.5], [None, 1e-6, 2.0]),
+        ("rotate_bytes", [0, -1], [None, 1, 10_000]),
+        ("rotate_s", [0.0, -1.0], [None, 1e-6, 60.0]),
+        ("compression", ["gzip", ""], ["zstd", "lz4", "none"]),
+    ],
+)
+def test_each_option_is_checked_on_both_sides_of_its_bound(
+    tmp_path: Path, option: str, bad: list[object], good: list[object]
+) -> None:
+    for value in bad:
+        with pytest.raises(ConfigError) as info:
+            LogWriter(tmp_path / "bad.mcap", **{option: value})  # type: ignore[arg-type]
+        assert len(info.value.problems) == 1 and option in str(info.value)
+        assert not list(tmp_path.iterdir()), "a refused writer created a file"
+    for i, value in enumerate(good):
+        with LogWriter(tmp_path / f"good{i}.mcap", **{option: value}) as writer:  # type: ignore[arg-type]
+            writer.write(AccelSample(1, 0.5))
+        assert [[(t, lt) for t, lt, _, _ in mcap_messages(p)] for p in writer.paths] == [
+            [("/navkf/accel", 1)]
+        ]
+
+
+def test_sequences_count_from_0_per_channel(tmp_path: Path) -> None:
+    path = tmp_path / "seq.mcap"
+    with LogWriter(path, chunk_size=512) as writer:
+        for i in range(30):
+            writer.write(AccelSample(2 * i, 0.0))
+            if i % 3 == 0:
+                writer.write(PositionFix(2 * i + 1, 1.0, 2.0))
+    with open(path, "rb") as stream:
+        seen = [
+            (channel.topic, message.sequence)
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=True)
+        ]
+    assert [s for t, s in seen if t == "/navkf/accel"] == list(range(30))
+    assert [s for t, s in seen if t == "/navkf/position"] == list(range(10))
+
+
+def test_equal_log_times_are_in_order_within_and_across_chunks(tmp_path: Path) -> None:
+    path = tmp_path / "eq.mcap"
+    with LogWriter(path, flush_interval_s=None) as writer:
+        writer.write(AccelSample(5, 0.0))
+        writer.write(AccelSample(5, 1.0))
+        writer.flush()  # the next message starts a chunk at the previous chunk's end time
+        writer.write(AccelSample(5, 2.0))
+        writer.write(AccelSample(4, 3.0))  # this one is out of order
+    assert writer.counters["out_of_order"] == 1
+    assert [lt for _, lt, _, _ in mcap_messages(path)] == [4, 5, 5, 5]
+
+
+def test_a_topic_cannot_be_redeclared_once_it_has_messages(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    with LogWriter(path) as writer:
+        writer.add_topic("/debug/text", "debug.Text", b'{"type": "object"}')
+        writer.add_topic("/debug/text", "debug.Text2", b'{"type": "object"}')  # not yet used
+        writer.write_raw("/debug/text", b'{"text": "hi"}', 3)
+        with pytest.raises(LogError, match="topic '/debug/text' already has messages"):
+            writer.add_topic("/debug/text", "debug.Other", b"{}")
+        writer.write_raw("/debug/text", b'{"text": "again"}', 4)
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    assert [s.name for s in summary.schemas.values()] == ["debug.Text2"]
+    assert [d for _, _, _, d in mcap_messages(path)] == [b'{"text": "hi"}', b'{"text": "again"}']
