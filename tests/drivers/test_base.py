@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import itertools
 import logging
+import os
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterable
+from pathlib import Path
 
 import pytest
 
+import navkf
 from navkf.bus import SampleBus
 from navkf.drivers import DRIVERS, driver_class, make_driver
 from navkf.drivers.base import Driver
@@ -268,8 +271,15 @@ Stuck().start(SampleBus(4))
 print("started", flush=True)
 """
     start = time.monotonic()
+    # the child imports the navkf this test runs (a scratch copy too), not whichever is installed
+    env = {**os.environ, "PYTHONPATH": str(Path(navkf.__file__).parents[1])}
     proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=10, check=False
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=10,
+        check=False,
+        env=env,
     )
     assert proc.returncode == 0 and proc.stdout == "started\n", proc.stderr
     assert time.monotonic() - start < 10
@@ -309,3 +319,30 @@ def test_an_exhausted_source_ends_its_thread_cleanly(monkeypatch: pytest.MonkeyP
         assert driver.counters["decoded"] == len(script) and driver.last_error == ""
         assert driver._thread is not None and not driver._thread.is_alive()
     assert escaped == []
+
+
+def test_the_reader_thread_is_a_daemon_named_after_its_source() -> None:
+    """`navkf-<source>` is what a thread dump (py-spy, faulthandler) shows for each source."""
+    seen: list[tuple[str, bool]] = []
+
+    class Reporting(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            thread = threading.current_thread()
+            seen.append((thread.name, thread.daemon))
+            return super().poll()
+
+    _run(Reporting([1], source="fc"), SampleBus(4))
+    assert seen and set(seen) == {("navkf-fc", True)}
+
+
+def test_a_crash_after_io_errors_counts_each_of_them() -> None:
+    class IoThenCrash(ScriptedDriver):
+        def poll(self) -> Iterable[Sample] | None:
+            if self.script == ["crash"]:
+                raise KeyError("boom")
+            return super().poll()
+
+    driver = IoThenCrash(["io", "crash"])
+    _run(driver, SampleBus(4))
+    assert driver.counters["errors"] == 2
+    assert driver.stats()["last_error"] == "KeyError: 'boom'"

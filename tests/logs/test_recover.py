@@ -674,3 +674,23 @@ def test_a_schema_record_with_the_reserved_id_0_is_not_given_to_schemaless_chann
         ("/raw", "", "", b"", b"r%d" % i) for i in range(5)
     ]
     assert _summary_counts(out) == (0, 1)
+
+
+def test_a_file_of_the_magic_alone_recovers_to_an_empty_valid_log(tmp_path: Path) -> None:
+    """No header record, no message: a valid log all the same, with navkf's library string,
+    no times, and the two problems counted by kind."""
+    source, output = tmp_path / "magic.mcap", tmp_path / "out.mcap"
+    source.write_bytes(b"\x89MCAP0\r\n")
+    report = recover(source, output)
+    assert (report.kept, report.first_ns, report.last_ns) == ({}, None, None)
+    assert report.problem_counts == {"unfinished": 1, "bad_record": 1}
+    assert not report.source_finished and report.valid_bytes == report.source_bytes == 8
+    with open(output, "rb") as stream:
+        reader = make_reader(stream)
+        header = reader.get_header()
+        assert (header.profile, header.library) == ("", "(recovered by navkf)")
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert list(reader.iter_messages()) == []
+    recovered = meta["navkf.recovered"]
+    assert (recovered["messages"], recovered["problems"]) == ("0", "2")
+    assert recovered["source_finished"] == "false"

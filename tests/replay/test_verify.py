@@ -398,3 +398,36 @@ def test_verify_log_refuses_a_log_whose_estimates_do_not_decode(
             writer.write_raw(topic, b"{not json" if topic == "/navkf/estimate" else data, log_time)
     with pytest.raises(ReplayError, match="has no readable estimates: nothing to verify"):
         verify_log(bad)
+
+
+def test_verify_log_takes_the_filter_from_the_config_named(sim_log: SimLog, tmp_path: Path) -> None:
+    """`--config` wins over the log's metadata on every path: an approach named, the recorded
+    approach equal to the config's, and the recorded one differing from it."""
+    from navkf.replay import resolve_filter
+
+    source = sim_log(3.0, seed=5)
+    closed, direct = tmp_path / "closed.mcap", tmp_path / "direct.mcap"
+    replay_log(source, closed)
+    replay_log(source, direct, setup=resolve_filter(approach="direct"))
+    config = tmp_path / "filter.toml"
+    config.write_text("[filter]\nvrw_mg_per_rthz = 2.0\n", "utf-8")
+    named = verify_log(closed, config_path=config, approach="closed_loop")
+    assert named.config_origin == f"--config {config}, approach closed_loop from --approach"
+    assert not named.identical  # another VRW: another filter than the one recorded
+    same = verify_log(closed, config_path=config)
+    assert same.config_origin == f"--config {config}" and not same.identical
+    other = verify_log(direct, config_path=config)
+    assert other.config_origin == f"--config {config}, approach direct from the recorded estimates"
+    assert other.identical  # direct integration has no filter noise to differ in
+    assert verify_log(closed).identical
+
+
+def test_verify_result_describe_says_a_cut_log_is_expected_after_a_kill(tmp_path: Path) -> None:
+    from navkf.replay.verify import VerifyResult
+
+    result = VerifyResult(tmp_path / "a.mcap", "closed_loop", "defaults", recorded=4, inputs=9)
+    result.unrecorded = 2
+    assert result.describe().endswith(
+        "\n  and 2 estimates replayed from inputs logged after the last recorded one: the log "
+        "was cut before they were written (expected after a kill)"
+    )
