@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -12,9 +13,17 @@ import pytest
 
 from navkf import wire
 from navkf.estimator.config import AccelOutcome, AidOutcome, NavigatorConfig
+from navkf.estimator.navigator import AID_CODES, ApproachRunner, Navigator
 from navkf.estimator.run import run_arrays
 from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Truth
+from navkf.samples import (
+    AccelSample,
+    Estimate,
+    InputSample,
+    PositionFix,
+    Truth,
+    VelocityFix,
+)
 from navkf.sim import SimBlock, SimConfig, profile, simulate
 
 S = 1_000_000_000
@@ -323,3 +332,130 @@ def test_every_approach_shares_the_timeline_checks() -> None:
         assert estimate is not None and estimate.stamp_ns == 50 * 10_000_000
         c = pipeline.counters
         assert (c["accel_rejected_jump"], c["reinitialisations"]) == (1, 0)
+
+
+def _mixed_inputs() -> list[InputSample]:
+    """25 Hz decimated accelerometer readings (each a 4 ms average), GNSS and baro altitude,
+    a GNSS velocity: every field of every input kind matters to the estimate."""
+    rng = np.random.default_rng(7)
+    samples: list[InputSample] = []
+    for k in range(1, 301):  # 12 s
+        t_ns = k * 40_000_000
+        samples.append(AccelSample(t_ns, 0.3 + 0.05 * rng.standard_normal(), "imu", 0.004))
+        if k % 5 == 0:
+            samples.append(PositionFix(t_ns, 0.15 * (k * 0.04) ** 2, 1.5, "gnss", "gps"))
+        if k % 5 == 2:
+            samples.append(PositionFix(t_ns, 3.0 + 0.15 * (k * 0.04) ** 2, 0.5, "baro", "baro"))
+        if k % 5 == 4:
+            samples.append(VelocityFix(t_ns, 0.3 * k * 0.04, 0.2, "gnss"))
+    return samples
+
+
+def _drive(runner: Any, samples: list[InputSample]) -> list[tuple[Any, ...]]:
+    """The runner's own calls, made by hand: the oracle of what Pipeline.feed should call."""
+    out: list[tuple[Any, ...]] = []
+    for s in samples:
+        if isinstance(s, AccelSample):
+            outcome, estimate = runner.on_accel(s.stamp_ns, s.accel_mps2, s.span_s)
+            out.append((outcome, estimate))
+        elif isinstance(s, PositionFix):
+            out.append((runner.on_position(s.stamp_ns, s.position_m, s.std_m, AID_CODES[s.kind]),))
+        else:
+            out.append((runner.on_velocity(s.stamp_ns, s.velocity_mps, s.std_mps),))
+    return out
+
+
+def _feed(pipeline: Pipeline, samples: list[InputSample]) -> list[tuple[Any, ...]]:
+    out: list[tuple[Any, ...]] = []
+    for s in samples:
+        estimate = pipeline.feed(s)
+        out.append(
+            (pipeline.last_outcome, estimate)
+            if isinstance(s, AccelSample)
+            else (pipeline.last_outcome,)
+        )
+    return out
+
+
+def test_feed_passes_every_field_of_every_input_to_the_navigator() -> None:
+    samples = _mixed_inputs()
+    nav_config = NavigatorConfig()
+    pipeline = Pipeline(PipelineConfig(navigator=nav_config, filter_rate_hz=25.0))
+    assert pipeline.navigator is pipeline.runner
+    got = _feed(pipeline, samples)
+    # repr: exact for floats (shortest round trip) and NaN equal to NaN
+    assert repr(got) == repr(_drive(Navigator(nav_config, filter_rate_hz=25.0), samples))
+    estimates = [e for _, e in (g for g in got if len(g) == 2) if e is not None]
+    assert len(estimates) == 300  # one per 25 Hz step, not resampled to 100 Hz
+    velocity_outcomes = [g[0] for g, s in zip(got, samples, strict=True) if type(s) is VelocityFix]
+    assert velocity_outcomes == [AidOutcome.ACCEPTED] * 60  # every Doppler fused, none dropped
+    final = estimates[-1]
+    # the aids' 0.3 m/s² ramp at t = 12 s: 3.6 m/s, 21.6 m (the accelerometer agrees)
+    assert abs(final.velocity_mps - 3.6) < 0.1 and abs(final.position_m - 21.6) < 0.5
+    # what each field adds, by leaving it out: the pipeline is not blind to any of them
+    no_span = [s._replace(span_s=0.0) if type(s) is AccelSample else s for s in samples]
+    all_gps = [s._replace(kind="gps") if type(s) is PositionFix else s for s in samples]
+    no_velocity = [s for s in samples if type(s) is not VelocityFix]
+    for other in (no_span, all_gps, no_velocity):
+        last = [e for e in map(Pipeline(pipeline.config).feed, other) if e is not None][-1]
+        assert (last.velocity_std_mps, last.position_m) != (
+            final.velocity_std_mps,
+            final.position_m,
+        )
+
+
+@pytest.mark.parametrize("approach", ["direct", "filtered", "open_loop"])
+def test_feed_runs_the_other_approaches_at_the_rate_and_cutoff_configured(approach: str) -> None:
+    samples = _mixed_inputs()
+    config = PipelineConfig(approach=approach, filter_rate_hz=25.0, filtered_cutoff_hz=3.0)
+    pipeline = Pipeline(config)
+    assert pipeline.navigator is None and pipeline.approach == approach
+    oracle = ApproachRunner(approach, config.navigator, filter_rate_hz=25.0, filtered_cutoff_hz=3.0)
+    assert repr(_feed(pipeline, samples)) == repr(_drive(oracle, samples))
+    if approach == "filtered":  # the cutoff reaches the low-pass
+        slow = ApproachRunner(approach, config.navigator, filter_rate_hz=25.0)
+        fast = ApproachRunner(
+            approach, config.navigator, filter_rate_hz=25.0, filtered_cutoff_hz=3.0
+        )
+        assert repr(_drive(slow, samples)) != repr(_drive(fast, samples))
+
+
+@pytest.mark.parametrize("which", ["position", "velocity"])
+def test_a_failure_while_fusing_an_aid_is_an_aid_failure(which: str) -> None:
+    pipeline = Pipeline()
+    for k in range(1, 11):
+        pipeline.feed(AccelSample(k * 10_000_000, 0.0))
+
+    def overflow(*_: object) -> AidOutcome:
+        raise OverflowError("injected")
+
+    # the filter's own aid update is replaced: no configuration overflows it on its own
+    setattr(pipeline, f"_on_{which}", overflow)
+    fix = (
+        PositionFix(100_000_000, 0.0, 1.0)
+        if which == "position"
+        else VelocityFix(100_000_000, 0.0, 0.1)
+    )
+    assert pipeline.feed(fix) is None
+    assert pipeline.last_outcome is AidOutcome.FAILED
+    assert pipeline.counters["filter_failures"] == 1
+
+
+def test_an_unknown_approach_is_refused_listing_the_known_ones() -> None:
+    with pytest.raises(ValueError) as info:
+        PipelineConfig(approach="kalman")
+    assert str(info.value) == (
+        "approach must be one of direct, filtered, open_loop, closed_loop, got 'kalman'"
+    )
+
+
+@pytest.mark.parametrize("approach", ["direct", "filtered", "open_loop", "closed_loop"])
+def test_a_filter_rate_below_the_accelerometers_resamples_to_it(approach: str) -> None:
+    pipeline = Pipeline(PipelineConfig(approach=approach, filter_rate_hz=50.0))
+    stamps = [
+        e.stamp_ns
+        for k in range(1, 201)  # 2 s at 100 Hz
+        if (e := pipeline.feed(AccelSample(k * 10_000_000, 0.1))) is not None
+    ]
+    assert len(stamps) == 100  # one step per 20 ms
+    assert {b - a for a, b in itertools.pairwise(stamps)} == {20_000_000}
