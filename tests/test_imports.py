@@ -26,8 +26,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf",  # the package itself (__version__, the public sample types)
             "navkf.errors",
             "navkf.closing",
-            "navkf.validation",
-            "navkf.options",
+            "navkf.config",  # ranges, TOML tables → dataclasses, the pure sections
             "navkf.samples",
             "navkf.topics",
             "navkf.estimator",
@@ -181,8 +180,8 @@ def test_no_module_imports_upward_or_sideways() -> None:
 
 
 def test_the_estimator_imports_nothing_with_io() -> None:
-    """``navkf.estimator`` stays pure: only itself, samples, errors and validation."""
-    allowed = ("navkf.estimator", "navkf.samples", "navkf.errors", "navkf.validation", "navkf")
+    """``navkf.estimator`` stays pure: only itself, samples, errors and config.ranges."""
+    allowed = ("navkf.estimator", "navkf.samples", "navkf.errors", "navkf.config.ranges", "navkf")
     graph = import_graph()
     for module in (m for m in graph if m.startswith("navkf.estimator")):
         for target in graph[module]:

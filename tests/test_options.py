@@ -1,7 +1,7 @@
 """Config values of the wrong kind: the message names both kinds, never reads as a contradiction.
 
 Through the real CLI (`navkf run --config FILE --check`, exit 2, one line per problem) and
-on :func:`navkf.options.coerce` itself.
+on :func:`navkf.config.tables.coerce` itself.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import Literal
 
 import pytest
 
-from navkf.options import coerce
+from navkf.config.tables import coerce
 from tests.conftest import run_navkf
 
 

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from navkf.config.ranges import check_fields
+from navkf.config.tables import build, field_types
 from navkf.errors import ConfigError
 from navkf.estimator.config import NavigatorConfig
 from navkf.estimator.model import AccelErrorModel, ErrorStateModel
-from navkf.options import build, field_types
 from navkf.pipeline import PipelineConfig
-from navkf.validation import check_fields
 
 __all__ = [
     "AccelDatasheet",

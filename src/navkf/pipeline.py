@@ -19,11 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from navkf.config.ranges import check_fields
 from navkf.estimator.approaches import APPROACHES
 from navkf.estimator.config import AccelOutcome, AidOutcome, Health, NavigatorConfig
 from navkf.estimator.navigator import AID_CODES, ApproachRunner, Navigator
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status, VelocityFix
-from navkf.validation import check_fields
 
 __all__ = ["Pipeline", "PipelineConfig", "Runner"]
 
@@ -48,7 +48,7 @@ class PipelineConfig:
             )
         if not isinstance(self.navigator, NavigatorConfig):
             raise ValueError(f"navigator must be a NavigatorConfig, got {self.navigator!r}")
-        check_fields(self, ("filter_rate_hz", "filtered_cutoff_hz"))  # navkf.validation.RANGES
+        check_fields(self, ("filter_rate_hz", "filtered_cutoff_hz"))  # navkf.config.ranges.RANGES
 
 
 _KIND = AID_CODES  # PositionFix.kind -> the navigator's aid code

@@ -15,10 +15,10 @@ import pytest
 from click.testing import CliRunner
 
 from navkf.cli import COMMANDS, cli
+from navkf.config.ranges import problem
 from navkf.estimator.approaches import APPROACHES
 from navkf.sim import PROFILES
 from navkf.sim.stream import write_sim_log
-from navkf.validation import problem
 from tests.conftest import terminal_sigint
 
 README = Path(__file__).resolve().parents[2] / "README.md"

@@ -75,7 +75,7 @@ def test_driver_options_are_checked(tmp_path: Path) -> None:
     sim_log(path, 1.0)
     with pytest.raises(ConfigError, match="speed"):
         make_driver("mcap", path=str(path), speed=-1.0)
-    # the range of navkf.validation: 0 (unpaced) .. 1e6; inf is no "never" here
+    # the range of navkf.config.ranges: 0 (unpaced) .. 1e6; inf is no "never" here
     for bad in (1e6 * (1 + 1e-9), math.inf, math.nan):
         with pytest.raises(ConfigError) as info:
             make_driver("mcap", source="m", path=str(path), speed=bad)

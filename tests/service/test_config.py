@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from navkf.config.ranges import RANGES, Range
 from navkf.errors import ConfigError
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2
 from navkf.filter_config import filter_keys, pipeline_config_from_toml
@@ -15,7 +16,6 @@ from navkf.pipeline import PipelineConfig
 from navkf.replay.settings import resolve_filter
 from navkf.service.config import Overrides, load_config
 from navkf.tomlfile import dump_toml
-from navkf.validation import RANGES, Range
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -254,7 +254,7 @@ def test_every_numeric_key_has_a_range_and_the_docs_show_it() -> None:
     assert len(numeric) >= 40, sorted(numeric)  # [filter] alone has 29
     for key in numeric:
         leaf = key.rsplit(".", 1)[-1]
-        assert leaf in RANGES, f"{key}: no range in navkf.validation.RANGES"
+        assert leaf in RANGES, f"{key}: no range in navkf.config.ranges.RANGES"
         assert rows[key][2] == RANGES[leaf].text(), (key, rows[key][2])
     for key, cells in rows.items():  # and nothing else claims one
         if key not in numeric:

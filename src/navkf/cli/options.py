@@ -25,10 +25,10 @@ from typing import Any, TypeVar
 
 import click
 
+from navkf.config.ranges import problem
 from navkf.errors import NavkfError
 from navkf.inputs import not_regular
 from navkf.logs.info import plural
-from navkf.validation import problem
 
 __all__ = [
     "MAX_AID_RATE_HZ",
@@ -190,7 +190,7 @@ def aid_rate_option(**kwargs: Any) -> Callable[[F], F]:
 
 
 def validated(name: str) -> Callable[..., Any]:
-    """A click callback checking a value against its range in :data:`navkf.validation.RANGES`."""
+    """A click callback checking a value against its range in :data:`navkf.config.ranges.RANGES`."""
 
     def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
         why = None if value is None else problem(name, value)

@@ -59,6 +59,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (the MAV
 import orjson
 from pymavlink import DFReader
 
+from navkf.config.tables import build
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import (
     ImportRecord,
@@ -69,7 +70,6 @@ from navkf.drivers.importer import (
     quiet_library,
 )
 from navkf.errors import ConfigError, LogFormatError
-from navkf.options import build
 from navkf.samples import PositionFix, VelocityFix
 
 __all__ = ["DataflashImporter", "DataflashOptions"]

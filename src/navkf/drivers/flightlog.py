@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Literal
 
 import orjson
 
+from navkf.config.ranges import check_fields
 from navkf.drivers.axis import (
     AXES,
     LEVEL,
@@ -33,7 +34,6 @@ from navkf.drivers.axis import (
 )
 from navkf.drivers.importer import RawTopic
 from navkf.samples import AID_KINDS, AccelSample, PositionFix, VelocityFix
-from navkf.validation import check_fields
 
 if TYPE_CHECKING:
     from navkf.drivers.importer import LogImporter
@@ -111,7 +111,7 @@ class FlightLogOptions:
     raw: Literal["read", "all", "none"] = "read"
 
     def __post_init__(self) -> None:
-        check_fields(self)  # position_std_m: navkf.validation.RANGES
+        check_fields(self)  # position_std_m: navkf.config.ranges.RANGES
         problems = []
         if self.axis not in AXES:  # a Literal is checked by options.build, not by the class
             problems.append(f"axis must be one of {', '.join(AXES)}, got {self.axis!r}")

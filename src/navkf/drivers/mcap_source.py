@@ -13,14 +13,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+from navkf.config.ranges import check_fields
+from navkf.config.tables import build
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError, DriverError, LogError
 from navkf.logs.source import LogSource, Record
-from navkf.options import build
 from navkf.pacing import Pacer
 from navkf.samples import Sample
 from navkf.topics import INPUT_TOPICS, TRUTH_TOPIC
-from navkf.validation import check_fields
 
 __all__ = ["McapDriver", "McapOptions"]
 
@@ -40,7 +40,7 @@ class McapOptions:
     truth: bool = True
 
     def __post_init__(self) -> None:
-        check_fields(self)  # speed: navkf.validation.RANGES (0 = unpaced)
+        check_fields(self)  # speed: navkf.config.ranges.RANGES (0 = unpaced)
 
 
 class McapDriver(Driver):

@@ -27,14 +27,14 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
+from navkf.config.ranges import check_fields
+from navkf.config.tables import build
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError
 from navkf.estimator.model import AccelErrorModel
-from navkf.options import build
 from navkf.samples import PositionFix, Sample, Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
-from navkf.validation import check_fields
 
 __all__ = ["SimDriver", "SimOptions"]
 
@@ -59,7 +59,7 @@ class SimOptions:
     truth: bool = True
 
     def __post_init__(self) -> None:
-        check_fields(self)  # ranges: navkf.validation.RANGES (duration_s inf = forever)
+        check_fields(self)  # ranges: navkf.config.ranges.RANGES (duration_s inf = forever)
 
     def sim_config(self) -> SimConfig:
         return SimConfig(

@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from navkf.config.ranges import check_fields
 from navkf.estimator.model import ErrorStateModel
 from navkf.samples import AID_KINDS
-from navkf.validation import check_fields
 
 __all__ = [
     "ACCEL_COUNTERS",
@@ -264,7 +264,7 @@ class NavigatorConfig:
                     f"aids.{kind}.delay_s ({delay!r}) must be <= max_aid_delay_s "
                     f"({self.max_aid_delay_s!r}): older aids are not kept"
                 )
-        # every numeric field against its range (navkf.validation.RANGES), then the pairs
+        # every numeric field against its range (navkf.config.ranges.RANGES), then the pairs
         check_fields(self)
         if self.max_time_jump_s < self.accel_timeout_s:
             raise ValueError(

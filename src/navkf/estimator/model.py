@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from navkf.config.ranges import check, check_fields
 from navkf.estimator.discretize import discretize, seed_exact
-from navkf.validation import check, check_fields
 
 __all__ = [
     "STANDARD_GRAVITY_MPS2",
@@ -114,7 +114,7 @@ class ErrorStateModel:
             )
         if not isinstance(self.accel, AccelErrorModel):
             raise ValueError(f"accel must be an AccelErrorModel, got {self.accel!r}")
-        # ranges: navkf.validation.RANGES (initial_bias_std_mps2 None = σ_BI)
+        # ranges: navkf.config.ranges.RANGES (initial_bias_std_mps2 None = σ_BI)
         check_fields(
             self,
             (

@@ -24,16 +24,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+from navkf.config.ranges import RANGES
+from navkf.config.tables import build
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
 from navkf.listen_address import listen_host_problem
-from navkf.options import build
 from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig
 from navkf.ros2.graph import name_problem, namespace_problem
 from navkf.tomlfile import read_toml
-from navkf.validation import RANGES
 from navkf.zenoh_config import TlsFiles, ZenohSettings, settings_problems
 
 __all__ = [

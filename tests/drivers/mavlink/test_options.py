@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
+from navkf.config.tables import build
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.options import build
 from tests.conftest import run_navkf
 
 

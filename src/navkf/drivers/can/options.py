@@ -18,11 +18,11 @@ from typing import Any, Literal
 
 from can.interfaces import VALID_INTERFACES
 
+from navkf.config.ranges import check_fields
+from navkf.config.tables import build
 from navkf.drivers.axis import AXES, Axis
 from navkf.drivers.flightlog import VERTICAL_ONLY, aid_kinds
 from navkf.errors import ConfigError
-from navkf.options import build
-from navkf.validation import check_fields
 
 __all__ = [
     "PROTOCOLS",
@@ -130,7 +130,7 @@ class CanOptions:
     velocity_std_mps: float = 0.5
 
     def __post_init__(self) -> None:
-        check_fields(self)  # position_std_m: navkf.validation.RANGES
+        check_fields(self)  # position_std_m: navkf.config.ranges.RANGES
         problems = self._problems()
         if problems:
             raise ValueError("; ".join(problems))  # build() reports them as one config line

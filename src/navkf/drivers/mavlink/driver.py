@@ -31,6 +31,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
 
+from navkf.config.tables import build
 from navkf.drivers.base import Driver
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.link import Link, LinkLostError, LinkUrl, open_link, parse_url
@@ -47,7 +48,6 @@ from navkf.drivers.mavlink.signing import (
 )
 from navkf.drivers.mavlink.tlog import TlogReader
 from navkf.errors import ConfigError, DriverError, LogError
-from navkf.options import build
 from navkf.pacing import Pacer
 from navkf.paths import state_dir
 from navkf.samples import Sample

@@ -1,9 +1,9 @@
 """The ``[sources.<name>]`` keys of the ``mavlink`` driver, validated.
 
 :class:`MavlinkOptions` is built from the TOML table with
-:func:`navkf.options.build` (unknown keys, wrong types and every value out of
+:func:`navkf.config.tables.build` (unknown keys, wrong types and every value out of
 range each become one config problem). The keys shared with other tables
-(``position_std_m``) take their range from :data:`navkf.validation.RANGES`;
+(``position_std_m``) take their range from :data:`navkf.config.ranges.RANGES`;
 and so do the MAVLink-only numeric keys (``baud``, ``system_id``,
 ``accel_scale_mps2_per_lsb``, ``max_time_drift_s``), so each value out of
 range is its own problem line and ``docs/service.md`` states the same text.
@@ -15,10 +15,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal, get_args
 
+from navkf.config.ranges import check_fields
 from navkf.drivers.axis import AXES, G_MPS2, Axis
 from navkf.drivers.flightlog import VERTICAL_ONLY, aid_kinds
 from navkf.drivers.mavlink import MESSAGE_IDS
-from navkf.validation import check_fields
 
 __all__ = [
     "ACCEL_KINDS",
@@ -102,7 +102,7 @@ class MavlinkOptions:
     velocity_std_mps: float = 0.5
 
     def __post_init__(self) -> None:
-        check_fields(self)  # numeric keys: navkf.validation.RANGES
+        check_fields(self)  # numeric keys: navkf.config.ranges.RANGES
         if not self.url.strip():
             raise ValueError(
                 "url must name a link (udpin:127.0.0.1:14550, /dev/ttyACM0, FILE.tlog)"

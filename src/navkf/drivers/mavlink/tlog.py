@@ -33,6 +33,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
 
+from navkf.config.tables import build
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.mapper import MavlinkMapper
@@ -40,7 +41,6 @@ from navkf.drivers.mavlink.options import MavlinkOptions
 from navkf.drivers.mavlink.signing import SignatureCheck, is_signed, load_key
 from navkf.errors import ConfigError, LogError
 from navkf.inputs import TLOG, read_input
-from navkf.options import build
 from navkf.samples import AccelSample
 
 __all__ = [

@@ -3,7 +3,7 @@
 :func:`build` turns ``{"seed": 3, "rate_hz": 100}`` into ``SimOptions(seed=3, rate_hz=100.0)``
 by the dataclass's own type hints: unknown keys, wrong types and the dataclass's
 ``__post_init__`` ``ValueError`` each become one message ``"<where>.<key>: ..."``
-appended to ``problems``; a numeric key named in :data:`navkf.validation.RANGES`
+appended to ``problems``; a numeric key named in :data:`navkf.config.ranges.RANGES`
 is checked against its range here, so every key out of range is its own line.
 Drivers use it for their options, the service for ``[filter]``.
 """
@@ -18,7 +18,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from navkf.validation import RANGES
+from navkf.config.ranges import RANGES
 
 __all__ = ["build", "coerce", "field_defaults", "field_types"]
 
