@@ -45,7 +45,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.bus",
             "navkf.logs",
             "navkf.pacing",
-            "navkf.tomlfile",
+            "navkf.config.toml",  # TOML files in and out (reads files: navkf.inputs)
             "navkf.inputs",  # the one rule for files a user names (regular, capped)
             "navkf.zenoh_config",
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP

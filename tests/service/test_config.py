@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 
 from navkf.config.ranges import RANGES, Range
+from navkf.config.toml import dump_toml
 from navkf.errors import ConfigError
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2
 from navkf.filter_config import filter_keys, pipeline_config_from_toml
 from navkf.pipeline import PipelineConfig
 from navkf.replay.settings import resolve_filter
 from navkf.service.config import Overrides, load_config
-from navkf.tomlfile import dump_toml
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -68,7 +68,7 @@ def tune(
     running to its bound. See docs/tune.md.
     """
     from navkf.batch import Batch
-    from navkf.tomlfile import read_toml
+    from navkf.config.toml import read_toml
     from navkf.tune.fit import tune as run_tune
     from navkf.tune.output import describe, filter_toml, plot
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from navkf import __version__
+from navkf.config.toml import read_toml
 from navkf.drivers.importer import (
     DRIVER_IMPORTERS,
     LogImporter,
@@ -42,7 +43,6 @@ from navkf.inputs import LOG, regular_file
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
 from navkf.samples import AID_KINDS, AccelSample, PositionFix
-from navkf.tomlfile import read_toml
 from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC, VELOCITY_TOPIC
 from navkf.wire import STAMP_MAX_NS
 

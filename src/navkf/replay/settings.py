@@ -23,10 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from navkf.config.toml import dump_toml, parse_toml, read_toml
 from navkf.errors import ConfigError
 from navkf.filter_config import filter_config
 from navkf.pipeline import PipelineConfig
-from navkf.tomlfile import dump_toml, parse_toml, read_toml
 
 __all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
 

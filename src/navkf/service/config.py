@@ -10,7 +10,7 @@ problem, unknown keys included, becomes one line of a
 ``[filter]`` is parsed by :mod:`navkf.filter_config` (shared with
 ``navkf replay``), ``[zenoh]`` validated by :mod:`navkf.zenoh_config` (shared
 with ``navkf echo`` and the client), TOML read and written by
-:mod:`navkf.tomlfile`.
+:mod:`navkf.config.toml`.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 from navkf.config.ranges import RANGES
 from navkf.config.tables import build
+from navkf.config.toml import read_toml
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
 from navkf.filter_config import build_pipeline, filter_table
@@ -33,7 +34,6 @@ from navkf.listen_address import listen_host_problem
 from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig
 from navkf.ros2.graph import name_problem, namespace_problem
-from navkf.tomlfile import read_toml
 from navkf.zenoh_config import TlsFiles, ZenohSettings, settings_problems
 
 __all__ = [

@@ -48,6 +48,7 @@ from typing import Any
 
 from navkf import wire
 from navkf.bus import SampleBus
+from navkf.config.toml import dump_toml
 from navkf.drivers import Driver, make_driver
 from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
@@ -61,7 +62,6 @@ from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
 from navkf.service.ros2 import Ros2Face, Ros2Names
 from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
-from navkf.tomlfile import dump_toml
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 from navkf.zenoh_config import open_session
 

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from navkf.config.toml import dump_toml
 from navkf.plotting import legend_outside, pyplot, save
 from navkf.samples import AID_KINDS
-from navkf.tomlfile import dump_toml
 from navkf.tune.fit import Z95, Fitted, TuneResult
 from navkf.tune.likelihood import LogEval
 

@@ -15,8 +15,8 @@ from typing import Any
 
 import pytest
 
+from navkf.config.toml import dump_toml, parse_toml, read_toml
 from navkf.errors import ConfigError
-from navkf.tomlfile import dump_toml, parse_toml, read_toml
 
 # every code point below 0x80 (controls, DEL, quote, backslash) and some beyond
 ASCII = "".join(chr(i) for i in range(0x80))
