@@ -32,7 +32,7 @@ from typing import Any
 _CHILD = r"""
 import json, resource, sys, time, tracemalloc
 from navkf.logs.source import LogSource
-from navkf.replay.settings import resolve_filter
+from navkf.replay.filter_setup import resolve_filter
 from navkf.replay.smooth import StepRecorder, _record, smooth_log
 path, mode = sys.argv[1], sys.argv[2]
 with LogSource(path) as log:

@@ -31,7 +31,6 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.topics",
             "navkf.estimator",
             "navkf.pipeline",
-            "navkf.filter_config",
             "navkf.sim",
             "navkf.identify.allan",  # the Allan-deviation fit: pure computation
         ),

@@ -13,7 +13,7 @@ import pytest
 from navkf.estimator.model import AccelErrorModel
 from navkf.identify.record import IdentifyError, identify_log, identify_samples
 from navkf.logs.source import LogSource
-from navkf.replay.settings import REPLAY_METADATA
+from navkf.replay.filter_setup import REPLAY_METADATA
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import write_sim_log
 from tests.conftest import run_navkf

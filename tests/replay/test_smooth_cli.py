@@ -11,7 +11,7 @@ import pytest
 
 from navkf.errors import NavkfError
 from navkf.logs.source import LogSource
-from navkf.replay.settings import resolve_filter
+from navkf.replay.filter_setup import resolve_filter
 from navkf.replay.smooth import smooth_log
 from navkf.topics import ESTIMATE_TOPIC, SMOOTHED_TOPIC, TRUTH_TOPIC
 from tests.conftest import run_navkf

@@ -17,8 +17,8 @@ from navkf.replay.engine import (
     replay_log,
     replay_samples,
 )
+from navkf.replay.filter_setup import FilterSetup, resolve_filter
 from navkf.replay.replayer import Replayer
-from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.replay.verify import Mismatch, VerifyResult, first_mismatch, verify_log
 
 __all__ = [

@@ -29,8 +29,8 @@ from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
 from navkf.pacing import Pacer
 from navkf.pipeline import PipelineConfig
+from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
 from navkf.replay.replayer import Progress, Replayer, run_log
-from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, VelocityFix
 
 __all__ = [
@@ -159,7 +159,7 @@ def replay_log(
 ) -> ReplaySummary:
     """Replay the inputs of ``source`` into the log ``out`` (default :func:`default_out_path`).
 
-    ``setup`` defaults to :func:`~navkf.replay.settings.resolve_filter` of the
+    ``setup`` defaults to :func:`~navkf.replay.filter_setup.resolve_filter` of the
     log's metadata. ``speed`` ``None`` runs as fast as possible, else paces
     log time at ``speed`` × real time. ``progress(start_ns, end_ns)`` may
     return a callback fed the log time reached. Raises :class:`LogError` for

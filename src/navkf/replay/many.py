@@ -14,8 +14,8 @@ from pathlib import Path
 from navkf.errors import ConfigError, NavkfError
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError, default_out_path, replay_log
+from navkf.replay.filter_setup import resolve_filter
 from navkf.replay.imports import prepared, require_mapped
-from navkf.replay.settings import resolve_filter
 from navkf.replay.smooth import smooth_log
 
 __all__ = ["ReplayJob", "out_paths", "replay_to"]

@@ -49,7 +49,7 @@ from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
 from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.replay.engine import ReplayError
-from navkf.replay.settings import REPLAY_METADATA, FilterSetup, resolve_filter
+from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
 from navkf.samples import AccelSample, Estimate, InputSample
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, SMOOTHED_TOPIC
 

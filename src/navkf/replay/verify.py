@@ -30,8 +30,8 @@ from typing import Any
 from navkf.logs.recover import RECOVERED_METADATA
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError
+from navkf.replay.filter_setup import FilterSetup, resolve_filter
 from navkf.replay.replayer import Replayer
-from navkf.replay.settings import FilterSetup, resolve_filter
 from navkf.samples import Estimate
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS
 
@@ -189,7 +189,7 @@ def verify_log(
     """Replay ``source`` in memory and compare with its recorded ``/navkf/estimate``.
 
     Without ``setup`` the filter config is resolved from ``config_path`` or the
-    log's metadata (:func:`~navkf.replay.settings.resolve_filter`) and the
+    log's metadata (:func:`~navkf.replay.filter_setup.resolve_filter`) and the
     approach is ``approach`` or the one the recorded estimates name. Stops at
     the first mismatch. :class:`ReplayError` if the log has no inputs or no
     estimates.

@@ -39,7 +39,7 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from navkf.filter_config import filter_config
+from navkf.config.filter import filter_config
 from navkf.logs import LogReader
 from navkf.logs.source import LogSource
 from navkf.metrics import rms

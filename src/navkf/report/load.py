@@ -19,7 +19,7 @@ from pathlib import Path
 from navkf import wire
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError, replay_samples
-from navkf.replay.settings import FilterSetup, resolve_filter
+from navkf.replay.filter_setup import FilterSetup, resolve_filter
 from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import SMOOTHED_NAME, EstimateSeries, LogSeries
 from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, VelocityFix

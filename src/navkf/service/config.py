@@ -7,7 +7,7 @@ command-line :class:`Overrides`. Everything is then validated at once and every
 problem, unknown keys included, becomes one line of a
 :class:`~navkf.errors.ConfigError` — nothing has started yet.
 
-``[filter]`` is parsed by :mod:`navkf.filter_config` (shared with
+``[filter]`` is parsed by :mod:`navkf.config.filter` (shared with
 ``navkf replay``), ``[zenoh]`` validated by :mod:`navkf.zenoh_config` (shared
 with ``navkf echo`` and the client), TOML read and written by
 :mod:`navkf.config.toml`.
@@ -24,12 +24,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+from navkf.config.filter import build_pipeline, filter_table
 from navkf.config.ranges import RANGES
 from navkf.config.tables import build
 from navkf.config.toml import read_toml
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
-from navkf.filter_config import build_pipeline, filter_table
 from navkf.listen_address import listen_host_problem
 from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navkf.config.filter import filter_config
 from navkf.estimator.navigator import AID_CODES
-from navkf.filter_config import filter_config
 from navkf.logs.source import LogSource
 from navkf.pipeline import Pipeline
 from navkf.replay.imports import convert_log, is_mcap, require_mapped

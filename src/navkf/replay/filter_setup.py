@@ -2,7 +2,7 @@
 
 The ``[filter]`` table of ``navkf run``'s TOML is the single description of a
 :class:`~navkf.pipeline.PipelineConfig`; it is parsed and validated by
-:func:`navkf.filter_config.filter_config` (so ``navkf run`` and
+:func:`navkf.config.filter.filter_config` (so ``navkf run`` and
 ``navkf replay`` accept exactly the same keys). The table is chosen as:
 
 1. ``--config FILE.toml`` (its ``[filter]``, merged over the defaults);
@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from navkf.config.filter import RETIRED_KEYS, filter_config, filter_section
 from navkf.config.toml import dump_toml, parse_toml, read_toml
 from navkf.errors import ConfigError
-from navkf.filter_config import filter_config
 from navkf.pipeline import PipelineConfig
 
 __all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
@@ -53,26 +53,13 @@ class FilterSetup:
         return dump_toml({"filter": self.table})
 
 
-def _filter_from_toml(text: str, where: str) -> dict[str, Any]:
-    table = parse_toml(text, where)
-    section = table.get("filter", {})
-    if not isinstance(section, dict):
-        raise ConfigError(f"{where}: [filter] is not a table")
-    return dict(section)
-
-
-_RETIRED_KEYS = ("rate_hz",)
-"""``[filter]`` keys older logs record that no longer exist. ``rate_hz`` never changed
-an estimate (every step uses its own Δt), so dropping it replays such a log exactly."""
-
-
 def _from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> tuple[dict[str, Any], str] | None:
     for name, key in ((REPLAY_METADATA, "filter_toml"), (SERVICE_METADATA, "config_toml")):
         text = metadata.get(name, {}).get(key)
         if text:
             where = f"log metadata {name}"
-            table = _filter_from_toml(text, where)
-            for retired in _RETIRED_KEYS:
+            table = filter_section(parse_toml(text, where), where)
+            for retired in RETIRED_KEYS:
                 table.pop(retired, None)
             return table, where
     return None
@@ -100,10 +87,7 @@ def resolve_filter(
     table: dict[str, Any]
     if config_path is not None:
         path = Path(config_path)
-        section = read_toml(path).get("filter", {})
-        if not isinstance(section, dict):
-            raise ConfigError(f"{path}: [filter] is not a table")
-        table, origin = dict(section), f"--config {path}"
+        table, origin = filter_section(read_toml(path), str(path)), f"--config {path}"
     else:
         found = _from_metadata(metadata or {})
         table, origin = found if found is not None else ({}, "defaults")

@@ -1,8 +1,14 @@
 """The ``[filter]`` table: TOML keys → a validated :class:`~navkf.pipeline.PipelineConfig`.
 
 The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.service.config`)
-and ``navkf replay`` (:mod:`navkf.replay.settings`): the same keys, the same
+and ``navkf replay`` (:mod:`navkf.replay.filter_setup`): the same keys, the same
 checks, every problem in one :class:`~navkf.errors.ConfigError`.
+
+The dataclasses themselves (:class:`NavigatorConfig`, :class:`ErrorStateModel`,
+:class:`PipelineConfig`) stay with the estimator and the pipeline: they are what
+the pure runners take, validated on construction against :mod:`navkf.config.ranges`,
+and the estimator may import nothing that parses TOML. This module only maps keys
+onto them (and back, :func:`filter_table`).
 
 The mapping is by introspection: the datasheet keys ``vrw_mg_per_rthz``,
 ``bias_instability_mg`` and ``bias_tau_s`` build the :class:`AccelErrorModel`;
@@ -30,11 +36,13 @@ from navkf.estimator.model import AccelErrorModel, ErrorStateModel
 from navkf.pipeline import PipelineConfig
 
 __all__ = [
+    "RETIRED_KEYS",
     "AccelDatasheet",
     "build_pipeline",
     "filter_config",
     "filter_keys",
     "filter_levels",
+    "filter_section",
     "filter_table",
     "pipeline_config_from_toml",
 ]
@@ -61,6 +69,19 @@ class AccelDatasheet:
 _NOT_KEYS = frozenset({"rate_hz"})
 """Fields that are no ``[filter]`` key: the model's nominal rate is ``filter_rate_hz``
 (the pipeline passes every step's own Δt, so a separate model rate had no effect)."""
+
+
+RETIRED_KEYS = ("rate_hz",)
+"""``[filter]`` keys older logs record that no longer exist. ``rate_hz`` never changed
+an estimate (every step uses its own Δt), so dropping it replays such a log exactly."""
+
+
+def filter_section(document: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """The ``[filter]`` table of a parsed TOML document (``{}`` without one)."""
+    section = document.get("filter", {})
+    if not isinstance(section, dict):
+        raise ConfigError(f"{where}: [filter] is not a table")
+    return dict(section)
 
 
 def filter_levels() -> list[tuple[type, frozenset[str]]]:
