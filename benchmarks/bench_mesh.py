@@ -50,7 +50,7 @@ from tests.deploy.netns import (  # noqa: E402
 )
 from tests.deploy.pki import make_pki  # noqa: E402
 
-from navkf.zenoh_config import TlsFiles, ZenohSettings, open_session  # noqa: E402
+from navkf.config.zenoh import TlsFiles, ZenohSettings, open_session  # noqa: E402
 
 PEER_KEY = "navkf/peer/estimate"
 WARMUP_S = 5.0

@@ -18,16 +18,16 @@ import zenoh
 
 from navkf import wire
 from navkf.client import Client, Message, key_for
-from navkf.errors import ConfigError, DecodeError, TransportError
-from navkf.samples import Estimate, Status
-from navkf.service.zenoh_io import ServiceTransport
-from navkf.zenoh_config import (
+from navkf.config.zenoh import (
     ZenohSettings,
     endpoint_problems,
     key_expr_problem,
     open_session,
     session_config,
 )
+from navkf.errors import ConfigError, DecodeError, TransportError
+from navkf.samples import Estimate, Status
+from navkf.service.zenoh_io import ServiceTransport
 from tests.conftest import free_port
 
 

@@ -46,7 +46,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.pacing",
             "navkf.config.toml",  # TOML files in and out (reads files: navkf.inputs)
             "navkf.inputs",  # the one rule for files a user names (regular, capped)
-            "navkf.zenoh_config",
+            "navkf.config.zenoh",  # [zenoh]: endpoints, TLS, the session config and opening
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP
             "navkf.sim.stream",
             "navkf.metrics",  # RMS and its table files, shared by demo and report

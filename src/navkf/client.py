@@ -55,13 +55,7 @@ import zenoh
 
 from navkf import wire
 from navkf.closing import Closing
-from navkf.errors import DecodeError, TransportError
-from navkf.ros2 import graph
-from navkf.ros2 import messages as ros2_messages
-from navkf.ros2.graph import Attachment, Entity
-from navkf.samples import Estimate, Status
-from navkf.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
-from navkf.zenoh_config import (
+from navkf.config.zenoh import (
     DEFAULT_ENDPOINT,
     TlsFiles,
     ZenohSettings,
@@ -69,6 +63,12 @@ from navkf.zenoh_config import (
     open_session,
     zenoh_errors,
 )
+from navkf.errors import DecodeError, TransportError
+from navkf.ros2 import graph
+from navkf.ros2 import messages as ros2_messages
+from navkf.ros2.graph import Attachment, Entity
+from navkf.samples import Estimate, Status
+from navkf.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
 
 __all__ = [
     "DEFAULT_ENDPOINT",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from navkf.zenoh_config import TlsFiles
+from navkf.config.zenoh import TlsFiles
 from tests.conftest import REPO
 from tests.deploy.pki import Pki, make_pki
 

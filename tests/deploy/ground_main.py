@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 from navkf.client import Client, Message
+from navkf.config.zenoh import TlsFiles
 from navkf.samples import Estimate
-from navkf.zenoh_config import TlsFiles
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from navkf.zenoh_config import TlsFiles
+from navkf.config.zenoh import TlsFiles
 
 __all__ = ["Authority", "Pki", "make_pki"]
 

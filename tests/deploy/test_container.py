@@ -32,7 +32,7 @@ import jsonschema
 import pytest
 
 from navkf.client import Client
-from navkf.zenoh_config import TlsFiles
+from navkf.config.zenoh import TlsFiles
 from tests.conftest import REPO, free_port
 from tests.deploy.conftest import Router, child_env, stop_process
 from tests.deploy.pki import Pki

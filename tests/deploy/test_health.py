@@ -39,7 +39,7 @@ def test_a_live_endpoint_without_the_vehicle_is_not_alive(tmp_path: Path) -> Non
     # a bare zenoh peer listening: the connection works, the vehicle's token is missing
     import zenoh
 
-    from navkf.zenoh_config import ZenohSettings, open_session
+    from navkf.config.zenoh import ZenohSettings, open_session
 
     port = free_port()
     session: zenoh.Session = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))

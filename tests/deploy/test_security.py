@@ -25,10 +25,10 @@ import zenoh
 
 from navkf import wire
 from navkf.client import Client
+from navkf.config.zenoh import TlsFiles, ZenohSettings, check_settings
 from navkf.errors import ConfigError, TransportError
 from navkf.samples import Estimate, Status
 from navkf.service.config import load_config
-from navkf.zenoh_config import TlsFiles, ZenohSettings, check_settings
 from tests.conftest import free_port
 from tests.deploy.conftest import Router, child_env, navkf_cmd, stop_process
 from tests.deploy.pki import Pki
@@ -388,7 +388,7 @@ def test_tls_config_round_trips_through_check_and_sets_zenoh_mtls(tmp_path: Path
     first, second = load_config(config_path), load_config(again)
     assert first.table == second.table
     assert first.zenoh.tls == pki.service and first.zenoh.connect_timeout_s == 10.0
-    from navkf.zenoh_config import session_config
+    from navkf.config.zenoh import session_config
 
     config = session_config(first.zenoh)
     assert config.get_json("transport/link/tls/enable_mtls") == "true"

@@ -78,7 +78,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for needed in (
         "navkf/schemas/status.json",
         "navkf/service/default.toml",
-        "navkf/zenoh-default.json5",
+        "navkf/config/zenoh-default.json5",
         "navkf/drivers/can/navkf.dbc",
         "navkf/py.typed",
     ):

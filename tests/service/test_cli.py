@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 from navkf import wire
+from navkf.config.zenoh import ZenohSettings, open_session
 from navkf.samples import Estimate
 from navkf.service.zenoh_io import ServiceTransport
-from navkf.zenoh_config import ZenohSettings, open_session
 from tests.conftest import free_port, terminal_sigint
 
 

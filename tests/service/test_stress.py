@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 import pytest
 
 from navkf.client import Client
+from navkf.config.zenoh import ZenohSettings, open_session
 from navkf.drivers.base import Driver
 from navkf.errors import NavkfError, TransportError
 from navkf.logs import LogReader, LogWriter
@@ -36,7 +37,6 @@ from navkf.service.log_sink import LogSink
 from navkf.service.zenoh_io import ServiceTransport
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
-from navkf.zenoh_config import ZenohSettings, open_session
 from tests.conftest import daemon_env as _env
 from tests.conftest import free_port
 

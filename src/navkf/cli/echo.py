@@ -250,7 +250,7 @@ def echo(
     number, source timestamp and publisher GID, and the message's fields.
     """
     from navkf.client import Client, Message, key_for
-    from navkf.zenoh_config import key_expr_problem
+    from navkf.config.zenoh import key_expr_problem
 
     if vehicle is not None and key_expr is not None:
         raise click.UsageError("give --vehicle or --key, not both")

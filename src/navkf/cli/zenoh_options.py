@@ -19,7 +19,7 @@ from typing import Any, Literal, TypeVar
 import click
 
 from navkf.cli.options import input_file
-from navkf.zenoh_config import DEFAULT_ENDPOINT, MAX_CONNECT_TIMEOUT_S, TlsFiles
+from navkf.config.zenoh import DEFAULT_ENDPOINT, MAX_CONNECT_TIMEOUT_S, TlsFiles
 
 __all__ = ["ClientOptions", "client_options"]
 

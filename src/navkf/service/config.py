@@ -8,7 +8,7 @@ problem, unknown keys included, becomes one line of a
 :class:`~navkf.errors.ConfigError` — nothing has started yet.
 
 ``[filter]`` is parsed by :mod:`navkf.config.filter` (shared with
-``navkf replay``), ``[zenoh]`` validated by :mod:`navkf.zenoh_config` (shared
+``navkf replay``), ``[zenoh]`` validated by :mod:`navkf.config.zenoh` (shared
 with ``navkf echo`` and the client), TOML read and written by
 :mod:`navkf.config.toml`.
 """
@@ -28,13 +28,13 @@ from navkf.config.filter import build_pipeline, filter_table
 from navkf.config.ranges import RANGES
 from navkf.config.tables import build
 from navkf.config.toml import read_toml
+from navkf.config.zenoh import TlsFiles, ZenohSettings, settings_problems
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
 from navkf.listen_address import listen_host_problem
 from navkf.paths import state_dir
 from navkf.pipeline import PipelineConfig
 from navkf.ros2.graph import name_problem, namespace_problem
-from navkf.zenoh_config import TlsFiles, ZenohSettings, settings_problems
 
 __all__ = [
     "FoxgloveSettings",

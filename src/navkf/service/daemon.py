@@ -49,6 +49,7 @@ from typing import Any
 from navkf import wire
 from navkf.bus import SampleBus
 from navkf.config.toml import dump_toml
+from navkf.config.zenoh import open_session
 from navkf.drivers import Driver, make_driver
 from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
@@ -63,7 +64,6 @@ from navkf.service.log_sink import Item, LogSink
 from navkf.service.ros2 import Ros2Face, Ros2Names
 from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
-from navkf.zenoh_config import open_session
 
 __all__ = ["STATUS_PERIOD_S", "Service", "log_path"]
 

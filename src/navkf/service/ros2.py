@@ -31,6 +31,7 @@ from typing import Any, Final
 
 import zenoh
 
+from navkf.config.zenoh import zenoh_errors
 from navkf.ros2 import graph
 from navkf.ros2.messages import (
     ACCEL_BIAS_TYPE,
@@ -42,7 +43,6 @@ from navkf.ros2.messages import (
 )
 from navkf.samples import Estimate, Status
 from navkf.topics import ROS2_ACCEL_BIAS, ROS2_ODOMETRY, ROS2_STATUS
-from navkf.zenoh_config import zenoh_errors
 
 __all__ = ["PUBLISHER_QOS", "Ros2Face", "Ros2Names"]
 

@@ -1,7 +1,7 @@
 """The daemon's Zenoh side: publishers, queryables and the liveliness token.
 
 Keys are :mod:`navkf.topics`' (``navkf/<vehicle>/estimate|status|alive``);
-sessions are opened by :mod:`navkf.zenoh_config`. Every :class:`zenoh.ZError`
+sessions are opened by :mod:`navkf.config.zenoh`. Every :class:`zenoh.ZError`
 is re-raised as :class:`~navkf.errors.TransportError` or counted.
 """
 
@@ -14,9 +14,9 @@ from typing import Any
 
 import zenoh
 
+from navkf.config.zenoh import TlsFiles, ZenohSettings, open_session, zenoh_errors
 from navkf.errors import TransportError
 from navkf.topics import alive_key, estimate_key, link_key, status_key
-from navkf.zenoh_config import TlsFiles, ZenohSettings, open_session, zenoh_errors
 
 __all__ = ["ServiceTransport", "alive_behind", "alive_elsewhere"]
 

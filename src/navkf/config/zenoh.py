@@ -228,7 +228,7 @@ def zenoh_errors(what: str) -> Iterator[None]:
 
 
 def _default_json5() -> str:
-    return resources.files("navkf").joinpath("zenoh-default.json5").read_text("utf-8")
+    return resources.files("navkf.config").joinpath("zenoh-default.json5").read_text("utf-8")
 
 
 def session_config(settings: ZenohSettings) -> zenoh.Config:
