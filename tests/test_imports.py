@@ -45,6 +45,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.logs",
             "navkf.pacing",
             "navkf.config.toml",  # TOML files in and out (reads files: navkf.inputs)
+            "navkf.config.ros2",  # [ros2]: its names checked by navkf.ros2.graph
             "navkf.inputs",  # the one rule for files a user names (regular, capped)
             "navkf.config.zenoh",  # [zenoh]: endpoints, TLS, the session config and opening
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP
@@ -55,7 +56,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
         ),
         False,
     ),
-    ("drivers", ("navkf.drivers",), False),
+    # `navkf run`'s layered config builds each source's driver to check its options
+    ("drivers", ("navkf.drivers", "navkf.config.service"), False),
     ("apps", ("navkf.service", "navkf.replay", "navkf.client"), True),
     # a report re-runs logs through replay; identify reads any log through replay's importers
     # tune, like identify, reads any log through replay's importers

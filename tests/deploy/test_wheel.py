@@ -77,7 +77,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # package data a user needs at run time (schemas, default config, Zenoh config, DBC)
     for needed in (
         "navkf/schemas/status.json",
-        "navkf/service/default.toml",
+        "navkf/config/default.toml",
         "navkf/config/zenoh-default.json5",
         "navkf/drivers/can/navkf.dbc",
         "navkf/py.typed",

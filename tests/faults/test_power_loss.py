@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from navkf.config.service import load_config
 from navkf.logs import LogReader, LogWriter
-from navkf.service.config import load_config
 from navkf.service.daemon import Service
 from tests.conftest import free_port
 from tests.logs._util import sim_samples

@@ -24,12 +24,12 @@ import pytest
 
 from navkf import wire
 from navkf.client import Client, Message
+from navkf.config.service import load_config
 from navkf.logs import LogReader
 from navkf.pipeline import Pipeline
 from navkf.replay.verify import first_mismatch
 from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.service.clock import SensorClock
-from navkf.service.config import load_config
 from tests.conftest import daemon_env as _env
 from tests.conftest import free_port
 from tests.conftest import kill_process as stop

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from navkf.config.service import ServiceConfig
 from navkf.drivers.axis import G_MPS2
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.dronecan_codec import effective_vrw_mg_per_rthz, float16_step
@@ -34,7 +35,6 @@ from navkf.estimator.model import AccelErrorModel
 from navkf.logs import LogReader
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Truth
-from navkf.service.config import ServiceConfig
 from navkf.topics import ACCEL_TOPIC
 from tests.drivers.can.live import (
     CanRun,

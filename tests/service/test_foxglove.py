@@ -33,10 +33,11 @@ import websockets
 from mcap.reader import make_reader
 
 from navkf import wire
+from navkf.config.foxglove import FoxgloveSettings
+from navkf.config.service import Overrides, load_config
 from navkf.errors import ConfigError, TransportError
 from navkf.logs import LogReader
 from navkf.samples import AccelSample, Estimate, Status
-from navkf.service.config import FoxgloveSettings, Overrides, load_config
 from navkf.service.foxglove import SUBPROTOCOL, LiveView
 from navkf.topics import (
     ACCEL_TOPIC,

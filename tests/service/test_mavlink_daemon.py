@@ -37,10 +37,10 @@ import pytest
 
 from navkf import wire
 from navkf.client import Client, Message
+from navkf.config.service import load_config
 from navkf.logs import LogReader
 from navkf.pipeline import Pipeline
 from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
-from navkf.service.config import load_config
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 from tests.conftest import daemon_env as _env

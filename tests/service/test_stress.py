@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 import pytest
 
 from navkf.client import Client
+from navkf.config.service import ServiceConfig, load_config
 from navkf.config.zenoh import ZenohSettings, open_session
 from navkf.drivers.base import Driver
 from navkf.errors import NavkfError, TransportError
@@ -31,7 +32,6 @@ from navkf.pipeline import Pipeline
 from navkf.replay import verify_log
 from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.service import daemon as daemon_module
-from navkf.service.config import ServiceConfig, load_config
 from navkf.service.daemon import Service
 from navkf.service.log_sink import LogSink
 from navkf.service.zenoh_io import ServiceTransport

@@ -37,7 +37,7 @@ DEFAULT_TIMEOUT_S = 3.0
 
 def _from_config(path: Path, options: ClientOptions) -> tuple[str, ClientOptions]:
     """The vehicle and the connection options the service's config implies (flags win)."""
-    from navkf.service.config import load_config
+    from navkf.config.service import load_config
 
     config = load_config(path)
     zenoh = config.zenoh

@@ -169,8 +169,8 @@ def run(
     With --ros2 it is also a ROS 2 node that rmw_zenoh_cpp machines on the same
     Zenoh network see (`ros2 topic echo /<vehicle>/navkf/odometry`).
     """
+    from navkf.config.service import Overrides, load_config
     from navkf.config.toml import dump_toml
-    from navkf.service.config import Overrides, load_config
 
     sim: dict[str, Any] = {
         key: value

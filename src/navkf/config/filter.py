@@ -1,6 +1,6 @@
 """The ``[filter]`` table: TOML keys → a validated :class:`~navkf.pipeline.PipelineConfig`.
 
-The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.service.config`)
+The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.config.service`)
 and ``navkf replay`` (:mod:`navkf.replay.filter_setup`): the same keys, the same
 checks, every problem in one :class:`~navkf.errors.ConfigError`.
 

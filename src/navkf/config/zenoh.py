@@ -23,14 +23,15 @@ import contextlib
 import json
 import logging
 import re
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import zenoh
 
+from navkf.config.tables import build
 from navkf.errors import ConfigError, TransportError
 from navkf.inputs import TLS, read_input
 from navkf.listen_address import listen_host_problem
@@ -110,6 +111,65 @@ class ZenohSettings:
     tls: TlsFiles | None = None
     connect_timeout_s: float | None = None
     """None: zenoh's default (a peer keeps retrying in the background, a client tries once)."""
+
+    @classmethod
+    def from_table(
+        cls, table: Mapping[str, Any], explicit: frozenset[str], problems: list[str]
+    ) -> ZenohSettings | None:
+        """The ``[zenoh]`` section, every problem of it (:func:`settings_problems`) appended.
+
+        ``explicit``: which of mode/listen/connect the user set (over a ``config_file``).
+        """
+        keys = build(_Keys, table, "zenoh", problems)
+        if keys is None:
+            return None
+        tls = None
+        if keys.tls is not None:
+            tls = TlsFiles(
+                *(Path(p).expanduser() for p in (keys.tls.root_ca, keys.tls.cert, keys.tls.key))
+            )
+        settings = ZenohSettings(
+            Path(keys.config_file).expanduser() if keys.config_file else None,
+            keys.mode,
+            tuple(keys.listen),
+            tuple(keys.connect),
+            explicit,
+            tls,
+            keys.connect_timeout_s,
+        )
+        problems.extend(settings_problems(settings, "zenoh"))
+        return settings
+
+    def to_table(self) -> dict[str, Any]:
+        """The effective ``[zenoh]`` table (what ``--check`` prints and a log records)."""
+        out: dict[str, Any] = {}
+        if self.config_file:
+            out["config_file"] = str(self.config_file)
+        out |= {"mode": self.mode, "listen": list(self.listen), "connect": list(self.connect)}
+        if self.tls:
+            out["tls"] = {k: str(getattr(self.tls, k)) for k in ("root_ca", "cert", "key")}
+        if self.connect_timeout_s is not None:
+            out["connect_timeout_s"] = self.connect_timeout_s
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class _TlsKeys:
+    root_ca: str
+    cert: str
+    key: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Keys:
+    """The ``[zenoh]`` keys as TOML spells them (``config_file = ""``: none)."""
+
+    config_file: str = ""
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    tls: _TlsKeys | None = None
+    connect_timeout_s: float | None = None
 
 
 def endpoint_problems(endpoints: Iterable[str], where: str, *, listen: bool) -> list[str]:

@@ -48,6 +48,7 @@ from typing import Any
 
 from navkf import wire
 from navkf.bus import SampleBus
+from navkf.config.service import ServiceConfig
 from navkf.config.toml import dump_toml
 from navkf.config.zenoh import open_session
 from navkf.drivers import Driver, make_driver
@@ -58,7 +59,6 @@ from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Tr
 from navkf.service import systemd
 from navkf.service.cause import StatusCause
 from navkf.service.clock import SensorClock, SourceMeter
-from navkf.service.config import ServiceConfig
 from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
 from navkf.service.ros2 import Ros2Face, Ros2Names

@@ -29,6 +29,7 @@ import numpy as np
 import pytest
 
 from navkf.client import Client, Message
+from navkf.config.service import load_config
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import CanOptions, parse_can_options
 from navkf.errors import DecodeError
@@ -36,7 +37,6 @@ from navkf.logs import LogReader
 from navkf.pipeline import Pipeline
 from navkf.replay.verify import first_mismatch
 from navkf.samples import Estimate, Status, Truth
-from navkf.service.config import load_config
 from tests.conftest import free_port
 from tests.drivers.can.live import (
     VEHICLE,

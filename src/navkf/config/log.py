@@ -1,0 +1,87 @@
+"""The ``[log]`` table: the service's MCAP log (where, when it rotates, what it holds)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from navkf.config.tables import build
+from navkf.paths import state_dir
+
+__all__ = ["LogSettings", "default_log_dir"]
+
+
+def default_log_dir() -> Path:
+    """Where logs go when ``log.dir`` is empty.
+
+    ``$STATE_DIRECTORY/logs`` under systemd (``StateDirectory=navkf``), else
+    ``$XDG_STATE_HOME/navkf/logs``, else ``~/.local/state/navkf/logs``.
+    """
+    return state_dir() / "logs"
+
+
+@dataclass(frozen=True, slots=True)
+class _Keys:
+    """The keys as TOML spells them (``dir = ""``: the default folder, resolved at load)."""
+
+    enabled: bool = True
+    dir: str = ""
+    rotate_mb: float = math.inf
+    rotate_s: float = math.inf
+    queue_size: int = 8192
+    truth: bool = True
+    fsync: Literal["never", "chunk"] = "never"
+
+
+@dataclass(frozen=True, slots=True)
+class LogSettings:
+    """The ``[log]`` table (``rotate_*`` = inf: never rotate on that criterion)."""
+
+    enabled: bool = True
+    dir: Path = Path()
+    rotate_mb: float = math.inf
+    rotate_s: float = math.inf
+    queue_size: int = 8192
+    truth: bool = True
+    fsync: Literal["never", "chunk"] = "never"
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], problems: list[str]) -> LogSettings | None:
+        keys = build(_Keys, table, "log", problems)
+        if keys is None:
+            return None
+        log_dir = Path(keys.dir).expanduser() if keys.dir else default_log_dir()
+        return LogSettings(
+            keys.enabled,
+            log_dir,
+            keys.rotate_mb,
+            keys.rotate_s,
+            keys.queue_size,
+            keys.truth,
+            keys.fsync,
+        )
+
+    def to_table(self) -> dict[str, Any]:
+        """The effective table: ``dir`` resolved, so a log records where it was written."""
+        return {
+            "enabled": self.enabled,
+            "dir": str(self.dir),
+            "rotate_mb": self.rotate_mb,
+            "rotate_s": self.rotate_s,
+            "queue_size": self.queue_size,
+            "truth": self.truth,
+            "fsync": self.fsync,
+        }
+
+    @property
+    def rotate_bytes(self) -> int | None:
+        """The writer's size limit (None: never rotate by size)."""
+        return None if math.isinf(self.rotate_mb) else round(self.rotate_mb * 1e6)
+
+    @property
+    def rotate_after_s(self) -> float | None:
+        """The writer's time limit (None: never rotate by time)."""
+        return None if math.isinf(self.rotate_s) else self.rotate_s
