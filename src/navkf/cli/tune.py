@@ -68,6 +68,7 @@ def tune(
     running to its bound. See docs/tune.md.
     """
     from navkf.batch import Batch
+    from navkf.config.filter import filter_section
     from navkf.config.toml import read_toml
     from navkf.tune.fit import tune as run_tune
     from navkf.tune.output import describe, filter_toml, plot
@@ -80,10 +81,7 @@ def tune(
         check_out_dir(plot_dir, force)
     base: dict[str, Any] = {}
     if config_path is not None:
-        section = read_toml(config_path).get("filter", {})
-        if not isinstance(section, dict):
-            raise ConfigError(f"{config_path}: [filter] is not a table")
-        base = dict(section)
+        base = filter_section(read_toml(config_path), str(config_path))
     if base.get("approach", "closed_loop") != "closed_loop":
         raise ConfigError("filter.approach: tune fits the closed-loop filter (closed_loop)")
     started = time.perf_counter()

@@ -8,14 +8,14 @@ passes in as ``make`` (the drivers sit above this module in the import graph).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from navkf.config.names import check_name
 from navkf.errors import ConfigError
 
-__all__ = ["SourceSpec", "parse_sources"]
+__all__ = ["SourceSpec", "parse_sources", "source_tables"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,6 +25,15 @@ class SourceSpec:
     name: str
     driver: str
     options: dict[str, Any] = field(default_factory=dict)
+
+
+def source_tables(document: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
+    """The ``[sources.<name>]`` tables of a parsed TOML document, by name (what is no
+    table is left out); for a file given to ``replay``/``log convert`` for its mapping."""
+    sources = document.get("sources", {})
+    if not isinstance(sources, dict):
+        raise ConfigError(f"{where}: [sources] is not a table")
+    return {name: table for name, table in sources.items() if isinstance(table, dict)}
 
 
 def parse_sources(

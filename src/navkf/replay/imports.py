@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from navkf import __version__
+from navkf.config.sources import source_tables
 from navkf.config.toml import read_toml
 from navkf.drivers.importer import (
     DRIVER_IMPORTERS,
@@ -109,10 +110,7 @@ class ConvertSummary:
 
 def _tables(config_path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
     path = Path(config_path)
-    sources = read_toml(path).get("sources", {})
-    if not isinstance(sources, dict):
-        raise ConfigError(f"{path}: [sources] is not a table")
-    return {name: table for name, table in sources.items() if isinstance(table, dict)}
+    return source_tables(read_toml(path), str(path))
 
 
 def _options(name: str, table: dict[str, Any]) -> dict[str, Any]:
