@@ -5,8 +5,8 @@ invoked (``navkf --help`` stays fast and never imports Zenoh or matplotlib).
 :func:`main` maps every :class:`~navkf.errors.NavkfError` (and every ``OSError``: a
 file or folder the system refused) to one line on stderr: exit code 2 for
 configuration/usage problems, 1 for the rest (the
-README's exit-code table; the shared options and rules are in
-:mod:`navkf.cli.options`).
+README's exit-code table; the shared flags and rules are in
+:mod:`navkf.cli.flags`).
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> Any:
         sys.exit(0)
     except OSError as exc:
         # a file or folder the system refused (read-only, full, permission): what and why,
-        # one line; the outputs are checked before the work starts (cli.options), this is
+        # one line; the outputs are checked before the work starts (cli.flags), this is
         # the backstop for whatever a command meets later
         where = " → ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
         why = exc.strerror or str(exc) or type(exc).__name__

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from navkf.cli.options import (
+from navkf.cli.flags import (
     MAX_SIM_DURATION_S,
     aid_rate_option,
     check_out_dir,

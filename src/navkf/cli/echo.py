@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from navkf.cli.zenoh_options import ClientOptions, client_options
+from navkf.cli.zenoh_flags import ClientFlags, client_flags
 from navkf.errors import NavkfError
 from navkf.ros2.graph import data_key_expr, namespace_problem
 from navkf.ros2.messages import to_plain
@@ -224,7 +224,7 @@ def ros2_json_line(msg: Ros2Message) -> str:
     show_default=True,
     help="Exit 1 after this many seconds without a message (0: wait forever).",
 )
-@client_options
+@client_flags
 def echo(
     vehicle: str | None,
     key_expr: str | None,
@@ -234,7 +234,7 @@ def echo(
     count: int | None,
     as_json: bool,
     timeout_s: float,
-    zenoh_options: ClientOptions,
+    zenoh_flags: ClientFlags,
 ) -> None:
     """Print estimates published by `navkf run` as they arrive.
 
@@ -276,14 +276,14 @@ def echo(
     shown = 0
     try:
         with (
-            Client(**zenoh_options.client_kwargs()) as nk,
+            Client(**zenoh_flags.client_kwargs()) as nk,
             (
                 nk.subscribe_ros2(ros2_topic, domain_id=domain_id)
                 if ros2_topic is not None
                 else nk.subscribe(key=key)
             ) as sub,
         ):
-            where = zenoh_options.where(nk.endpoints)
+            where = zenoh_flags.where(nk.endpoints)
             started = last = time.monotonic()
             noted = False
             meter = RateMeter()

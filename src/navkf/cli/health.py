@@ -23,8 +23,8 @@ from pathlib import Path
 
 import click
 
-from navkf.cli.options import input_file
-from navkf.cli.zenoh_options import ClientOptions, client_options
+from navkf.cli.flags import input_file
+from navkf.cli.zenoh_flags import ClientFlags, client_flags
 from navkf.errors import ConfigError, NavkfError
 from navkf.samples import Status
 from navkf.service.cause import cause_of
@@ -35,30 +35,30 @@ __all__ = ["health"]
 DEFAULT_TIMEOUT_S = 3.0
 
 
-def _from_config(path: Path, options: ClientOptions) -> tuple[str, ClientOptions]:
-    """The vehicle and the connection options the service's config implies (flags win)."""
+def _from_config(path: Path, flags: ClientFlags) -> tuple[str, ClientFlags]:
+    """The vehicle and where to connect, as the service's config implies (given flags win)."""
     from navkf.config.service import load_config
 
     config = load_config(path)
     zenoh = config.zenoh
-    connect = options.connect
+    connect = flags.connect
     if not connect:
         from_file = zenoh.config_file is not None
         listen = () if from_file and "listen" not in zenoh.explicit else zenoh.listen
         connect = listen or (() if from_file and "connect" not in zenoh.explicit else zenoh.connect)
-    if not connect and options.zenoh_config is None:
+    if not connect and flags.zenoh_config is None:
         raise ConfigError(
             f"{path}: its [zenoh] names no listen or connect endpoint to ask at: give --connect"
         )
-    merged = ClientOptions(
+    merged = ClientFlags(
         connect=connect,
         # a service that is a router's client: so is its check (two peers behind one router
         # do not reach each other)
-        mode=options.mode or ("client" if zenoh.mode == "client" else None),
-        zenoh_config=options.zenoh_config,
-        tls=options.tls or zenoh.tls,
+        mode=flags.mode or ("client" if zenoh.mode == "client" else None),
+        zenoh_config=flags.zenoh_config,
+        tls=flags.tls or zenoh.tls,
         # not the service's own connect_timeout_s: a check answers within its --timeout
-        connect_timeout_s=options.connect_timeout_s,
+        connect_timeout_s=flags.connect_timeout_s,
     )
     return config.vehicle, merged
 
@@ -81,26 +81,26 @@ def _from_config(path: Path, options: ClientOptions) -> tuple[str, ClientOptions
     metavar="S",
     help="Seconds to wait for the liveliness token, then as many for the status.",
 )
-@client_options
+@client_flags
 def health(
     config_path: Path | None,
     vehicle: str | None,
     timeout_s: float,
-    zenoh_options: ClientOptions,
+    zenoh_flags: ClientFlags,
 ) -> None:
     """Exit 0 if the service of VEHICLE is alive and its status is not invalid, else 1."""
     from navkf.client import Client
 
-    options = zenoh_options
+    flags = zenoh_flags
     name = "demo"
     if config_path is not None:
-        name, options = _from_config(config_path, zenoh_options)
+        name, flags = _from_config(config_path, zenoh_flags)
     name = vehicle or name
-    kwargs = options.client_kwargs()
-    kwargs["connect_timeout_s"] = options.connect_timeout_s or timeout_s
+    kwargs = flags.client_kwargs()
+    kwargs["connect_timeout_s"] = flags.connect_timeout_s or timeout_s
     started = time.monotonic()
     with Client(**kwargs) as nk:
-        where = options.where(nk.endpoints)
+        where = flags.where(nk.endpoints)
         if not nk.wait_alive(name, timeout_s=timeout_s):
             raise NavkfError(
                 f"health: vehicle {name!r} is not alive at {where} "

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from navkf.cli.options import (
+from navkf.cli.flags import (
     check_out_dir,
     check_out_file,
     force_option,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from navkf.cli.options import check_out_file, force_option, input_file, out_file_option, plural
+from navkf.cli.flags import check_out_file, force_option, input_file, out_file_option, plural
 from navkf.logs.info import WALL_CLOCK_NS, iso_utc, log_info
 from navkf.logs.recover import RecoverReport
 from navkf.logs.recover import recover as recover_log

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from navkf import wire
-from navkf.cli.options import (
+from navkf.cli.flags import (
     check_out_dir,
     check_out_file,
     dask_option,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from navkf.cli.options import check_out_dir, force_option, input_file, out_dir_option
+from navkf.cli.flags import check_out_dir, force_option, input_file, out_dir_option
 from navkf.replay.imports import prepared, require_mapped
 
 __all__ = ["report"]

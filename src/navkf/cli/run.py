@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from navkf.cli.options import input_file, seed_option
+from navkf.cli.flags import input_file, seed_option
 from navkf.samples import Estimate, Status
 from navkf.sim.profiles import PROFILES
 

@@ -11,7 +11,7 @@ from types import FrameType
 
 import click
 
-from navkf.cli.options import (
+from navkf.cli.flags import (
     MAX_SIM_DURATION_S,
     aid_rate_option,
     check_out_file,

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from navkf.cli.options import (
+from navkf.cli.flags import (
     check_out_dir,
     check_out_file,
     dask_option,

@@ -1,11 +1,11 @@
-"""The Zenoh connection options of the subscriber commands (``navkf echo``, ``navkf health``).
+"""The Zenoh connection flags of the subscriber commands (``navkf echo``, ``navkf health``).
 
 One spelling for where to connect and how to prove who this side is:
 ``--connect``, ``--mode``, ``--zenoh-config``, the mutual-TLS files ``--tls-root-ca``,
 ``--tls-cert``, ``--tls-key`` (all three or none) and ``--connect-timeout``
 (fail with one clear line when no endpoint accepts this session in time — a
 refused certificate looks the same). The decorated command receives one
-:class:`ClientOptions` as ``zenoh_options``.
+:class:`ClientFlags` as ``zenoh_flags``.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ from typing import Any, Literal, TypeVar
 
 import click
 
-from navkf.cli.options import input_file
+from navkf.cli.flags import input_file
 from navkf.config.zenoh import DEFAULT_ENDPOINT, MAX_CONNECT_TIMEOUT_S, TlsFiles
 
-__all__ = ["ClientOptions", "client_options"]
+__all__ = ["ClientFlags", "client_flags"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -37,8 +37,8 @@ _NAMES = (
 
 
 @dataclass(frozen=True, slots=True)
-class ClientOptions:
-    """What the options say; :meth:`client_kwargs` is what :class:`navkf.client.Client` takes."""
+class ClientFlags:
+    """What the flags say; :meth:`client_kwargs` is what :class:`navkf.client.Client` takes."""
 
     connect: tuple[str, ...]
     mode: Literal["peer", "client"] | None
@@ -59,8 +59,8 @@ class ClientOptions:
         return ", ".join(endpoints) or f"the endpoints of {self.zenoh_config}"
 
 
-def client_options(command: F) -> F:
-    """Add the connection options to a click command (as ``zenoh_options``)."""
+def client_flags(command: F) -> F:
+    """Add the connection flags to a click command (as ``zenoh_flags``)."""
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -69,7 +69,7 @@ def client_options(command: F) -> F:
         given = [f is not None for f in tls_files]
         if any(given) and not all(given):
             raise click.UsageError("give --tls-root-ca, --tls-cert and --tls-key together")
-        kwargs["zenoh_options"] = ClientOptions(
+        kwargs["zenoh_flags"] = ClientFlags(
             connect=values["connect"],
             mode=values["mode"],
             zenoh_config=values["zenoh_config"],

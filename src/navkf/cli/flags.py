@@ -1,4 +1,4 @@
-"""Options and rules shared by the subcommands: one spelling, one range, one overwrite rule.
+"""Flags and rules shared by the subcommands: one spelling, one range, one overwrite rule.
 
 * Output: ``-o/--out`` everywhere, metavar ``FILE`` or ``DIR``.
 * Inputs: must exist and be regular files (:data:`input_file`, the rule of
