@@ -46,6 +46,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.pacing",
             "navkf.config.toml",  # TOML files in and out (reads files: navkf.inputs)
             "navkf.config.ros2",  # [ros2]: its names checked by navkf.ros2.graph
+            "navkf.config.listen",  # which hosts navkf may listen on (resolves names, interfaces)
+            "navkf.config.foxglove",  # [foxglove]: its listen address checked by config.listen
             "navkf.inputs",  # the one rule for files a user names (regular, capped)
             "navkf.config.zenoh",  # [zenoh]: endpoints, TLS, the session config and opening
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP

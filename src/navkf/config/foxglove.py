@@ -7,8 +7,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from navkf.config.listen import listen_host_problem
 from navkf.config.tables import build
-from navkf.listen_address import listen_host_problem
 
 __all__ = ["FoxgloveSettings"]
 

@@ -31,10 +31,10 @@ from typing import Any, Literal
 
 import zenoh
 
+from navkf.config.listen import listen_host_problem
 from navkf.config.tables import build
 from navkf.errors import ConfigError, TransportError
 from navkf.inputs import TLS, read_input
-from navkf.listen_address import listen_host_problem
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -177,7 +177,7 @@ def endpoint_problems(endpoints: Iterable[str], where: str, *, listen: bool) -> 
 
     A listen endpoint that is not loopback or one interface's own address is
     refused too, in any spelling (``0``, ``0x0``, ``[::ffff:0.0.0.0]``:
-    :mod:`navkf.listen_address`): exposing every interface is a deliberate
+    :mod:`navkf.config.listen`): exposing every interface is a deliberate
     choice made in a zenoh config file.
     """
     problems: list[str] = []
