@@ -14,12 +14,6 @@ __all__ = ["FoxgloveSettings"]
 
 
 @dataclass(frozen=True, slots=True)
-class _Keys:
-    enabled: bool = False
-    listen: str = "127.0.0.1:8765"
-
-
-@dataclass(frozen=True, slots=True)
 class FoxgloveSettings:
     """The ``[foxglove]`` table: the live-view WebSocket server (off by default)."""
 
@@ -42,6 +36,18 @@ class FoxgloveSettings:
     def listen(self) -> str:
         """``host:port`` as written in the config (IPv6 in brackets)."""
         return f"[{self.host}]:{self.port}" if ":" in self.host else f"{self.host}:{self.port}"
+
+
+_DEFAULT = FoxgloveSettings()
+
+
+@dataclass(frozen=True, slots=True)
+class _Keys:
+    """The keys as TOML spells them (``listen``: ``HOST:PORT``); the defaults are
+    :class:`FoxgloveSettings`'s."""
+
+    enabled: bool = _DEFAULT.enabled
+    listen: str = _DEFAULT.listen
 
 
 def _listen(value: str, where: str, problems: list[str]) -> tuple[str, int] | None:

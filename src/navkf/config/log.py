@@ -24,19 +24,6 @@ def default_log_dir() -> Path:
 
 
 @dataclass(frozen=True, slots=True)
-class _Keys:
-    """The keys as TOML spells them (``dir = ""``: the default folder, resolved at load)."""
-
-    enabled: bool = True
-    dir: str = ""
-    rotate_mb: float = math.inf
-    rotate_s: float = math.inf
-    queue_size: int = 8192
-    truth: bool = True
-    fsync: Literal["never", "chunk"] = "never"
-
-
-@dataclass(frozen=True, slots=True)
 class LogSettings:
     """The ``[log]`` table (``rotate_*`` = inf: never rotate on that criterion)."""
 
@@ -85,3 +72,20 @@ class LogSettings:
     def rotate_after_s(self) -> float | None:
         """The writer's time limit (None: never rotate by time)."""
         return None if math.isinf(self.rotate_s) else self.rotate_s
+
+
+_DEFAULT = LogSettings()
+
+
+@dataclass(frozen=True, slots=True)
+class _Keys:
+    """The keys as TOML spells them (``dir = ""``: the default folder, resolved at load);
+    the defaults are :class:`LogSettings`'s."""
+
+    enabled: bool = _DEFAULT.enabled
+    dir: str = ""
+    rotate_mb: float = _DEFAULT.rotate_mb
+    rotate_s: float = _DEFAULT.rotate_s
+    queue_size: int = _DEFAULT.queue_size
+    truth: bool = _DEFAULT.truth
+    fsync: Literal["never", "chunk"] = _DEFAULT.fsync

@@ -16,18 +16,6 @@ __all__ = ["Ros2Settings"]
 
 
 @dataclass(frozen=True, slots=True)
-class _Keys:
-    """The keys as TOML spells them (``namespace = ""``: ``/<vehicle name>``)."""
-
-    enabled: bool = False
-    domain_id: int = 0
-    namespace: str = ""
-    node_name: str = "navkf"
-    frame_id: str = "map"
-    child_frame_id: str = "base_link"
-
-
-@dataclass(frozen=True, slots=True)
 class Ros2Settings:
     """The ``[ros2]`` table.
 
@@ -61,6 +49,22 @@ class Ros2Settings:
             "frame_id": self.frame_id,
             "child_frame_id": self.child_frame_id,
         }
+
+
+_DEFAULT = Ros2Settings()
+
+
+@dataclass(frozen=True, slots=True)
+class _Keys:
+    """The keys as TOML spells them (``namespace = ""``: ``/<vehicle name>``); the other
+    defaults are :class:`Ros2Settings`'s."""
+
+    enabled: bool = _DEFAULT.enabled
+    domain_id: int = _DEFAULT.domain_id
+    namespace: str = ""
+    node_name: str = _DEFAULT.node_name
+    frame_id: str = _DEFAULT.frame_id
+    child_frame_id: str = _DEFAULT.child_frame_id
 
 
 def _checked(keys: _Keys, vehicle: str, problems: list[str]) -> Ros2Settings | None:
