@@ -38,6 +38,7 @@ from navkf.pipeline import PipelineConfig
 __all__ = [
     "RETIRED_KEYS",
     "AccelDatasheet",
+    "FilterSettings",
     "build_pipeline",
     "filter_config",
     "filter_keys",
@@ -144,6 +145,22 @@ def build_pipeline(
     model = dataclasses.replace(navigator.model, rate_hz=pipeline.filter_rate_hz)
     pipeline = dataclasses.replace(pipeline, navigator=dataclasses.replace(navigator, model=model))
     return pipeline, sheet
+
+
+@dataclass(frozen=True, slots=True)
+class FilterSettings:
+    """The ``[filter]`` section: the pipeline it configures and the datasheet it came from."""
+
+    pipeline: PipelineConfig
+    sheet: AccelDatasheet
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], problems: list[str]) -> FilterSettings | None:
+        built = build_pipeline(table, problems)
+        return None if built is None else FilterSettings(*built)
+
+    def to_table(self) -> dict[str, Any]:
+        return filter_table(self.sheet, self.pipeline)
 
 
 def filter_config(table: Mapping[str, Any]) -> tuple[PipelineConfig, dict[str, Any]]:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from navkf.config.bus import BusSettings
-from navkf.config.filter import build_pipeline, filter_table
+from navkf.config.filter import FilterSettings
 from navkf.config.foxglove import FoxgloveSettings
 from navkf.config.log import LogSettings
 from navkf.config.ranges import RANGES
@@ -148,7 +148,7 @@ def load_config(
     # one section after the other: the problems come in this order
     vehicle = VehicleSettings.from_table(table.get("vehicle", {}), problems)
     specs, sources_eff = parse_sources(table.get("sources"), problems, make_driver)
-    filter_built = build_pipeline(table.get("filter", {}), problems)
+    filter_settings = FilterSettings.from_table(table.get("filter", {}), problems)
     explicit = {k for k in _ZENOH_EXPLICIT if k in user.get("zenoh", {})}
     explicit |= {
         k for k, v in (("mode", ov.mode), ("listen", ov.listen), ("connect", ov.connect)) if v
@@ -170,13 +170,12 @@ def load_config(
 
     if problems:
         raise ConfigError([prefix + p for p in problems])
-    assert vehicle is not None and filter_built is not None and zenoh is not None
+    assert vehicle is not None and filter_settings is not None and zenoh is not None
     assert log is not None and bus is not None and foxglove is not None and ros2 is not None
-    pipeline, sheet = filter_built
     effective: dict[str, Any] = {
         "vehicle": vehicle.to_table(),
         "sources": sources_eff,
-        "filter": filter_table(sheet, pipeline),
+        "filter": filter_settings.to_table(),
         "zenoh": zenoh.to_table(),
         "log": log.to_table(),
         "bus": bus.to_table(),
@@ -186,7 +185,7 @@ def load_config(
     return ServiceConfig(
         vehicle=vehicle.name,
         sources=tuple(specs),
-        pipeline=pipeline,
+        pipeline=filter_settings.pipeline,
         zenoh=zenoh,
         log=log,
         bus_size=bus.size,
