@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -53,15 +53,8 @@ class LogSettings:
 
     def to_table(self) -> dict[str, Any]:
         """The effective table: ``dir`` resolved, so a log records where it was written."""
-        return {
-            "enabled": self.enabled,
-            "dir": str(self.dir),
-            "rotate_mb": self.rotate_mb,
-            "rotate_s": self.rotate_s,
-            "queue_size": self.queue_size,
-            "truth": self.truth,
-            "fsync": self.fsync,
-        }
+        table = {f.name: getattr(self, f.name) for f in fields(self)}
+        return table | {"dir": str(self.dir)}
 
     @property
     def rotate_bytes(self) -> int | None:

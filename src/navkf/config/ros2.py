@@ -6,7 +6,7 @@ Its names are checked as ROS 2 checks them (:mod:`navkf.ros2.graph`), hence the 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from navkf.config.tables import build
@@ -41,14 +41,8 @@ class Ros2Settings:
         return _checked(keys, vehicle, problems)
 
     def to_table(self) -> dict[str, Any]:
-        return {
-            "enabled": self.enabled,
-            "domain_id": self.domain_id,
-            "namespace": self.namespace,
-            "node_name": self.node_name,
-            "frame_id": self.frame_id,
-            "child_frame_id": self.child_frame_id,
-        }
+        """The effective table: every key, ``namespace`` the derived one."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 _DEFAULT = Ros2Settings()
