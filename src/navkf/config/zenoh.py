@@ -1,4 +1,8 @@
-"""Zenoh session settings for the service and its clients: validation, config, opening.
+"""The ``[zenoh]`` section (and a client's arguments): validation, session config, opening.
+
+:meth:`ZenohSettings.from_table` / :meth:`~ZenohSettings.to_table` are the section's TOML;
+:class:`navkf.client.Client` and ``navkf echo``/``health`` build the same settings from
+their arguments, so both go through the same checks and the same ``zenoh.Config``.
 
 One validation for every endpoint navkf is given (``[zenoh] listen/connect``,
 ``navkf run --listen/--connect``, ``navkf echo --connect``,
