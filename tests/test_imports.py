@@ -26,13 +26,11 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf",  # the package itself (__version__, the public sample types)
             "navkf.errors",
             "navkf.closing",
-            "navkf.validation",
-            "navkf.options",
+            "navkf.config",  # ranges, TOML tables → dataclasses, the pure sections
             "navkf.samples",
             "navkf.topics",
             "navkf.estimator",
             "navkf.pipeline",
-            "navkf.filter_config",
             "navkf.sim",
             "navkf.identify.allan",  # the Allan-deviation fit: pure computation
         ),
@@ -46,9 +44,12 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
             "navkf.bus",
             "navkf.logs",
             "navkf.pacing",
-            "navkf.tomlfile",
+            "navkf.config.toml",  # TOML files in and out (reads files: navkf.inputs)
+            "navkf.config.ros2",  # [ros2]: its names checked by navkf.ros2.graph
+            "navkf.config.listen",  # which hosts navkf may listen on (resolves names, interfaces)
+            "navkf.config.foxglove",  # [foxglove]: its listen address checked by config.listen
             "navkf.inputs",  # the one rule for files a user names (regular, capped)
-            "navkf.zenoh_config",
+            "navkf.config.zenoh",  # [zenoh]: endpoints, TLS, the session config and opening
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP
             "navkf.sim.stream",
             "navkf.metrics",  # RMS and its table files, shared by demo and report
@@ -57,7 +58,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
         ),
         False,
     ),
-    ("drivers", ("navkf.drivers",), False),
+    # `navkf run`'s layered config builds each source's driver to check its options
+    ("drivers", ("navkf.drivers", "navkf.config.service"), False),
     ("apps", ("navkf.service", "navkf.replay", "navkf.client"), True),
     # a report re-runs logs through replay; identify reads any log through replay's importers
     # tune, like identify, reads any log through replay's importers
@@ -181,8 +183,8 @@ def test_no_module_imports_upward_or_sideways() -> None:
 
 
 def test_the_estimator_imports_nothing_with_io() -> None:
-    """``navkf.estimator`` stays pure: only itself, samples, errors and validation."""
-    allowed = ("navkf.estimator", "navkf.samples", "navkf.errors", "navkf.validation", "navkf")
+    """``navkf.estimator`` stays pure: only itself, samples, errors and config.ranges."""
+    allowed = ("navkf.estimator", "navkf.samples", "navkf.errors", "navkf.config.ranges", "navkf")
     graph = import_graph()
     for module in (m for m in graph if m.startswith("navkf.estimator")):
         for target in graph[module]:

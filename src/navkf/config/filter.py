@@ -1,8 +1,14 @@
 """The ``[filter]`` table: TOML keys → a validated :class:`~navkf.pipeline.PipelineConfig`.
 
-The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.service.config`)
-and ``navkf replay`` (:mod:`navkf.replay.settings`): the same keys, the same
+The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.config.service`)
+and ``navkf replay`` (:mod:`navkf.replay.filter_setup`): the same keys, the same
 checks, every problem in one :class:`~navkf.errors.ConfigError`.
+
+The dataclasses themselves (:class:`NavigatorConfig`, :class:`ErrorStateModel`,
+:class:`PipelineConfig`) stay with the estimator and the pipeline: they are what
+the pure runners take, validated on construction against :mod:`navkf.config.ranges`,
+and the estimator may import nothing that parses TOML. This module only maps keys
+onto them (and back, :func:`filter_table`).
 
 The mapping is by introspection: the datasheet keys ``vrw_mg_per_rthz``,
 ``bias_instability_mg`` and ``bias_tau_s`` build the :class:`AccelErrorModel`;
@@ -22,19 +28,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from navkf.config.ranges import check_fields
+from navkf.config.tables import build, field_types
 from navkf.errors import ConfigError
 from navkf.estimator.config import NavigatorConfig
 from navkf.estimator.model import AccelErrorModel, ErrorStateModel
-from navkf.options import build, field_types
 from navkf.pipeline import PipelineConfig
-from navkf.validation import check_fields
 
 __all__ = [
+    "RETIRED_KEYS",
     "AccelDatasheet",
+    "FilterSettings",
     "build_pipeline",
     "filter_config",
     "filter_keys",
     "filter_levels",
+    "filter_section",
     "filter_table",
     "pipeline_config_from_toml",
 ]
@@ -61,6 +70,19 @@ class AccelDatasheet:
 _NOT_KEYS = frozenset({"rate_hz"})
 """Fields that are no ``[filter]`` key: the model's nominal rate is ``filter_rate_hz``
 (the pipeline passes every step's own Δt, so a separate model rate had no effect)."""
+
+
+RETIRED_KEYS = ("rate_hz",)
+"""``[filter]`` keys older logs record that no longer exist. ``rate_hz`` never changed
+an estimate (every step uses its own Δt), so dropping it replays such a log exactly."""
+
+
+def filter_section(document: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """The ``[filter]`` table of a parsed TOML document (``{}`` without one)."""
+    section = document.get("filter", {})
+    if not isinstance(section, dict):
+        raise ConfigError(f"{where}: [filter] is not a table")
+    return dict(section)
 
 
 def filter_levels() -> list[tuple[type, frozenset[str]]]:
@@ -123,6 +145,22 @@ def build_pipeline(
     model = dataclasses.replace(navigator.model, rate_hz=pipeline.filter_rate_hz)
     pipeline = dataclasses.replace(pipeline, navigator=dataclasses.replace(navigator, model=model))
     return pipeline, sheet
+
+
+@dataclass(frozen=True, slots=True)
+class FilterSettings:
+    """The ``[filter]`` section: the pipeline it configures and the datasheet it came from."""
+
+    pipeline: PipelineConfig
+    sheet: AccelDatasheet
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], problems: list[str]) -> FilterSettings | None:
+        built = build_pipeline(table, problems)
+        return None if built is None else FilterSettings(*built)
+
+    def to_table(self) -> dict[str, Any]:
+        return filter_table(self.sheet, self.pipeline)
 
 
 def filter_config(table: Mapping[str, Any]) -> tuple[PipelineConfig, dict[str, Any]]:

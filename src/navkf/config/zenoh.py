@@ -1,4 +1,8 @@
-"""Zenoh session settings for the service and its clients: validation, config, opening.
+"""The ``[zenoh]`` section (and a client's arguments): validation, session config, opening.
+
+:meth:`ZenohSettings.from_table` / :meth:`~ZenohSettings.to_table` are the section's TOML;
+:class:`navkf.client.Client` and ``navkf echo``/``health`` build the same settings from
+their arguments, so both go through the same checks and the same ``zenoh.Config``.
 
 One validation for every endpoint navkf is given (``[zenoh] listen/connect``,
 ``navkf run --listen/--connect``, ``navkf echo --connect``,
@@ -23,17 +27,18 @@ import contextlib
 import json
 import logging
 import re
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import zenoh
 
+from navkf.config.listen import listen_host_problem
+from navkf.config.tables import build
 from navkf.errors import ConfigError, TransportError
 from navkf.inputs import TLS, read_input
-from navkf.listen_address import listen_host_problem
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -111,13 +116,72 @@ class ZenohSettings:
     connect_timeout_s: float | None = None
     """None: zenoh's default (a peer keeps retrying in the background, a client tries once)."""
 
+    @classmethod
+    def from_table(
+        cls, table: Mapping[str, Any], explicit: frozenset[str], problems: list[str]
+    ) -> ZenohSettings | None:
+        """The ``[zenoh]`` section, every problem of it (:func:`settings_problems`) appended.
+
+        ``explicit``: which of mode/listen/connect the user set (over a ``config_file``).
+        """
+        keys = build(_Keys, table, "zenoh", problems)
+        if keys is None:
+            return None
+        tls = None
+        if keys.tls is not None:
+            tls = TlsFiles(
+                *(Path(p).expanduser() for p in (keys.tls.root_ca, keys.tls.cert, keys.tls.key))
+            )
+        settings = ZenohSettings(
+            Path(keys.config_file).expanduser() if keys.config_file else None,
+            keys.mode,
+            tuple(keys.listen),
+            tuple(keys.connect),
+            explicit,
+            tls,
+            keys.connect_timeout_s,
+        )
+        problems.extend(settings_problems(settings, "zenoh"))
+        return settings
+
+    def to_table(self) -> dict[str, Any]:
+        """The effective ``[zenoh]`` table (what ``--check`` prints and a log records)."""
+        out: dict[str, Any] = {}
+        if self.config_file:
+            out["config_file"] = str(self.config_file)
+        out |= {"mode": self.mode, "listen": list(self.listen), "connect": list(self.connect)}
+        if self.tls:
+            out["tls"] = {k: str(getattr(self.tls, k)) for k in ("root_ca", "cert", "key")}
+        if self.connect_timeout_s is not None:
+            out["connect_timeout_s"] = self.connect_timeout_s
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class _TlsKeys:
+    root_ca: str
+    cert: str
+    key: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Keys:
+    """The ``[zenoh]`` keys as TOML spells them (``config_file = ""``: none)."""
+
+    config_file: str = ""
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    tls: _TlsKeys | None = None
+    connect_timeout_s: float | None = None
+
 
 def endpoint_problems(endpoints: Iterable[str], where: str, *, listen: bool) -> list[str]:
     """One line per endpoint that is not ``<proto>/<host>:<port>`` (port 1..65535).
 
     A listen endpoint that is not loopback or one interface's own address is
     refused too, in any spelling (``0``, ``0x0``, ``[::ffff:0.0.0.0]``:
-    :mod:`navkf.listen_address`): exposing every interface is a deliberate
+    :mod:`navkf.config.listen`): exposing every interface is a deliberate
     choice made in a zenoh config file.
     """
     problems: list[str] = []
@@ -228,7 +292,7 @@ def zenoh_errors(what: str) -> Iterator[None]:
 
 
 def _default_json5() -> str:
-    return resources.files("navkf").joinpath("zenoh-default.json5").read_text("utf-8")
+    return resources.files("navkf.config").joinpath("zenoh-default.json5").read_text("utf-8")
 
 
 def session_config(settings: ZenohSettings) -> zenoh.Config:
