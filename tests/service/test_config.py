@@ -436,3 +436,20 @@ def test_a_vehicle_name_that_is_no_ros_2_name_needs_a_namespace_only_when_enable
     path = write(tmp_path, '[ros2]\nnamespace = "/fleet/rover7"\n')
     config = load_config(path, Overrides(vehicle="rover-7", ros2=True))
     assert config.ros2.namespace == "/fleet/rover7"
+
+
+@pytest.mark.parametrize(
+    "section", ["vehicle", "sources", "filter", "zenoh", "log", "bus", "foxglove", "ros2"]
+)
+@pytest.mark.parametrize("value", ["1", '"x"', "[1, 2]"])
+def test_a_section_that_is_not_a_table_is_one_problem_naming_it(
+    tmp_path: Path, section: str, value: str
+) -> None:
+    """`zenoh = 1` was a TypeError traceback (the [zenoh] keys set explicitly were looked up in
+    the value before its type was checked)."""
+    path = tmp_path / "navkf.toml"
+    path.write_text(f"{section} = {value}\n", "utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    kind = type(tomllib.loads(f"v = {value}")["v"]).__name__
+    assert str(info.value) == f"{path}: {section}: expected a table [{section}], got {kind}"

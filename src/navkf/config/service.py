@@ -149,7 +149,8 @@ def load_config(
     vehicle = VehicleSettings.from_table(table.get("vehicle", {}), problems)
     specs, sources_eff = parse_sources(table.get("sources"), problems, make_driver)
     filter_settings = FilterSettings.from_table(table.get("filter", {}), problems)
-    explicit = {k for k in _ZENOH_EXPLICIT if k in user.get("zenoh", {})}
+    user_zenoh = user.get("zenoh", {})  # not a table: _merge has said so already
+    explicit = {k for k in _ZENOH_EXPLICIT if isinstance(user_zenoh, dict) and k in user_zenoh}
     explicit |= {
         k for k, v in (("mode", ov.mode), ("listen", ov.listen), ("connect", ov.connect)) if v
     }
