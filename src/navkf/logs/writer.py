@@ -555,6 +555,7 @@ class LogWriter(Closing):
     def _rotate(self) -> None:
         self._finish()
         self._counters["bytes"] += self._pos
+        self._pos = 0  # counted: a next file that cannot be created must not count it again
         self._open_next()
 
     def _finish(self) -> None:
