@@ -164,7 +164,9 @@ def test_a_chunk_closes_when_it_reaches_chunk_size_not_before(tmp_path: Path) ->
         (_RECORD + 1, [(1, 2), (3, 3)]),
     ):
         path = tmp_path / f"{chunk_size}.mcap"
-        with _raw_writer(path, chunk_size=chunk_size, compression="none") as writer:
+        with _raw_writer(
+            path, chunk_size=chunk_size, compression="none", flush_interval_s=None
+        ) as writer:
             for t in (1, 2, 3):
                 writer.write_raw("/t", _PAYLOAD, t)
         assert _chunk_times(path) == expected
