@@ -34,7 +34,10 @@ from tests.logs._util import expected_raw, mcap_messages, sim_samples
 _FOOTER_SIZE = 1 + 8 + 8 + 8 + 4
 _PAYLOAD = b"0123456789"  # a message record of 1 + 8 + 22 + 10 = 41 bytes
 _RECORD = 41
-_EIO = OSError(errno.EIO, os.strerror(errno.EIO))
+
+
+def _eio() -> OSError:
+    return OSError(errno.EIO, os.strerror(errno.EIO))
 
 
 def _summary(path: Path) -> Summary:
@@ -471,7 +474,7 @@ def _record_fsyncs(monkeypatch: pytest.MonkeyPatch, fail: str = "") -> list[tupl
         kind = "dir" if stat.S_ISDIR(info.st_mode) else "file"
         calls.append((kind, info.st_ino if kind == "dir" else info.st_size))
         if kind == fail:
-            raise _EIO
+            raise _eio()
         real(fd)
 
     monkeypatch.setattr(os, "fsync", fsync)
@@ -513,7 +516,7 @@ def test_a_file_fsync_error_is_a_log_error_saying_so(
     with pytest.raises(LogError) as info:
         writer.write(AccelSample(1, 0.0))
     assert str(info.value) == f"{path}: cannot write log: Input/output error"
-    assert info.value.__cause__ is _EIO
+    assert isinstance(info.value.__cause__, OSError) and info.value.__cause__.errno == errno.EIO
 
 
 def test_a_folder_fsync_error_fails_the_new_file_but_keeps_its_header(
@@ -573,7 +576,7 @@ class _Faulty:
     def close(self) -> None:
         if self.close_errors:
             self.close_errors -= 1
-            raise _EIO
+            raise _eio()
         self._file.close()
 
     def __getattr__(self, name: str) -> Any:  # fileno, seek, flush, closed
