@@ -28,7 +28,9 @@ def test_every_listed_module_and_test_exists_and_is_interpreted() -> None:
     for module, tests in modules.items():
         assert (REPO / module).is_file(), module
         assert f'"{module}"' not in setup, f"{module} is compiled (setup.py HOT_PATH)"
-        assert tests and all((REPO / t).exists() for t in tests), module
+        assert tests and all(
+            (REPO / t.split("::")[0]).is_file() or (REPO / t).is_dir() for t in tests
+        ), module
     prefixes = tuple(tool.module_name(m) + "." for m in modules)
     for name, why in equivalent.items():
         assert name.startswith(prefixes) and len(why) > 10, name
