@@ -514,3 +514,18 @@ def test_a_better_fused_estimate_taking_over_is_said_too() -> None:
         "fc: position aid from GLOBAL_POSITION_INT",
         "fc: position aid from LOCAL_POSITION_NED",
     ]
+
+
+# -- the totals -----------------------------------------------------------------------------
+def test_the_mapped_total_counts_each_sample_and_reject_counts_each_call() -> None:
+    s = Sender()
+    m = mapper(aid="baro")
+    for k in range(2):  # an accelerometer sample and a baro fix each
+        assert len(at(m, highres_baro(s, 1_000 + k * 10_000, (0.0, 0.0, -G), 5.0), T0 + k)) == 2
+    for k in range(3):  # fields_updated without the baro bit: the accelerometer alone
+        assert len(at(m, s.highres_imu(30_000 + k * 10_000, (0.0, 0.0, -G)), T0 + 9 + k)) == 1
+    assert m.stats()["mapped"] == 2 * 2 + 3 and m.counters["mapped"] == 7
+    for _ in range(2):
+        m.reject("HIGHRES_IMU", "bad_signature")
+    assert rejected(m, "HIGHRES_IMU") == {"bad_signature": 2}
+    assert m.stats()["rejected"] == 2 and m.rejected_by_reason == {"bad_signature": 2}
