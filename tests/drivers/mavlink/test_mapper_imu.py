@@ -17,7 +17,7 @@ from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import ATTITUDE_STALE_S, FUSED_GRACE_S, MAX_SPECIFIC_FORCE_MPS2
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US, RESYNC_AFTER
 from navkf.samples import AccelSample, PositionFix
-from tests.drivers.mavlink.packets import G, Sender
+from tests.drivers.mavlink.packets import G, Sender, decode
 from tests.drivers.mavlink.test_mapper import LAT, LON, T0, mapper, quaternion_roll
 from tests.drivers.mavlink.test_mapper_edges import at, rejected
 
@@ -525,7 +525,31 @@ def test_the_mapped_total_counts_each_sample_and_reject_counts_each_call() -> No
     for k in range(3):  # fields_updated without the baro bit: the accelerometer alone
         assert len(at(m, s.highres_imu(30_000 + k * 10_000, (0.0, 0.0, -G)), T0 + 9 + k)) == 1
     assert m.stats()["mapped"] == 2 * 2 + 3 and m.counters["mapped"] == 7
+    assert counts(m, "HIGHRES_IMU") == {"received": 5, "mapped": 7}
     for _ in range(2):
         m.reject("HIGHRES_IMU", "bad_signature")
-    assert rejected(m, "HIGHRES_IMU") == {"bad_signature": 2}
+        m.reject("HIGHRES_IMU", "unsigned", total=False)
+    assert rejected(m, "HIGHRES_IMU") == {"bad_signature": 2, "unsigned": 2}
     assert m.stats()["rejected"] == 2 and m.rejected_by_reason == {"bad_signature": 2}
+
+
+def test_sensor_messages_before_a_vehicle_is_chosen_are_each_unselected() -> None:
+    m = mapper(signing_key="key.bin")  # only a signed packet chooses the vehicle
+    s = Sender()
+    for k in range(3):
+        assert at(m, s.highres_imu(1_000 + k, (0.0, 0.0, -G)), T0 + k) == []
+    assert counts(m, "HIGHRES_IMU") == {"received": 3, "unselected": 3}
+    assert m.system_id is None and m.counters["rejected"] == 0
+
+
+def test_a_field_of_the_wrong_type_is_counted_absurd_and_mapping_goes_on() -> None:
+    """A hand-made message (a caller's, not the link's) with a text field: not an exception."""
+    s = Sender()
+    m = mapper()
+    bad = decode(s.highres_imu(1_000, (0.0, 0.0, -G)))
+    bad.xacc = "0.5"
+    assert m.map(bad, T0) == []
+    assert rejected(m, "HIGHRES_IMU") == {"absurd_value": 1}
+    assert m.rejected_by_reason == {"absurd_value": 1} and m.stats()["rejected"] == 1
+    (a,) = at(m, s.highres_imu(2_000, (0.0, 0.0, -G - 1.0)), T0 + MS)
+    assert a.accel_mps2 == pytest.approx(1.0, abs=2e-6)
