@@ -445,9 +445,11 @@ class MavlinkMapper:
             self.baro_kind = kind
             self._component["baro"] = comp
             self._note(f"baro:{kind}", f"baro aid from {kind}")
-        elif self.baro_kind != kind or not self._same_component("baro", comp, counts):
+        elif self.baro_kind != kind:
             counts["unselected"] += 1
             return None
+        elif not self._same_component("baro", comp, counts):
+            return None  # counted as unselected there, once
         if not _finite(alt_m):
             self._reject(counts, "non_finite")
             return None
