@@ -582,3 +582,31 @@ def test_far_from_the_line_origin_is_told_past_100_km_along_either_horizontal_ax
         f"fc: the vehicle is {km:.0f} km from line_origin [0.0, 0.0] along the line: "
         "set line_origin near it"
     )
+
+
+def _origin_at(north_m: float, lat_deg: float, above: bool) -> float:
+    """The origin latitude (0° longitude) that puts ``lat_deg`` exactly ``north_m`` north of it
+    (``above``: the nearest one just beyond), by Newton's method then float by float."""
+
+    def along(o: float) -> float:
+        return geodetic_to_ned_m(lat_deg, 0.0, o, 0.0)[0]
+
+    o = lat_deg - north_m / 111_000.0
+    for _ in range(20):
+        o -= (along(o) - north_m) / ((along(o + 1e-9) - along(o)) / 1e-9)
+    for _ in range(10_000):
+        if (along(o) > north_m) if above else (along(o) == north_m):
+            return o
+        o = math.nextafter(o, -math.inf if above or along(o) < north_m else math.inf)
+    raise AssertionError("no such origin")  # pragma: no cover
+
+
+@pytest.mark.parametrize("above", [False, True])
+def test_exactly_100_km_from_the_line_origin_is_not_far_beyond_it_is(above: bool) -> None:
+    lat_e7 = 9_000_000
+    origin = _origin_at(1e5, lat_e7 * 1e-7, above)
+    m = mapper(axis="north", position="GLOBAL_POSITION_INT", line_origin=(origin, 0.0))
+    (p,) = at(m, global_position_int(1_000, lat_e7, 0), T0)
+    assert (p.position_m > 1e5) if above else (p.position_m == 1e5)
+    assert p.position_m - 1e5 < 1e-6
+    assert any("100 km from line_origin" in e for e in m.events) is above
