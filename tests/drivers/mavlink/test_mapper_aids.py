@@ -276,9 +276,10 @@ def test_auto_takes_a_fused_estimate_from_the_grace_on_and_a_raw_one_over_it(kin
         f"fc: position aid from {kind}, the autopilot's own fused estimate: fusing it "
         "double-counts the IMU (over-confident estimates); prefer GPS_RAW_INT",
     ]
-    (q,) = at(m, make(3_100), T0 + GRACE_NS + 100 * MS)  # the same component goes on
+    # the component that gave it is the one used from then on: another one is not mixed in
+    assert at(m, make(3_050, 7), T0 + GRACE_NS + 50 * MS) == []
+    (q,) = at(m, make(3_100), T0 + GRACE_NS + 100 * MS)
     assert q.stamp_ns == T0 + GRACE_NS + 100 * MS
-    assert at(m, make(3_200, 7), T0 + GRACE_NS + 200 * MS) == []  # another component: not mixed
     assert at(m, make(3_300, 7), T0 + GRACE_NS + 300 * MS) == []
     assert counts(m, kind) == {"received": 6, "unselected": 4, "mapped": 2}
     # a raw position takes over, said so; the fused one is unselected from then on
@@ -303,9 +304,10 @@ def test_auto_takes_a_raw_position_at_once_and_a_better_raw_one_over_it() -> Non
         make = RAW[kind]
         us = 1_000_000 * (k + 1)
         (a,) = at(m, make(us), t)
+        # the component that gave it is the one used from then on: another one is not mixed in
+        assert at(m, make(us + 50_000, 2), t + 50 * MS) == []
         (b,) = at(m, make(us + 100_000), t + 100 * MS)
         assert a.position_m == b.position_m == pytest.approx(400.0)
-        assert at(m, make(us + 200_000, 2), t + 200 * MS) == []  # another component
         assert at(m, make(us + 300_000, 2), t + 300 * MS) == []
         assert counts(m, kind) == {"received": 4, "mapped": 2, "unselected": 2}
         assert m.position_kind == kind
@@ -396,8 +398,10 @@ def test_baro_comes_from_one_component_and_one_kind() -> None:
     assert c.stamp_ns == T0 + 200 * MS
     assert counts(m, "SCALED_PRESSURE") == {"received": 4, "mapped": 2, "unselected": 2}
     # a HIGHRES_IMU's pressure altitude is another kind: its accelerometer alone is mapped
-    out = at(m, highres_baro(1_300_000, 55.0), T0 + 300 * MS)
-    assert [type(x) for x in out] == [AccelSample]
+    for k in range(2):
+        out = at(m, highres_baro(1_300_000 + k * 10_000, 55.0), T0 + (300 + k * 10) * MS)
+        assert [type(x) for x in out] == [AccelSample]
+    assert counts(m, "HIGHRES_IMU") == {"received": 2, "mapped": 2, "unselected": 2}
     assert m.baro_kind == "SCALED_PRESSURE"
     assert sum("baro aid from" in e for e in m.events) == 1
 
