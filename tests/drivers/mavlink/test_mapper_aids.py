@@ -26,7 +26,6 @@ GRACE_NS = round(FUSED_GRACE_S * 1e9)
 MS = 1_000_000  # ns
 LAT_E7, LON_E7 = round(LAT * 1e7), round(LON * 1e7)
 NAN, INF = math.nan, math.inf
-IGNORE = dialect  # the GPS_INPUT_IGNORE_FLAG_* constants
 
 
 def at(m: MavlinkMapper, packet: bytes, arrival_ns: int) -> list[Any]:
@@ -216,7 +215,6 @@ def test_an_aid_shares_its_senders_clock_keeps_the_sensor_spacing_and_refuses_a_
     an aid 100 ms later by its sensor clock is stamped T0 + 100 ms, whatever its latency (3 ms,
     then 1 ms), and the same sensor time again is a repeat, refused."""
     options, make, types = KINDS[kind]
-    name = "HIL_GPS" if kind == "HIL_GPS" else kind
     m = mapper(**options)
     (accel,) = at(m, Sender().scaled_imu(1_000, (0, 0, -1000)), T0)
     assert isinstance(accel, AccelSample) and accel.stamp_ns == T0
@@ -227,9 +225,9 @@ def test_an_aid_shares_its_senders_clock_keeps_the_sensor_spacing_and_refuses_a_
     assert {x.stamp_ns for x in second} == {T0 + 300 * MS}
     assert {x.source for x in first + second} == {"fc"}
     assert at(m, make(1_300_000), T0 + 320 * MS) == []
-    assert rejected(m, name) == {"time_repeated": len(types)}
+    assert rejected(m, kind) == {"time_repeated": len(types)}
     assert m.rejected_by_reason == {"time_repeated": len(types)}
-    assert counts(m, name)["mapped"] == 2 * len(types)
+    assert counts(m, kind)["mapped"] == 2 * len(types)
 
 
 @pytest.mark.parametrize("kind", USEC_KINDS)
@@ -480,11 +478,11 @@ def test_gps_raw_int_v_acc_in_mm_is_sigma_0_unknown(v_acc_mm: int, std: float) -
 
 @pytest.mark.parametrize(
     ("axis", "ignore", "std"),
-    [("up", 0, 0.7), ("up", IGNORE.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY, 2.5),
-     ("up", IGNORE.GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY, 0.7),
-     ("north", 0, 0.9), ("north", IGNORE.GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY, 2.5),
-     ("north", IGNORE.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY, 0.9),
-     ("north", IGNORE.GPS_INPUT_IGNORE_FLAG_ALT, 0.9)],
+    [("up", 0, 0.7), ("up", dialect.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY, 2.5),
+     ("up", dialect.GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY, 0.7),
+     ("north", 0, 0.9), ("north", dialect.GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY, 2.5),
+     ("north", dialect.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY, 0.9),
+     ("north", dialect.GPS_INPUT_IGNORE_FLAG_ALT, 0.9)],
 )  # fmt: skip
 def test_gps_input_sigma_is_the_accuracy_of_the_axis_unless_flagged(
     axis: str, ignore: int, std: float
