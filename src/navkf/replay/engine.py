@@ -30,8 +30,8 @@ from navkf.logs.source import LogSource
 from navkf.pacing import Pacer
 from navkf.pipeline import PipelineConfig
 from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
-from navkf.replay.replayer import Progress, Replayer, run_log
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, VelocityFix
+from navkf.replay.replayer import Progress, Replayer, replay_records, run_log
+from navkf.samples import Estimate, Sample, Status
 
 __all__ = [
     "ReplayError",
@@ -53,31 +53,26 @@ def replay_samples(
 ) -> Iterator[tuple[int, Sample]]:
     """In memory: ``(log_time_ns, sample)`` of each record followed by its outputs.
 
-    Inputs (accel, position, velocity) go through one :class:`Replayer`; each is yielded,
+    Inputs (accel, position, velocity) go through one :class:`Replayer`
+    (:func:`~navkf.replay.replayer.replay_records`, the loop of every replay); each is yielded,
     then the estimate and status it produced (same log time). Other samples
     (truth...) pass through unchanged; recorded estimates and statuses are
     dropped (they would be mistaken for the new ones). Ends with the closing
     status: the merged stream a replayed log holds.
     """
-    replayer = Replayer(config)
-    log_time = 0
-    for log_time, sample in records:
-        if (
-            type(sample) is AccelSample
-            or type(sample) is PositionFix
-            or type(sample) is VelocityFix
-        ):
+    fed = replay_records(Replayer(config), (("", t, s) for t, s in records))
+    for log_time, _, _, sample, estimate, status in fed:
+        if sample is None:  # the end
+            if status is not None:
+                yield log_time, status
+        elif estimate is not None or status is not None:  # an input and its outputs
             yield log_time, sample
-            estimate, status = replayer.feed(sample)
             if estimate is not None:
                 yield log_time, estimate
             if status is not None:
                 yield log_time, status
-        elif not isinstance(sample, Estimate | Status):
+        elif not isinstance(sample, Estimate | Status):  # an input, or truth...
             yield log_time, sample
-    closing = replayer.finish()
-    if closing is not None:
-        yield log_time, closing
 
 
 @dataclass(slots=True)

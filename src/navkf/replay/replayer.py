@@ -3,14 +3,20 @@
 :class:`Replayer` is one :class:`~navkf.pipeline.Pipeline` fed input samples in
 order, plus one :class:`~navkf.samples.Status` per second of *sensor* time (at
 the first input at or after each whole second, and after the last input).
-:func:`run_log` is :func:`~navkf.replay.engine.replay_log`'s loop over a log: it
-runs ~10⁶ times per hour of log, hence its own module, compiled with the hot path.
+:func:`replay_records` is the one loop that feeds a Replayer from a log's records
+(raw messages, decoded here, or samples decoded already) and yields each record
+with the estimate and status its input made: :func:`run_log` (a replay to a new
+log), :func:`~navkf.replay.engine.replay_samples` (in memory),
+:func:`~navkf.replay.verify.verify_log`, the smoother's recorder
+(:mod:`navkf.replay.smooth`) and :func:`~navkf.report.outcomes.aid_outcomes` all
+run it. It runs ~10⁶ times per hour of log, hence its own module, compiled with
+the hot path.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Collection, Iterable, Iterator
+from typing import Final, NamedTuple
 
 from navkf import wire
 from navkf.errors import DecodeError
@@ -18,7 +24,15 @@ from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
 from navkf.pacing import Pacer
 from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import Estimate, InputSample, Status
+from navkf.samples import (
+    AccelSample,
+    Estimate,
+    InputSample,
+    PositionFix,
+    Sample,
+    Status,
+    VelocityFix,
+)
 from navkf.topics import (
     ACCEL_TOPIC,
     ESTIMATE_TOPIC,
@@ -29,13 +43,39 @@ from navkf.topics import (
     VELOCITY_TOPIC,
 )
 
-__all__ = ["STATUS_PERIOD_NS", "LoopResult", "Progress", "Replayer", "run_log"]
+__all__ = [
+    "END",
+    "STATUS_PERIOD_NS",
+    "DecodeFailed",
+    "Fed",
+    "Item",
+    "LoopResult",
+    "Progress",
+    "Replayer",
+    "replay_records",
+    "run_log",
+]
 
 STATUS_PERIOD_NS = 1_000_000_000
 """A status per second of sensor time."""
 
 Progress = Callable[[int], None]
 """Called with the log time (ns) reached, about once per second of log time."""
+
+Item = tuple[str, int, bytes | Sample]
+"""``(topic, log_time_ns, payload)``: a raw message as ``LogReader.iter_raw`` yields it
+(``payload`` its bytes), or a sample already decoded (``payload`` the sample; ``topic``
+may then be ``""``)."""
+
+Fed = tuple[int, str, bytes, Sample | None, Estimate | None, Status | None]
+"""What :func:`replay_records` yields: a record, and the estimate and status its input made."""
+
+DecodeFailed = Callable[[str, int, DecodeError], None]
+"""Told ``(topic, log_time_ns, error)`` of an input that does not decode
+(:meth:`~navkf.logs.source.LogSource.decode_failed`)."""
+
+END: Final = ""
+"""The topic of :func:`replay_records`' last item (no record has it): the end of the log."""
 
 
 class LoopResult(NamedTuple):
@@ -97,6 +137,68 @@ class Replayer:
         return self.pipeline.status(stamp_ns)
 
 
+def replay_records(
+    replayer: Replayer,
+    records: Iterable[Item],
+    failed: DecodeFailed | None = None,
+    wait: Callable[[int], None] | None = None,
+    decode: Collection[str] = (),
+) -> Iterator[Fed]:
+    """The one loop that feeds a :class:`Replayer` from a log's records, in their order.
+
+    ``records`` are :data:`Item`: a log's raw messages (``LogReader.iter_raw``), or
+    samples already decoded. An input (accel, position, velocity; decoded here
+    from its bytes, one that does not decode told to ``failed`` and skipped) is
+    fed, after ``wait(log_time_ns)`` if given. Yields, per record:
+
+    * an input: ``(log_time_ns, topic, data, input, estimate or None, status or None)``;
+    * any other: ``(log_time_ns, topic, data, sample, None, None)``, ``sample`` as given,
+      or decoded if its topic is in ``decode``, else None (raw, e.g. truth to copy);
+    * last, always: ``(log time of the last record, END, b"", None, None, the closing
+      status or None)`` (:meth:`Replayer.finish`).
+
+    ``data`` is the message's bytes (``b""`` for a sample given decoded).
+    """
+    log_time = 0
+    sample: Sample
+    # wire.decode and replayer.feed called by name: compiled, those are direct C calls
+    for topic, log_time, payload in records:
+        if type(payload) is bytes:
+            data = payload
+            if topic not in (ACCEL_TOPIC, POSITION_TOPIC, VELOCITY_TOPIC):
+                other: Sample | None = None
+                if topic in decode:
+                    try:
+                        other = wire.decode(topic, data)
+                    except DecodeError as exc:
+                        if failed is not None:
+                            failed(topic, log_time, exc)
+                        continue
+                yield log_time, topic, data, other, None, None
+                continue
+            try:
+                sample = wire.decode(topic, data)
+            except DecodeError as exc:
+                if failed is not None:
+                    failed(topic, log_time, exc)
+                continue
+        else:
+            data = b""
+            sample = payload  # type: ignore[assignment]
+        if (
+            type(sample) is AccelSample
+            or type(sample) is PositionFix
+            or type(sample) is VelocityFix
+        ):
+            if wait is not None:
+                wait(log_time)
+            estimate, status = replayer.feed(sample)
+            yield log_time, topic, data, sample, estimate, status
+        else:
+            yield log_time, topic, data, sample, None, None
+    yield log_time, END, b"", None, None, replayer.finish()
+
+
 def run_log(
     log: LogSource,
     writer: LogWriter,
@@ -109,27 +211,26 @@ def run_log(
     topics = set(INPUT_TOPICS)
     if copy_truth:
         topics.add(TRUTH_TOPIC)
-    # wire.* and replayer.feed called by name: compiled, those are direct C calls (a local
-    # alias would make each a generic Python call); write_raw is interpreted either way
+    # write_raw is interpreted either way (a local alias saves the attribute lookup)
     write_raw = writer.write_raw
     wait = pacer.wait if pacer.paced else None
     accels = positions = velocities = truth = 0
     first_ns: int | None = None
     final: Status | None = None
-    log_time = last_ns = 0
-    # the reader's raw iterator, decoded inline: this loop runs ~10^6 times per hour of log
-    for topic, log_time, data in log.reader.iter_raw(topics):
-        if topic == TRUTH_TOPIC:  # copied as recorded, never decoded
-            write_raw(topic, data, log_time)
-            truth += 1
-            continue
-        try:
-            sample = wire.decode(topic, data)
-        except DecodeError as exc:
-            log.decode_failed(topic, log_time, exc)
-            continue
-        if wait is not None:
-            wait(log_time)
+    last_ns = 0
+    fed = replay_records(replayer, log.reader.iter_raw(topics), log.decode_failed, wait)
+    for log_time, topic, data, sample, estimate, status in fed:
+        if sample is None:
+            if topic != END:  # truth: copied as recorded, never decoded
+                write_raw(topic, data, log_time)
+                truth += 1
+                continue
+            if status is not None:  # the closing status
+                write_raw(STATUS_TOPIC, wire.encode(status), log_time, status.stamp_ns)
+                final = status
+            if tick is not None:
+                tick(log_time)
+            break
         if first_ns is None:
             first_ns = log_time
         last_ns = log_time
@@ -140,7 +241,6 @@ def run_log(
         else:
             velocities += 1
         write_raw(topic, data, log_time, sample.stamp_ns)
-        estimate, status = replayer.feed(sample)  # type: ignore[arg-type]
         if estimate is not None:
             write_raw(ESTIMATE_TOPIC, wire.encode(estimate), log_time, estimate.stamp_ns)
         if status is not None:
@@ -148,12 +248,6 @@ def run_log(
             final = status
             if tick is not None:
                 tick(log_time)
-    closing = replayer.finish()
-    if closing is not None:
-        write_raw(STATUS_TOPIC, wire.encode(closing), log_time, closing.stamp_ns)
-        final = closing
-    if tick is not None:
-        tick(log_time)
     return LoopResult(
         {
             t: n

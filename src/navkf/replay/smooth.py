@@ -50,6 +50,7 @@ from navkf.logs.source import LogSource
 from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.replay.engine import ReplayError
 from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
+from navkf.replay.replayer import Replayer, replay_records
 from navkf.samples import AccelSample, Estimate, InputSample
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, SMOOTHED_TOPIC
 
@@ -91,13 +92,17 @@ class Smoothed:
 class StepRecorder:
     """A closed-loop :class:`Pipeline` whose every step is recorded for the smoother.
 
-    :meth:`feed` is :meth:`Pipeline.feed` (the same estimates); :meth:`smooth`
-    runs :func:`~navkf.estimator.smoother.rts_smooth` over each segment.
+    :meth:`feed` is :meth:`Pipeline.feed` (the same estimates); given the
+    ``pipeline`` something else feeds (a replay: :func:`_record`), :meth:`record`
+    takes each step after its feed. :meth:`smooth` runs
+    :func:`~navkf.estimator.smoother.rts_smooth` over each segment.
     Memory: 39 floats per step in flat arrays (≈ 110 MB per hour at 100 Hz).
     """
 
-    def __init__(self, config: PipelineConfig | None = None) -> None:
-        self.pipeline = Pipeline(config)
+    def __init__(
+        self, config: PipelineConfig | None = None, *, pipeline: Pipeline | None = None
+    ) -> None:
+        self.pipeline = pipeline if pipeline is not None else Pipeline(config)
         navigator = self.pipeline.navigator
         if navigator is None:
             raise ValueError(
@@ -124,6 +129,11 @@ class StepRecorder:
 
     def feed(self, sample: InputSample) -> Estimate | None:
         estimate = self.pipeline.feed(sample)
+        self.record(sample, estimate)
+        return estimate
+
+    def record(self, sample: InputSample, estimate: Estimate | None) -> None:
+        """Record the step of ``sample``, just fed to :attr:`pipeline` (which gave ``estimate``)."""
         outcome = self.pipeline.last_outcome
         if type(sample) is AccelSample:
             if estimate is not None:
@@ -143,7 +153,6 @@ class StepRecorder:
                 self._set_filt()
             elif outcome in _SEGMENT_STARTS:
                 self._restart_here()
-        return estimate
 
     # -- recording ------------------------------------------------------------------------
     # The state is the four-state filter's [p, v, b, c] (c: the barometer's offset). Before
@@ -279,10 +288,14 @@ class SmoothSummary:
 
 
 def _record(log: LogSource, config: PipelineConfig) -> StepRecorder:
-    recorder = StepRecorder(config)
-    feed = recorder.feed
-    for _, _, _, sample in log.records(INPUT_TOPICS):
-        feed(sample)  # type: ignore[arg-type]
+    replayer = Replayer(config)
+    recorder = StepRecorder(pipeline=replayer.pipeline)
+    record = recorder.record
+    for _, _, _, sample, estimate, _ in replay_records(
+        replayer, log.reader.iter_raw(INPUT_TOPICS), log.decode_failed
+    ):
+        if sample is not None:
+            record(sample, estimate)  # type: ignore[arg-type]
     return recorder
 
 

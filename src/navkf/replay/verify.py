@@ -31,7 +31,7 @@ from navkf.logs.recover import RECOVERED_METADATA
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError
 from navkf.replay.filter_setup import FilterSetup, resolve_filter
-from navkf.replay.replayer import Replayer
+from navkf.replay.replayer import Replayer, replay_records
 from navkf.samples import Estimate
 from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS
 
@@ -211,18 +211,23 @@ def verify_log(
                     )
         result = VerifyResult(path, setup.approach, setup.origin, cut=_was_cut(log))
         started = time.perf_counter()
-        replayer = Replayer(setup.pipeline)
-        feed = replayer.feed
         expected: deque[Estimate] = deque()
         got: deque[Estimate] = deque()
         index = 0
-        for _, topic, _, sample in log.records({*INPUT_TOPICS, ESTIMATE_TOPIC}):
+        fed = replay_records(
+            Replayer(setup.pipeline),
+            log.reader.iter_raw({*INPUT_TOPICS, ESTIMATE_TOPIC}),
+            log.decode_failed,
+            decode=(ESTIMATE_TOPIC,),
+        )
+        for _, topic, _, sample, estimate, _ in fed:
             if topic == ESTIMATE_TOPIC:
                 expected.append(sample)  # type: ignore[arg-type]
                 result.recorded += 1
+            elif sample is None:  # the end
+                break
             else:
                 result.inputs += 1
-                estimate, _ = feed(sample)  # type: ignore[arg-type]
                 if estimate is None:
                     continue
                 got.append(estimate)

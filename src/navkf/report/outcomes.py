@@ -2,7 +2,8 @@
 
 A log records aids and estimates but not each aid's fate (accepted, rejected
 by the gate, late, …). :func:`aid_outcomes` re-runs the inputs through the
-production :class:`~navkf.pipeline.Pipeline` in memory: the same inputs in the
+production :class:`~navkf.pipeline.Pipeline` in memory (replay's loop,
+:func:`~navkf.replay.replayer.replay_records`): the same inputs in the
 same order with the same configuration give the same outcomes as the run
 that wrote the log (replay is bit for bit). Buffered aids get their final
 outcome when the accelerometer releases them (in stamp order, as the
@@ -17,8 +18,9 @@ import bisect
 from collections.abc import Sequence
 
 from navkf.estimator.config import AidOutcome
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import InputSample, PositionFix, VelocityFix
+from navkf.pipeline import PipelineConfig
+from navkf.replay.replayer import Replayer, replay_records
+from navkf.samples import AccelSample, InputSample, PositionFix, VelocityFix
 
 __all__ = ["FUSED", "aid_outcomes"]
 
@@ -30,12 +32,16 @@ def aid_outcomes(
     inputs: Sequence[tuple[int, InputSample]], config: PipelineConfig | None = None
 ) -> list[str]:
     """The final :class:`~navkf.estimator.navigator.AidOutcome` value of every aid, in order."""
-    pipeline = Pipeline(config)
+    replayer = Replayer(config)
+    pipeline = replayer.pipeline
     navigator = pipeline.navigator
     outcomes: list[str] = []
     waiting: list[tuple[int, int]] = []  # (stamp_ns, index) of buffered aids, by stamp
-    for _, sample in inputs:
-        pipeline.feed(sample)
+    for _, _, _, sample, _, _ in replay_records(replayer, (("", t, s) for t, s in inputs)):
+        if sample is None:  # the end
+            break
+        if not isinstance(sample, AccelSample | PositionFix | VelocityFix):
+            raise TypeError(f"not an input sample: {sample!r}")  # as Pipeline.feed says
         for outcome in pipeline.deferred_outcomes:  # released in stamp order
             _, index = waiting.pop(0)
             if index >= 0:
