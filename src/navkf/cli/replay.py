@@ -8,7 +8,6 @@ from pathlib import Path
 
 import click
 
-from navkf import wire
 from navkf.cli.flags import (
     check_out_dir,
     check_out_file,
@@ -18,13 +17,10 @@ from navkf.cli.flags import (
     jobs_option,
     out_file_option,
 )
-from navkf.errors import DecodeError
 from navkf.estimator.approaches import APPROACHES
-from navkf.logs.reader import LogReader
 from navkf.logs.source import LogSource
 from navkf.replay.imports import damage_line, is_mcap, prepared, require_mapped
 from navkf.ros2.bag import convert_to_bag
-from navkf.samples import Estimate
 
 __all__ = ["replay"]
 
@@ -71,18 +67,6 @@ def _progress_bar(enabled: bool | None) -> Callable[[int, int], Callable[[int], 
         return tick
 
     return make
-
-
-def _recorded_approach(source: Path) -> str | None:
-    """The ``approach`` of the first estimate SOURCE recorded (None: none that decodes)."""
-    with LogReader(source) as reader:
-        for topic, _, data in reader.iter_raw(["/navkf/estimate"]):
-            try:
-                sample = wire.decode(topic, data)
-            except DecodeError:
-                continue
-            return sample.approach if isinstance(sample, Estimate) else None
-    return None
 
 
 def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> None:
@@ -193,7 +177,13 @@ def replay(
     on --jobs N worker processes or a --dask cluster; the summaries are
     printed in the order given, and the exit code is 1 if any failed.
     """
-    from navkf.replay import default_out_path, replay_log, resolve_filter, verify_log
+    from navkf.replay import (
+        default_out_path,
+        recorded_approach,
+        replay_log,
+        resolve_filter,
+        verify_log,
+    )
     from navkf.replay.smooth import smooth_log
 
     if jobs > 1 and dask is not None:
@@ -218,7 +208,10 @@ def replay(
             )
         if out is not None or speed is not None:
             raise click.UsageError("--verify writes nothing and does not pace: drop --out/--speed")
-        recorded = _recorded_approach(source) if approach is not None else None
+        recorded = None
+        if approach is not None:
+            with LogSource(source) as log:
+                recorded = recorded_approach(log)
         if recorded is not None and recorded != approach:
             raise click.UsageError(
                 f"{source} recorded {recorded} estimates; --verify compares like with like, so "

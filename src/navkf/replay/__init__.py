@@ -19,7 +19,13 @@ from navkf.replay.engine import (
 )
 from navkf.replay.filter_setup import FilterSetup, resolve_filter
 from navkf.replay.replayer import Replayer
-from navkf.replay.verify import Mismatch, VerifyResult, first_mismatch, verify_log
+from navkf.replay.verify import (
+    Mismatch,
+    VerifyResult,
+    first_mismatch,
+    recorded_approach,
+    verify_log,
+)
 
 __all__ = [
     "FilterSetup",
@@ -30,6 +36,7 @@ __all__ = [
     "VerifyResult",
     "default_out_path",
     "first_mismatch",
+    "recorded_approach",
     "replay_log",
     "replay_samples",
     "resolve_filter",

@@ -41,6 +41,7 @@ __all__ = [
     "VerifyResult",
     "compare_estimates",
     "first_mismatch",
+    "recorded_approach",
     "same_value",
     "verify_log",
 ]
@@ -163,7 +164,8 @@ class VerifyResult:
         return f"{head}\n  MISMATCH at {self.mismatch.describe()}"
 
 
-def _recorded_approach(log: LogSource) -> str | None:
+def recorded_approach(log: LogSource) -> str | None:
+    """The ``approach`` of the first estimate ``log`` recorded (None: none that decodes)."""
     records = log.records([ESTIMATE_TOPIC])
     try:
         for _, _, _, sample in records:
@@ -203,7 +205,7 @@ def verify_log(
             if approach is not None:
                 setup = resolve_filter(config_path, log.metadata, approach)
             else:
-                recorded = _recorded_approach(log)
+                recorded = recorded_approach(log)
                 setup = resolve_filter(config_path, log.metadata)
                 if recorded is not None and recorded != setup.approach:
                     setup = resolve_filter(
