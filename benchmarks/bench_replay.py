@@ -184,9 +184,10 @@ def stages(source: Path, folder: Path, repeats: int) -> dict[str, float]:
     from navkf.logs import LogReader, LogWriter
     from navkf.pipeline import Pipeline
     from navkf.replay import replay_log, resolve_filter
+    from navkf.topics import ESTIMATE_TOPIC, TRUTH_TOPIC
 
     setup = resolve_filter()
-    truth = "/navkf/truth"
+    truth = TRUTH_TOPIC
 
     def read_only() -> None:
         with LogReader(source) as reader:
@@ -205,7 +206,7 @@ def stages(source: Path, folder: Path, repeats: int) -> dict[str, float]:
                     if level >= 2:
                         estimate = feed(sample)  # type: ignore[arg-type]
                         if level >= 3 and estimate is not None:
-                            write("/navkf/estimate", encode(estimate), log_time)
+                            write(ESTIMATE_TOPIC, encode(estimate), log_time)
 
     plan: list[tuple[str, Any]] = [
         ("read (LogReader.iter_raw)", read_only),

@@ -491,13 +491,13 @@ def _status(msg: dict[str, Any]) -> Status:
 
 
 _FROM_DICT: Final[dict[str, Callable[[dict[str, Any]], Sample]]] = {
-    "/navkf/accel": _accel,
-    "/navkf/position": _position,
-    "/navkf/velocity": _velocity,
-    "/navkf/truth": _truth,
-    "/navkf/estimate": _estimate,
-    "/navkf/smoothed": _estimate,
-    "/navkf/status": _status,
+    topics.ACCEL_TOPIC: _accel,
+    topics.POSITION_TOPIC: _position,
+    topics.VELOCITY_TOPIC: _velocity,
+    topics.TRUTH_TOPIC: _truth,
+    topics.ESTIMATE_TOPIC: _estimate,
+    topics.SMOOTHED_TOPIC: _estimate,
+    topics.STATUS_TOPIC: _status,
 }
 assert set(_FROM_DICT) == set(TOPICS)
 _ACCEL: Final = topics.ACCEL_TOPIC

@@ -21,6 +21,7 @@ from navkf.estimator.approaches import APPROACHES
 from navkf.logs.source import LogSource
 from navkf.replay.imports import damage_line, is_mcap, prepared, require_mapped
 from navkf.ros2.bag import convert_to_bag
+from navkf.topics import ESTIMATE_TOPIC, SMOOTHED_TOPIC, TRUTH_TOPIC
 
 __all__ = ["replay"]
 
@@ -112,12 +113,12 @@ def _report_problems(counts: dict[str, int], lines: list[str], source: Path) -> 
     is_flag=True,
     help="Replay in memory and compare with the log's recorded estimates; exit 1 on mismatch.",
 )
-@click.option("--no-truth", is_flag=True, help="Do not copy /navkf/truth into the output.")
+@click.option("--no-truth", is_flag=True, help=f"Do not copy {TRUTH_TOPIC} into the output.")
 @click.option(
     "--smooth",
     is_flag=True,
-    help="Also write /navkf/smoothed: the fixed-interval RTS smoother over the closed-loop "
-    "filter's steps (same schema as /navkf/estimate).",
+    help=f"Also write {SMOOTHED_TOPIC}: the fixed-interval RTS smoother over the closed-loop "
+    f"filter's steps (same schema as {ESTIMATE_TOPIC}).",
 )
 @click.option(
     "--ros2-bag",

@@ -8,6 +8,7 @@ import click
 
 from navkf.cli.flags import check_out_dir, force_option, input_file, out_dir_option
 from navkf.replay.imports import prepared, require_mapped
+from navkf.topics import TRUTH_TOPIC
 
 __all__ = ["report"]
 
@@ -69,7 +70,7 @@ def report(
         click.echo(result.table())
         click.echo("")
     else:
-        click.echo("no /navkf/truth in the log: no error figures or RMS table")
+        click.echo(f"no {TRUTH_TOPIC} in the log: no error figures or RMS table")
     if result.reference:
         click.echo("")
         click.echo(result.reference_table())

@@ -26,6 +26,7 @@ from navkf.report.accuracy import Start, errors_against
 from navkf.report.reference import DOPPLER, Reference, at_stamps
 from navkf.report.series import EstimateSeries, LogSeries
 from navkf.samples import Status
+from navkf.topics import STATUS_TOPIC
 
 __all__ = [
     "GAP_PERIODS",
@@ -422,7 +423,7 @@ def plot_status(log: LogSeries, name: str, path: Path) -> Path:
             ax.text(
                 0.5,
                 0.5,
-                "fewer than two /navkf/status messages: no rates",
+                f"fewer than two {STATUS_TOPIC} messages: no rates",
                 ha="center",
                 va="center",
                 transform=ax.transAxes,
