@@ -30,8 +30,8 @@ from navkf.logs.source import LogSource
 from navkf.pacing import Pacer
 from navkf.pipeline import PipelineConfig
 from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
-from navkf.replay.replayer import Progress, Replayer, replay_records, run_log
-from navkf.samples import Estimate, Sample, Status
+from navkf.replay.replayer import Progress, Replayer, merged_samples, run_log
+from navkf.samples import Sample, Status
 
 __all__ = [
     "ReplayError",
@@ -60,19 +60,7 @@ def replay_samples(
     dropped (they would be mistaken for the new ones). Ends with the closing
     status: the merged stream a replayed log holds.
     """
-    fed = replay_records(Replayer(config), (("", t, s) for t, s in records))
-    for log_time, _, _, sample, estimate, status in fed:
-        if sample is None:  # the end
-            if status is not None:
-                yield log_time, status
-        elif estimate is not None or status is not None:  # an input and its outputs
-            yield log_time, sample
-            if estimate is not None:
-                yield log_time, estimate
-            if status is not None:
-                yield log_time, status
-        elif not isinstance(sample, Estimate | Status):  # an input, or truth...
-            yield log_time, sample
+    return merged_samples(Replayer(config), records)
 
 
 @dataclass(slots=True)

@@ -52,8 +52,10 @@ __all__ = [
     "LoopResult",
     "Progress",
     "Replayer",
+    "merged_samples",
     "replay_records",
     "run_log",
+    "sample_items",
 ]
 
 STATUS_PERIOD_NS = 1_000_000_000
@@ -197,6 +199,30 @@ def replay_records(
         else:
             yield log_time, topic, data, sample, None, None
     yield log_time, END, b"", None, None, replayer.finish()
+
+
+def sample_items(records: Iterable[tuple[int, Sample]]) -> Iterator[Item]:
+    """``(log_time_ns, sample)`` records as :func:`replay_records` takes them (compiled)."""
+    for log_time, sample in records:
+        yield "", log_time, sample
+
+
+def merged_samples(
+    replayer: Replayer, records: Iterable[tuple[int, Sample]]
+) -> Iterator[tuple[int, Sample]]:
+    """:func:`~navkf.replay.engine.replay_samples`' stream (its loop, compiled here)."""
+    for log_time, _, _, sample, estimate, status in replay_records(replayer, sample_items(records)):
+        if sample is None:  # the end
+            if status is not None:
+                yield log_time, status
+        elif estimate is not None or status is not None:  # an input and its outputs
+            yield log_time, sample
+            if estimate is not None:
+                yield log_time, estimate
+            if status is not None:
+                yield log_time, status
+        elif not isinstance(sample, Estimate) and not isinstance(sample, Status):
+            yield log_time, sample  # an input, or truth...
 
 
 def run_log(

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 from navkf.estimator.config import AidOutcome
 from navkf.pipeline import PipelineConfig
-from navkf.replay.replayer import Replayer, replay_records
+from navkf.replay.replayer import Replayer, replay_records, sample_items
 from navkf.samples import AccelSample, InputSample, PositionFix, VelocityFix
 
 __all__ = ["FUSED", "aid_outcomes"]
@@ -37,11 +37,9 @@ def aid_outcomes(
     navigator = pipeline.navigator
     outcomes: list[str] = []
     waiting: list[tuple[int, int]] = []  # (stamp_ns, index) of buffered aids, by stamp
-    for _, _, _, sample, _, _ in replay_records(replayer, (("", t, s) for t, s in inputs)):
+    for _, _, _, sample, _, _ in replay_records(replayer, sample_items(inputs)):
         if sample is None:  # the end
             break
-        if not isinstance(sample, AccelSample | PositionFix | VelocityFix):
-            raise TypeError(f"not an input sample: {sample!r}")  # as Pipeline.feed says
         for outcome in pipeline.deferred_outcomes:  # released in stamp order
             _, index = waiting.pop(0)
             if index >= 0:
@@ -55,6 +53,8 @@ def aid_outcomes(
                 bisect.insort(waiting, (sample.stamp_ns, index))
             if index >= 0:
                 outcomes.append(first.value)
+        elif type(sample) is not AccelSample:  # as Pipeline.feed would have refused it
+            raise TypeError(f"not an input sample: {sample!r}")
         if navigator is not None and len(waiting) > navigator.pending_aids:
             # a re-initialisation dropped the buffered aids ahead of its new time base
             for _, index in waiting[navigator.pending_aids :]:
