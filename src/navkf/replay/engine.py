@@ -60,7 +60,7 @@ def replay_samples(
     dropped (they would be mistaken for the new ones). Ends with the closing
     status: the merged stream a replayed log holds.
     """
-    return merged_samples(Replayer(config), records)
+    return merged_samples(records, config)
 
 
 @dataclass(slots=True)

@@ -208,10 +208,11 @@ def sample_items(records: Iterable[tuple[int, Sample]]) -> Iterator[Item]:
 
 
 def merged_samples(
-    replayer: Replayer, records: Iterable[tuple[int, Sample]]
+    records: Iterable[tuple[int, Sample]], config: PipelineConfig | None = None
 ) -> Iterator[tuple[int, Sample]]:
     """:func:`~navkf.replay.engine.replay_samples`' stream (its loop, compiled here)."""
-    for log_time, _, _, sample, estimate, status in replay_records(replayer, sample_items(records)):
+    fed = replay_records(Replayer(config), sample_items(records))
+    for log_time, _, _, sample, estimate, status in fed:
         if sample is None:  # the end
             if status is not None:
                 yield log_time, status
