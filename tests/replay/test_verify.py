@@ -431,3 +431,22 @@ def test_verify_result_describe_says_a_cut_log_is_expected_after_a_kill(tmp_path
         "\n  and 2 estimates replayed from inputs logged after the last recorded one: the log "
         "was cut before they were written (expected after a kill)"
     )
+
+
+def test_an_estimate_that_does_not_decode_is_counted_once(sim_log: SimLog, tmp_path: Path) -> None:
+    """Finding the recorded approach reads ahead; the one bad estimate it skips is counted by
+    the comparison only (it was counted twice)."""
+    out = tmp_path / "out.mcap"
+    replay_log(sim_log(2.0), out)
+    bad = tmp_path / "bad.mcap"
+    seen = 0
+    with LogReader(out) as reader, LogWriter(bad, metadata=reader.metadata) as writer:
+        for topic, log_time, data in reader.iter_raw():
+            if topic == "/navkf/estimate":
+                seen += 1
+                data = b"{not json" if seen == 1 else data
+            writer.write_raw(topic, data, log_time)
+    result = verify_log(bad)
+    assert result.problem_counts.get("decode_error") == 1, result.problem_counts
+    assert result.approach == "closed_loop" and seen == 201
+    assert not result.identical  # the lost first estimate is a mismatch, not hidden

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navkf import wire
+from navkf.errors import DecodeError
 from navkf.logs.recover import RECOVERED_METADATA
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError
@@ -165,15 +167,20 @@ class VerifyResult:
 
 
 def recorded_approach(log: LogSource) -> str | None:
-    """The ``approach`` of the first estimate ``log`` recorded (None: none that decodes)."""
-    records = log.records([ESTIMATE_TOPIC])
-    try:
-        for _, _, _, sample in records:
-            if isinstance(sample, Estimate):
-                return sample.approach
-        return None
-    finally:
-        records.close()
+    """The ``approach`` of the first estimate ``log`` recorded (None: none that decodes).
+
+    A look ahead: an estimate that does not decode is skipped without being counted, so
+    the replay that follows counts it once.
+    """
+    # left early, the reader's generator is finalised on return (reference counting)
+    for topic, _, data in log.reader.iter_raw([ESTIMATE_TOPIC]):
+        try:
+            sample = wire.decode(topic, data)
+        except DecodeError:
+            continue
+        if isinstance(sample, Estimate):
+            return sample.approach
+    return None
 
 
 def _was_cut(log: LogSource) -> bool:
