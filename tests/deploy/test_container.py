@@ -23,6 +23,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -249,8 +250,9 @@ def test_the_entrypoint_takes_the_vehicle_from_the_environment(local: Local) -> 
         command = DockerCommand(entry.where, entry.argv, {**entry.env, "NAVKF_VEHICLE": vehicle})
         done = run_local(command, local, ["--check"])
         assert done.returncode == 0, done.stderr
-        assert f'name = "{expected}"' in done.stdout
-        assert 'connect = ["' + local.endpoint + '"]' in done.stdout
+        effective = tomllib.loads(done.stdout)  # what --check prints is the effective TOML
+        assert effective["vehicle"]["name"] == expected
+        assert effective["zenoh"]["connect"] == [local.endpoint]
 
 
 @pytest.mark.slow

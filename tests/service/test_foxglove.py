@@ -45,6 +45,7 @@ from navkf.topics import (
     POSITION_TOPIC,
     STATUS_TOPIC,
     TRUTH_TOPIC,
+    VELOCITY_TOPIC,
 )
 from tests.conftest import REPO, free_port
 from tests.conftest import daemon_env as _env
@@ -221,13 +222,19 @@ def test_advertised_channels_are_the_logs_with_its_schemas(fox_run: FoxRun) -> N
         ch.topic: (ch.message_encoding, summary.schemas[ch.schema_id])
         for ch in summary.channels.values()
     }
-    assert set(fox_run.channels) == set(logged) == LOGGED
+    assert set(logged) == LOGGED
+    # every input a source may send is advertised (a GNSS Doppler's too); the log declares a
+    # channel at its first message, and the simulator sends no velocity aid
+    assert set(fox_run.channels) == LOGGED | {VELOCITY_TOPIC}
     for topic, channel in fox_run.channels.items():
-        encoding, schema = logged[topic]
-        assert channel["encoding"] == encoding == "json"
-        assert channel["schemaEncoding"] == schema.encoding == "jsonschema"
-        assert channel["schemaName"] == schema.name == wire.TOPICS[topic].schema_name
-        assert channel["schema"].encode() == schema.data == wire.schema_bytes(topic)
+        assert channel["encoding"] == "json"
+        assert channel["schemaEncoding"] == "jsonschema"
+        assert channel["schemaName"] == wire.TOPICS[topic].schema_name
+        assert channel["schema"].encode() == wire.schema_bytes(topic)
+        if topic in logged:
+            encoding, schema = logged[topic]
+            assert (encoding, schema.encoding) == ("json", "jsonschema")
+            assert (schema.name, schema.data) == (channel["schemaName"], channel["schema"].encode())
 
 
 @slow

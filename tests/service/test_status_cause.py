@@ -25,6 +25,7 @@ from tests.faults._daemon import log_records
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink is imported (the brief)
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 G = 9.80665
 
@@ -39,7 +40,8 @@ def _send_then_stop(port: int) -> None:
     link = mavutil.mavlink_connection(
         f"udpout:127.0.0.1:{port}", source_system=1, source_component=1
     )
-    mav = link.mav
+    # MAVLink 2 whatever dialect mavutil was left on by a module imported earlier in the run
+    mav = mavlink2.MAVLink(link, srcSystem=1, srcComponent=1)
     start = time.monotonic()
     for i in range(round(SEND_S * 100)):
         time.sleep(max(0.0, start + i / 100 - time.monotonic()))
