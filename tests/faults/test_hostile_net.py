@@ -67,7 +67,9 @@ def _reachable(host: str, port: int) -> bool:
 
 # -- item 2: a listen address in any spelling is loopback or one interface's ------------------
 
-# spellings of "every interface" the resolver (inet_aton / getaddrinfo) accepts
+# spellings of "every interface" the resolver (inet_aton / getaddrinfo) accepts. Only ever
+# handed to `navkf run --check`, which validates the config and returns before any session
+# or socket exists: nothing in this file listens on them (or on the multicast one)
 ZENOH_WILDCARDS = (
     "tcp/0:{port}",
     "tcp/0x0:{port}",
