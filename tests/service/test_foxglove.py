@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import re
 import signal
 import socket
@@ -237,6 +238,11 @@ def test_advertised_channels_are_the_logs_with_its_schemas(fox_run: FoxRun) -> N
             assert (schema.name, schema.data) == (channel["schemaName"], channel["schema"].encode())
 
 
+def _fields(estimate: Estimate) -> tuple[object, ...]:
+    """The estimate's fields with NaN made comparable (NaN != NaN would fail an equal pair)."""
+    return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in estimate)
+
+
 @slow
 def test_estimates_received_equal_the_log_by_seq_field_by_field(fox_run: FoxRun) -> None:
     _, logged = _logged(fox_run)
@@ -256,10 +262,13 @@ def test_estimates_received_equal_the_log_by_seq_field_by_field(fox_run: FoxRun)
     for frame, estimate in zip(frames, received, strict=True):
         assert isinstance(estimate, Estimate)
         log_time_ns, data, logged_estimate = log_by_seq[estimate.seq]
-        assert estimate == logged_estimate  # every field (the dataclass compares them all)
+        # every field; an initializing estimate's unknown position is NaN on both sides
+        assert _fields(estimate) == _fields(logged_estimate)
         assert frame.payload == data  # the very bytes Zenoh and the log carry
         assert frame.log_time_ns == log_time_ns  # and the log's time: one layout fits both
-    moving = [e.position_m for e in received if isinstance(e, Estimate)]
+    moving = [
+        e.position_m for e in received if isinstance(e, Estimate) and math.isfinite(e.position_m)
+    ]
     assert max(moving) - min(moving) > 0.1  # a live filter, not one message repeated
 
 
