@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -29,6 +30,13 @@ _MISSING = object()
 
 def field_types(cls: type) -> dict[str, Any]:
     """``{field name: resolved type hint}`` of the ``init`` fields of a dataclass."""
+    return dict(_field_types(cls))
+
+
+@functools.cache
+def _field_types(cls: type) -> dict[str, Any]:
+    # resolving the hints evaluates every annotation string: once per class, not per table
+    # (tune builds a [filter] config per likelihood evaluation)
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init}
 
