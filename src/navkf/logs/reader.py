@@ -190,7 +190,6 @@ class _Scan:
     footer: Footer | None = None
     statistics: Statistics | None = None
     finished: bool = False
-    data_end: int | None = None
     valid_end: int = 0
     chunks: list[ChunkInfo] = field(default_factory=list)
     loose: list[tuple[int, bytes]] = field(default_factory=list)  # (offset, message body)
@@ -353,8 +352,6 @@ class LogReader(Closing):
                     scan.loose.append((pos, body))
                 elif opcode in _RECORD_TYPES:
                     self._structural(scan, opcode, body, pos)
-                elif opcode == Opcode.DATA_END:
-                    scan.data_end = pos
                 elif opcode not in _NAMES:
                     self.counters["unknown_records"] += 1
             pos = body_at + length
@@ -422,7 +419,7 @@ class LogReader(Closing):
         elif isinstance(record, Metadata):
             self.metadata[record.name] = dict(record.metadata)
         elif isinstance(record, Schema | Channel):
-            self._register(record, pos)
+            self._register(record)
 
     def _parse(self, opcode: int, body: bytes, pos: int, report: bool = True) -> McapRecord | None:
         try:
@@ -433,7 +430,7 @@ class LogReader(Closing):
             return None
         return record
 
-    def _register(self, record: Schema | Channel, pos: int) -> None:
+    def _register(self, record: Schema | Channel) -> None:
         if isinstance(record, Schema):
             self.schemas.setdefault(record.id, record)
         elif record.id not in self.channels:
@@ -696,7 +693,7 @@ class LogReader(Closing):
                     continue
                 record = self._parse(opcode, data[body:nxt], chunk.offset, report)
                 if isinstance(record, Schema | Channel):
-                    self._register(record, chunk.offset)
+                    self._register(record)
                     if isinstance(record, Channel):
                         topic = topic_of.get(record.id)
                         if topic is not None and (selected is None or topic in selected):
