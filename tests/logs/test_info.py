@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import struct
+import time
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
+from navkf import wire
 from navkf.cli.log import log as log_command
 from navkf.logs import LogReader, LogWriter, log_info
-from navkf.samples import Truth
+from navkf.logs.info import WALL_CLOCK_NS, iso_utc
+from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
+from tests.logs._mcap import FINISH, HEADER, MAGIC, channel, chunk, message, rec, text
 
 
 @pytest.fixture
@@ -185,3 +191,187 @@ def test_wall_clock_log_times_are_relative_with_one_absolute_start(tmp_path: Pat
 def test_cli_info_missing_file_is_a_usage_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(log_command, ["info", str(tmp_path / "nope.mcap")])
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+T0_NS = 1_800_000_000_000_000_000  # a wall-clock log time: 2027-01-15T08:00:00Z
+
+
+def _metadata(name: str, pairs: list[tuple[str, str]]) -> bytes:
+    body = b"".join(text(k) + text(v) for k, v in pairs)
+    return rec(0x0C, text(name) + struct.pack("<I", len(body)) + body)
+
+
+def test_the_text_of_a_hand_built_log_with_every_section(tmp_path: Path) -> None:
+    """Every line of ``describe`` checked: rates, spans, aids, metadata forms, problems."""
+    accel_schema = text("navkf.AccelSample") + text("jsonschema") + text("{}")
+    channels = (
+        rec(0x03, struct.pack("<H", 1) + accel_schema)
+        + channel(1, "/navkf/accel", sid=1)
+        + channel(2, "/navkf/position")
+        + channel(3, "/navkf/velocity")
+        + channel(4, "/other")
+    )
+    ms = 1_000_000
+
+    def at(k_ms: int, cid: int, sample: object) -> bytes:
+        return message(cid, T0_NS + k_ms * ms, wire.encode(sample))  # type: ignore[arg-type]
+
+    records = b"".join(at(10 * k, 1, AccelSample(T0_NS + 10 * k * ms, 0.1)) for k in range(3))
+    records += at(5, 2, PositionFix(T0_NS, 1.0, 2.0, "g", "gps"))
+    records += at(6, 2, PositionFix(T0_NS, 1.0, 2.0, "b", "baro"))
+    records += at(7, 2, PositionFix(T0_NS, 1.0, 2.0, "b", "baro"))
+    records += at(8, 3, VelocityFix(T0_NS, 0.5, 0.1, "v"))
+    records += at(9, 3, VelocityFix(T0_NS, 0.5, 0.1, "v"))
+    records += message(1, T0_NS + 30 * ms, b"not json") + message(1, T0_NS + 31 * ms, b"nope")
+    records += message(9, T0_NS + 32 * ms, b"{}")
+    pairs = [("started_unix_ns", str(T0_NS)), ("long", "x" * 121), ("multi", "a\nb"), ("n", "12")]
+    at_120 = [("edge", "y" * 120)]
+    path = tmp_path / "every.mcap"
+    body = channels + chunk(records, T0_NS, T0_NS + 32 * ms)
+    body += _metadata("run", pairs) + _metadata("edge", at_120)
+    path.write_bytes(MAGIC + HEADER + body + FINISH)
+    info = log_info(path)
+    size = path.stat().st_size
+    assert info.describe().split("\n") == [
+        f"file:        {path}",
+        f"size:        0.00 MB ({size} bytes)",
+        "state:       finished",
+        "library:     hand-built   profile: -",
+        "messages:    10 in 1 chunk (none)",
+        "start:       2027-01-15T08:00:00.000Z (log time 1800000000000000000 ns)",
+        "duration:    0.031 s (times below are from the start)",
+        "topics:",
+        "  /navkf/accel             5 msgs    129.032 Hz  navkf.AccelSample [jsonschema/json]"
+        "  0.000 .. 0.031 s",
+        "  /navkf/position          3 msgs   1000.000 Hz  (no schema) [-/json]  0.005 .. 0.007 s",
+        "  /navkf/velocity          2 msgs   1000.000 Hz  (no schema) [-/json]  0.008 .. 0.009 s",
+        "  /other                   0 msgs          - Hz  (no schema) [-/json]",
+        "aids:        gps 1, baro 2, gps_velocity 2",
+        "metadata run: started_unix_ns=2027-01-15T08:00:00.000Z, "
+        "long=<1 line, 121 chars; --verbose shows it>, "
+        "multi=<2 lines, 3 chars; --verbose shows it>, n=12",
+        f"metadata edge: edge={'y' * 120}",
+        "problems:    decode_error 2, log_time_backwards 1, missing_channel 1",
+        f"  {path} at byte {len(MAGIC + HEADER + channels)}: message on channel id 9, which has"
+        f" no channel record (uncompressed offset {len(records) - 33} in the chunk)",
+        f"  {path} at byte {len(MAGIC + HEADER + channels)}: log time goes backwards inside a"
+        " chunk (messages not written in log-time order); reordered",
+        "  /navkf/accel: 2 messages do not decode (not_json), first at 0.030 s: /navkf/accel: "
+        "not valid JSON (invalid literal, expected 'null': line 1 column 1 (char 0))",
+    ]
+    # --verbose: every value in full (the multi-line one too)
+    full = f"metadata run: started_unix_ns={T0_NS}, long={'x' * 121}, multi=a\nb, n=12\n"
+    assert full in info.describe(verbose=True)
+    data = info.to_dict()
+    assert data["problem_counts"] == {
+        "missing_channel": 1,
+        "log_time_backwards": 1,
+        "decode_error": 2,
+    }
+    assert data["aids"] == {"gps": 1, "baro": 2, "gps_velocity": 2}
+    assert data["topics"][0]["rate_hz"] == pytest.approx(4 / 0.031, rel=1e-12)
+    assert data["duration_s"] == pytest.approx(0.031, rel=1e-12)
+    assert data["decode_failures"] == [
+        {
+            "topic": "/navkf/accel",
+            "reason": "not_json",
+            "messages": 2,
+            "first_log_time_ns": T0_NS + 30 * ms,
+            "example": "/navkf/accel: not valid JSON (invalid literal, expected 'null': line 1 "
+            "column 1 (char 0))",
+        }
+    ]
+
+
+def test_the_text_of_an_unfinished_foreign_log_not_decoded(tmp_path: Path) -> None:
+    second = 1_000_000_000
+    path = tmp_path / "foreign.mcap"
+    path.write_bytes(
+        MAGIC
+        + rec(0x01, text("ros2") + text(""))
+        + channel(1, "/x")
+        + chunk(message(1, 2 * second, b"a"), 2 * second, 2 * second, compression="zstd")
+        + chunk(message(1, 3 * second + second // 2, b"b"), 3 * second, 4 * second)
+    )
+    info = log_info(path, decode=False)
+    size = path.stat().st_size
+    assert info.describe().split("\n") == [
+        f"file:        {path}",
+        f"size:        0.00 MB ({size} bytes)",
+        "state:       NOT finished (no summary; see `navkf log recover`)",
+        "library:     -   profile: ros2",
+        "messages:    2 in 2 chunks (none, zstd)",
+        "start:       log time 2.000 s",
+        "duration:    1.500 s (times below are from the start)",
+        "topics:",
+        "  /x          2 msgs      0.667 Hz  (no schema) [-/json]  0.000 .. 1.500 s",
+        "decoded:     not checked (--no-check)",
+        "problems:    unfinished 1",
+        f"  {path} at byte {size}: file ends after {size} bytes without a footer: never "
+        "finished (crashed writer?); `navkf log recover` rewrites it",
+    ]
+    # the size in decimal megabytes, rounded: 1 005 001 bytes is 1.01 MB; no chunks: "none"
+    rest = len(MAGIC + HEADER + channel(1, "/x") + FINISH) + 9
+    big = tmp_path / "big.mcap"
+    big.write_bytes(MAGIC + HEADER + channel(1, "/x") + rec(0x7F, bytes(1_005_001 - rest)) + FINISH)
+    lines = log_info(big).describe().split("\n")
+    assert lines[1] == "size:        1.01 MB (1005001 bytes)"
+    assert lines[4] == "messages:    0 in 0 chunks (none)"
+
+
+def test_a_clean_log_says_none_and_whether_it_was_decoded(tmp_path: Path) -> None:
+    data = wire.encode(AccelSample(5, 0.5))
+    path = tmp_path / "clean.mcap"
+    path.write_bytes(MAGIC + HEADER + channel(1, "/navkf/accel") + message(1, 5, data) + FINISH)
+    assert log_info(path).describe().split("\n")[-1] == "problems:    none, every message decodes"
+    assert log_info(path, decode=False).describe().split("\n")[-2:] == [
+        "decoded:     not checked (--no-check)",
+        "problems:    none",
+    ]
+    # no header record: no profile or library (shown as "-")
+    path.write_bytes(MAGIC + channel(1, "/navkf/accel") + message(1, 5, data) + FINISH)
+    info = log_info(path)
+    assert (info.profile, info.library) == ("", "")
+    assert info.describe().split("\n")[3] == "library:     -   profile: -"
+
+
+def test_wall_clock_times_are_shown_in_utc_from_2001_09_09(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("TZ", "America/New_York")
+    time.tzset()
+    try:
+        assert iso_utc(T0_NS) == "2027-01-15T08:00:00.000Z"
+        assert iso_utc(T0_NS + 999_999) == "2027-01-15T08:00:00.000Z"  # truncated, not rounded
+        assert iso_utc(T0_NS + 1_000_000) == "2027-01-15T08:00:00.001Z"
+    finally:
+        monkeypatch.delenv("TZ")
+        time.tzset()
+    path = tmp_path / "w.mcap"
+    path.write_bytes(MAGIC + HEADER + channel(1, "/x") + message(1, 5, b"a") + FINISH)
+    info = log_info(path)
+    at_edge = dataclasses.replace(info, start_ns=WALL_CLOCK_NS, end_ns=WALL_CLOCK_NS)
+    assert at_edge.describe().split("\n")[5] == (
+        "start:       2001-09-09T01:46:40.000Z (log time 1000000000000000000 ns)"
+    )
+    before = dataclasses.replace(info, start_ns=WALL_CLOCK_NS - 1, end_ns=WALL_CLOCK_NS)
+    assert before.describe().split("\n")[5] == "start:       log time 1000000000.000 s"
+
+
+def _statistics(messages: int, chunks: int) -> bytes:
+    return rec(0x0B, struct.pack("<QHIIIIQQI", messages, 0, 1, 0, 0, chunks, 0, 0, 0))
+
+
+def test_a_summary_the_mcap_package_cannot_read_is_a_problem(tmp_path: Path) -> None:
+    body = MAGIC + HEADER + channel(1, "/x") + chunk(message(1, 5, b"a"), 5, 5)
+    body += rec(0x0F, struct.pack("<I", 0)) + _statistics(1, 1)
+    # the footer points its summary at byte 3: inside the magic
+    path = tmp_path / "s.mcap"
+    path.write_bytes(body + rec(0x02, struct.pack("<QQI", 3, 0, 0)) + MAGIC)
+    info = log_info(path)
+    assert info.finished and info.problem_counts == {"summary_unreadable": 1}
+    (problem,) = info.problems
+    assert problem.startswith(f"{path}: the mcap package cannot read the summary (")
+    # the same statistics in a file that was never finished: no summary to ask about
+    path.write_bytes(body)
+    assert log_info(path).problem_counts == {"unfinished": 1}
