@@ -16,8 +16,10 @@ where damage is concerned:
 * bytes inside a frame already rejected are not counted again while the search
   for the next start byte walks through them: one damaged packet, one reject
   (a start byte inside it may still begin a good packet);
-* unknown message ids (no CRC-extra to check them with) are skipped whole as
-  ``unknown_id``; bytes before a start byte are one ``garbage`` reject per run.
+* a frame of an unknown message id (no CRC-extra to check it with) is one ``unknown_id``
+  reject, searched inside like a failed one (a start byte in noise followed by bytes that
+  read as an unknown id must not swallow the good packets behind it); bytes before a start
+  byte are one ``garbage`` reject per run.
 
 Rejection reasons: ``garbage``, ``truncated``, ``bad_crc``, ``bad_length``,
 ``bad_flags``, ``bad_payload``, ``unknown_id``.
@@ -110,15 +112,21 @@ class Framer:
                 if not self.datagram:
                     self._tail = buf[i:] if n - i <= MAX_BUFFER else b""
                     return
-                if n > reported:
+                # a start byte inside a frame already rejected is no new reject when what it
+                # claims runs past the datagram: the bytes after that frame are still counted
+                if i >= reported:
                     yield None, buf[i:], "truncated"
                     reported = n
                 i += 1
                 continue
             packet = buf[i : i + length]
             if msg_id not in known:
-                yield None, packet, "unknown_id"
-                i += length
+                # no CRC-extra to check it with: no more trusted than a bad CRC, so the search
+                # resumes inside it (a stray start byte in noise must not swallow what follows)
+                if i + length > reported:
+                    yield None, packet, "unknown_id"
+                    reported = i + length
+                i += 1
                 continue
             try:
                 msg = decode(bytearray(packet))
