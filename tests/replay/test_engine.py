@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
+import navkf
 from navkf import wire
 from navkf.errors import LogError
 from navkf.logs import LogReader, LogWriter
@@ -245,6 +247,7 @@ def test_refuses_to_overwrite_its_source(sim_log: SimLog) -> None:
 def test_default_out_path() -> None:
     assert default_out_path("/x/run.mcap") == Path("/x/run.replay.mcap")
     assert default_out_path("/x/run") == Path("/x/run.replay.mcap")
+    assert default_out_path("/x/run.tlog") == Path("/x/run.tlog.replay.mcap")  # foreign: whole name
     assert default_out_path("a.mcap", "open_loop") == Path("a.replay-open_loop.mcap")
 
 
@@ -277,3 +280,102 @@ def test_unfinished_log_replays_and_reports_it(tmp_path: Path) -> None:
     assert summary.inputs == {"/navkf/accel": 501, "/navkf/position": 6}
     assert summary.problem_counts.get("unfinished") == 1
     assert any("never finished" in p for p in summary.problems)
+
+
+def test_the_summary_and_the_replay_metadata_say_exactly_what_ran(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    source = sim_log(3.0)
+    out = tmp_path / "o.mcap"
+    setup = resolve_filter()
+    summary = replay_log(source, out, setup=setup, label="flight.bin")
+    assert (summary.source, summary.out, summary.speed) == (Path("flight.bin"), out, None)
+    assert 0.0 < summary.wall_s < 600.0  # seconds of this run, not a clock reading
+    assert summary.paced_s == 0.0 and summary.max_late_s == 0.0  # never paced at max speed
+    speedup = 3.0 / summary.wall_s
+    assert summary.describe().split("\n") == [
+        f"replayed flight.bin: 3.000 s of log (301 accel, 4 position) in {summary.wall_s:.3f} s "
+        f"(max speed; {speedup:.1f}x real time)",
+        f"  approach closed_loop, filter config from {setup.origin}",
+        f"  301 estimates, {summary.statuses} statuses, 301 truth copied",
+        f"  wrote {out}",
+        "  final status: ok",
+    ]
+    with LogReader(out) as reader:
+        meta = reader.metadata["navkf.replay"]
+    assert meta == {
+        "source": "flight.bin",
+        "approach": "closed_loop",
+        "filter_origin": setup.origin,
+        "filter_toml": setup.toml(),
+        "speed": "max",
+        "navkf_version": navkf.__version__,
+    }
+    # without a label the summary names the log itself; without truth copying none is said
+    plain = replay_log(source, tmp_path / "p.mcap", copy_truth=False)
+    assert plain.source == source and plain.truth == 0
+    assert plain.describe().split("\n")[2] == f"  301 estimates, {plain.statuses} statuses"
+    assert not samples(tmp_path / "p.mcap", "/navkf/truth")
+
+
+def test_a_paced_replay_says_its_speed_and_closes_a_chunk_every_second(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    # 3.5 s of log at 1x takes at least 3.5 s of wall time: the writer closes a chunk each
+    # second of it (crash safety of a paced replay), where a max-speed one closes by size
+    source = sim_log(3.5)
+    out = tmp_path / "paced.mcap"
+    summary = replay_log(source, out, speed=1.0)
+    assert summary.speed == 1.0 and 3.0 < summary.paced_s <= summary.wall_s < 600.0
+    assert 0.0 <= summary.max_late_s < summary.wall_s
+    assert "(speed 1x; " in summary.describe().split("\n")[0]
+    with LogReader(out) as reader:
+        assert reader.metadata["navkf.replay"]["speed"] == "1.0"
+        assert 3 <= len(reader.chunks) <= 6
+    fast = tmp_path / "fast.mcap"
+    replay_log(source, fast)
+    with LogReader(fast) as reader:
+        assert len(reader.chunks) == 1
+
+
+def test_the_default_output_beside_the_log_and_an_existing_output_replaced(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    source = sim_log(2.0)
+    summary = replay_log(source)
+    assert summary.out == tmp_path / "sim.replay.mcap" and summary.out.is_file()
+    other = tmp_path / "old.mcap"
+    other.write_bytes(b"an older output")
+    replay_log(source, other)
+    assert len(samples(other, "/navkf/estimate")) == 201
+
+
+def test_an_output_that_cannot_be_created_is_a_log_error(sim_log: SimLog, tmp_path: Path) -> None:
+    source = sim_log(1.0)
+    with pytest.raises(LogError):
+        replay_log(source, tmp_path / "no" / "such" / "dir" / "o.mcap")
+
+
+def test_progress_is_asked_for_the_log_span_and_told_the_time_reached(
+    sim_log: SimLog, tmp_path: Path
+) -> None:
+    source = sim_log(3.0)
+    spans: list[tuple[int, int]] = []
+    reached: list[int] = []
+
+    def progress(start_ns: int, end_ns: int) -> Callable[[int], None]:
+        spans.append((start_ns, end_ns))
+        return reached.append
+
+    replay_log(source, tmp_path / "o.mcap", progress=progress)
+    assert spans == [(0, 3_000_000_000)]
+    assert reached and reached == sorted(reached) and reached[-1] <= 3_000_000_000
+
+
+def test_replay_samples_runs_the_config_it_is_given(sim_log: SimLog) -> None:
+    source = sim_log(2.0)
+    with LogReader(source) as reader:
+        records = list(reader.iter_samples(["/navkf/accel", "/navkf/position"]))
+    out = list(replay_samples(records, PipelineConfig(approach="open_loop")))
+    approaches = {s.approach for _, s in out if isinstance(s, Estimate)}
+    assert approaches == {"open_loop"}
