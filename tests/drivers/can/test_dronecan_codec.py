@@ -906,3 +906,42 @@ def test_emulator_fix2_fields() -> None:
     assert int(fix.height_msl_mm) == int(fix.height_ellipsoid_mm) == 0
     assert (int(fix.status), int(fix.sats_used)) == (3, 12)
     assert list(fix.covariance) == [9.0, 9.0, 9.0] + [float(np.float16(0.01))] * 3
+
+
+def _fd_frames(payload: Any, transfer_id: int, node: int = 9) -> list[can.Message]:
+    transfer = Transfer(
+        transfer_id=transfer_id,
+        source_node_id=node,
+        payload=payload,
+        transfer_priority=16,
+        canfd=True,
+    )
+    return [
+        can.Message(
+            arbitration_id=f.message_id, is_extended_id=True, is_fd=True, data=bytes(f.bytes)
+        )
+        for f in transfer.to_frames()
+    ]
+
+
+def test_a_whole_one_frame_transfer_after_a_truncated_one_gives_its_sample() -> None:
+    # CAN FD: a Fix2 with its full covariance takes two frames and loses its last; the next
+    # Fix2 fits one frame. Its fix comes out, and the truncation is still counted (beside it)
+    big = dronecan.uavcan.equipment.gnss.Fix2()
+    big.status = 3
+    big.covariance = [1.0] * 36
+    small = dronecan.uavcan.equipment.gnss.Fix2()
+    small.status = 3
+    small.height_msl_mm = 2000
+    first, whole = _fd_frames(big, 3), _fd_frames(small, 4)
+    assert (len(first), len(whole)) == (2, 1)
+    dec = codec()
+    samples, reasons = feed(dec, [first[0], *whole])
+    assert reasons == []
+    assert dec.take_rejections() == ["truncated_transfer"] and dec.take_rejections() == []
+    ((fix,),) = ([s for s in samples if isinstance(s, PositionFix)],)
+    assert fix.position_m == pytest.approx(2.0) and fix.source == "dc"
+    # a truncation followed by a transfer that is not whole yet: raised, as before
+    dec = codec()
+    _, reasons = feed(dec, [first[0], first[0]])
+    assert reasons == ["truncated_transfer"] and dec.take_rejections() == []

@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import can
+import dronecan
 import pytest
+from dronecan.transport import Transfer
 
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.logfile import CAN_FRAMES_TOPIC, CanLogImporter
@@ -260,3 +262,35 @@ def test_bus_keys_ignored_and_bad_options_refused(tmp_path: Path) -> None:
     (tmp_path / "junk.blf").write_bytes(b"this is not a BLF file at all" * 10)
     with pytest.raises(LogFormatError, match=r"junk\.blf"):
         list(open_importer(tmp_path / "junk.blf", {}).records())
+
+
+def test_a_rejection_beside_samples_is_counted_by_the_importer(tmp_path: Path) -> None:
+    # CAN FD in a candump log: a two-frame Fix2 cut after its first frame, then a one-frame
+    # Fix2: its fix is imported and the truncation counted (the codec's rejection beside it)
+    def fd(payload: Any, transfer_id: int) -> list[can.Message]:
+        transfer = Transfer(
+            transfer_id=transfer_id,
+            source_node_id=9,
+            payload=payload,
+            transfer_priority=16,
+            canfd=True,
+        )
+        return [
+            can.Message(
+                timestamp=1_700_000_000.0 + transfer_id,
+                arbitration_id=f.message_id,
+                is_extended_id=True,
+                is_fd=True,
+                data=bytes(f.bytes),
+            )
+            for f in transfer.to_frames()
+        ]
+
+    big = dronecan.uavcan.equipment.gnss.Fix2()
+    big.status, big.covariance = 3, [1.0] * 36
+    small = dronecan.uavcan.equipment.gnss.Fix2()
+    small.status, small.height_msl_mm = 3, 2000
+    path = write(tmp_path / "fd.log", [fd(big, 3)[0], *fd(small, 4)])
+    importer, kept, _ = read(path, table("dronecan"))
+    assert importer.rejected_by_reason["truncated_transfer"] == 1
+    assert [round(s.position_m, 3) for _, s in kept if isinstance(s, PositionFix)] == [2.0]

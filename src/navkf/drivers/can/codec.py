@@ -84,6 +84,7 @@ class FrameCodec(ABC):
         that never arrived (a rolling-counter or transfer-id gap), for the receive clock."""
         self._accel_clock = ArrivalClock()
         self._aid_clock = ArrivalClock()
+        self._rejected: list[str] = []
 
     def decode(self, msg: can.Message, arrival_ns: int) -> CodecOutput:
         """Samples from one received frame (see the module docstring for the contract).
@@ -123,6 +124,16 @@ class FrameCodec(ABC):
         self.counters["ignored"] += 1
         self.counters[f"ignored.{kind}"] += 1
         return []
+
+    def reject_beside(self, reason: str) -> None:
+        """Count a rejection of a frame that also gave samples (one frame that ended an old
+        transfer and was a whole new one); :meth:`take_rejections` hands it to the driver."""
+        self._rejected.append(reason)
+
+    def take_rejections(self) -> list[str]:
+        """The rejections since the last call that :meth:`decode` could not raise."""
+        rejected, self._rejected = self._rejected, []
+        return rejected
 
     def take_events(self) -> list[str]:
         """The events since the last call (the driver moves them to its status)."""

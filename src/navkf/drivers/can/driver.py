@@ -243,6 +243,8 @@ class CanDriver(Driver):
                 out.extend(self.codec.decode(msg, arrival_ns))
             except DecodeError as exc:
                 self.reject(exc.reason)
+            for reason in self.codec.take_rejections():
+                self.reject(reason)
         for event in self.codec.take_events():
             self._event(event)
         return out

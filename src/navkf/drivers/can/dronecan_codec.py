@@ -250,13 +250,17 @@ class DronecanCodec(FrameCodec):
         pending = self._partial.get(can_id)
         if start:
             if pending is not None and not pending.failed:
-                # the previous transfer never ended: this one replaces it, the old one is counted
-                self._begin(can_id, frame, transfer_id, arrival_ns, end, toggle)
-                raise DecodeError(
+                # the previous transfer never ended: this one replaces it, the old one is
+                # counted; a new transfer whole in this one frame (CAN FD) still gives samples
+                why = (
                     f"{_TYPE_NAMES[dtid]} transfer {pending.transfer_id} from node {node} "
-                    f"truncated after {len(pending.frames)} frames",
-                    reason="truncated_transfer",
+                    f"truncated after {len(pending.frames)} frames"
                 )
+                out = self._begin(can_id, frame, transfer_id, arrival_ns, end, toggle)
+                if out:
+                    self.reject_beside("truncated_transfer")
+                    return out
+                raise DecodeError(why, reason="truncated_transfer")
             self._partial.pop(can_id, None)
             return self._begin(can_id, frame, transfer_id, arrival_ns, end, toggle)
         if pending is None:

@@ -202,6 +202,8 @@ class CanLogImporter(LogImporter):
             except DecodeError as exc:
                 self.reject(exc.reason)
                 samples = []
+            for reason in codec.take_rejections():
+                self.reject(reason)
             self.events.extend(codec.take_events())
             for sample in samples:
                 self.counters["mapped"] += 1
