@@ -176,8 +176,13 @@ def report_dare(aid: str, discretization: str, prior: Array, X: Array, post: Arr
         f"aid {aid}, {discretization}: max |P⁻ - X|/|X| = {worst:.1e}; "
         f"σ (p, v, b) before aid {before}, after {after}"
     )
-    got = [f"{worst:.1e}", before, after]
-    assert docs_dare_rows()[aid, discretization] == got, "docs/estimator.md DARE table drifted"
+    quoted, *sigmas = docs_dare_rows()[aid, discretization]
+    assert sigmas == [before, after], "docs/estimator.md DARE table drifted"
+    # the residual is round-off: its digits move with the BLAS build and the CPU (7.8e-13 on
+    # one machine, 8.0e-13 on the next), its decade does not; a real disagreement is >= 1e-9
+    assert worst < 1e-10 and abs(math.log10(worst / float(quoted))) < 1.0, (
+        f"docs/estimator.md DARE table: rel. diff {worst:.1e} against {quoted} quoted"
+    )
 
 
 @pytest.mark.parametrize("discretization", ["first_order", "van_loan"])
