@@ -908,22 +908,6 @@ def test_emulator_fix2_fields() -> None:
     assert list(fix.covariance) == [9.0, 9.0, 9.0] + [float(np.float16(0.01))] * 3
 
 
-def _fd_frames(payload: Any, transfer_id: int, node: int = 9) -> list[can.Message]:
-    transfer = Transfer(
-        transfer_id=transfer_id,
-        source_node_id=node,
-        payload=payload,
-        transfer_priority=16,
-        canfd=True,
-    )
-    return [
-        can.Message(
-            arbitration_id=f.message_id, is_extended_id=True, is_fd=True, data=bytes(f.bytes)
-        )
-        for f in transfer.to_frames()
-    ]
-
-
 def test_a_whole_one_frame_transfer_after_a_truncated_one_gives_its_sample() -> None:
     # CAN FD: a Fix2 with its full covariance takes two frames and loses its last; the next
     # Fix2 fits one frame. Its fix comes out, and the truncation is still counted (beside it)
@@ -933,7 +917,7 @@ def test_a_whole_one_frame_transfer_after_a_truncated_one_gives_its_sample() -> 
     small = dronecan.uavcan.equipment.gnss.Fix2()
     small.status = 3
     small.height_msl_mm = 2000
-    first, whole = _fd_frames(big, 3), _fd_frames(small, 4)
+    first, whole = fd_frames_of(big, 9, 3), fd_frames_of(small, 9, 4)
     assert (len(first), len(whole)) == (2, 1)
     dec = codec()
     samples, reasons = feed(dec, [first[0], *whole])
