@@ -40,6 +40,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Callable
 
 import can
 
@@ -124,6 +125,20 @@ class FrameCodec(ABC):
         self.counters["ignored"] += 1
         self.counters[f"ignored.{kind}"] += 1
         return []
+
+    def decode_counted(
+        self, msg: can.Message, arrival_ns: int, reject: Callable[[str], None]
+    ) -> CodecOutput:
+        """:meth:`decode`, every rejection of the frame handed to ``reject``: the one it
+        raised, or those counted beside its samples (the driver's and the log importer's loop)."""
+        try:
+            out = self.decode(msg, arrival_ns)
+        except DecodeError as exc:
+            reject(exc.reason)
+            out = []
+        for reason in self.take_rejections():
+            reject(reason)
+        return out
 
     def reject_beside(self, reason: str) -> None:
         """Count a rejection of a frame that also gave samples (one frame that ended an old

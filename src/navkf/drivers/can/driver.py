@@ -48,7 +48,7 @@ import can
 from navkf.drivers.base import Driver
 from navkf.drivers.can.codec import FrameCodec, make_codec
 from navkf.drivers.can.options import CanOptions, parse_can_options
-from navkf.errors import DecodeError, DriverError
+from navkf.errors import DriverError
 from navkf.samples import Sample
 
 __all__ = ["MAX_TIMESTAMP_SKEW_S", "CanDriver", "classify_error_frame", "open_bus"]
@@ -239,12 +239,7 @@ class CanDriver(Driver):
             arrival_ns = self._arrival_ns(msg, wall_s)
             if msg.is_error_frame:
                 self._bus_health(msg)
-            try:
-                out.extend(self.codec.decode(msg, arrival_ns))
-            except DecodeError as exc:
-                self.reject(exc.reason)
-            for reason in self.codec.take_rejections():
-                self.reject(reason)
+            out.extend(self.codec.decode_counted(msg, arrival_ns, self.reject))
         for event in self.codec.take_events():
             self._event(event)
         return out

@@ -43,7 +43,7 @@ import can
 from navkf.drivers.can.codec import FrameCodec, make_codec
 from navkf.drivers.can.options import parse_can_options
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
-from navkf.errors import DecodeError, LogError, LogFormatError
+from navkf.errors import LogError, LogFormatError
 from navkf.inputs import LOG, open_input
 from navkf.wire import STAMP_MAX_SEC
 
@@ -197,13 +197,7 @@ class CanLogImporter(LogImporter):
             else:
                 log_ns = last_ns = ns
             yield log_ns, RawRecord(CAN_FRAMES_TOPIC, frame_record(msg, ns))
-            try:
-                samples = codec.decode(msg, log_ns)
-            except DecodeError as exc:
-                self.reject(exc.reason)
-                samples = []
-            for reason in codec.take_rejections():
-                self.reject(reason)
+            samples = codec.decode_counted(msg, log_ns, self.reject)
             self.events.extend(codec.take_events())
             for sample in samples:
                 self.counters["mapped"] += 1
