@@ -18,7 +18,7 @@ from navkf.report.flights import FlightScore, score_flight
 # flight -> (importer, filtered, smoothed, EKF, 1σ share, 3σ share), measured with defaults
 PINNED = {
     "pyulog_sample_px4_events.ulg": ("ulog", 0.172, 0.098, 0.191, 0.62, 0.92),
-    "arducopter344_flight.bin": ("dataflash", 0.285, 0.178, 0.266, 0.57, 0.93),
+    "arducopter344_flight.bin": ("dataflash", 0.233, 0.145, 0.266, 0.64, 0.97),
     "px4_fmuv3_lowrate_accel.ulg": ("ulog", 0.316, 0.210, 0.154, 0.86, 1.00),
     "pyulog_sample_log_small.ulg": ("ulog", 0.084, 0.096, 0.126, 0.71, 1.00),
 }
@@ -60,8 +60,10 @@ def test_the_doppler_fused_on_every_other_sample_beats_the_ekf_on_the_others(
 ) -> None:
     got = _score(shared_data, tmp_path, "arducopter344_flight.bin", fuse_doppler=True)
     held_out = _score(shared_data, tmp_path, "arducopter344_flight.bin")
-    assert got.filtered_mps == pytest.approx(0.161, rel=0.05)
-    assert got.filtered_mps < 0.7 * got.ekf_mps and got.filtered_mps < 0.7 * held_out.filtered_mps
+    assert got.filtered_mps == pytest.approx(0.165, rel=0.05)
+    # held out, navkf is 0.88x the EKF (since zero-velocity updates need the aids to agree):
+    # fusing the Doppler still takes another quarter off
+    assert got.filtered_mps < 0.7 * got.ekf_mps and got.filtered_mps < 0.75 * held_out.filtered_mps
     assert 300 < got.n < 0.6 * held_out.n  # scored on the samples not fused only
 
 

@@ -155,8 +155,13 @@ class ZeroVelocityConfig:
     ``max_accel_std_mps2`` (its noise floor; readings that do not vary at all are a stuck
     or synthetic stream, not a vehicle at rest), and the filter's own velocity is within
     3σ of zero (a vehicle already known to move at a steady speed is not stopped by a quiet
-    accelerometer). Then a velocity of 0 with σ ``std_mps`` is fused at the window's end,
-    as PX4 and ArduPilot do on the ground.
+    accelerometer), and the position aids do not agree that it moves: a steady climb is as
+    quiet to the accelerometer as the ground, so when GNSS altitude and baro, each with at
+    least 4 fixes over the last three windows, both show a rate beyond 3σ (σ² = the rate's
+    variance from the fixes' scatter about their line + ``std_mps²``), it is not at rest
+    (one aid alone is no evidence: a GNSS receiver converging after start-up drifts at
+    rest). Then a velocity of 0 with σ ``std_mps`` is fused at the window's end, as PX4 and
+    ArduPilot do on the ground.
     """
 
     enabled: bool = True

@@ -89,6 +89,8 @@ _REJECTED: Final = frozenset(o for o in AidOutcome if o.value.startswith("reject
 _NOISE_SAMPLES: Final = 64.0
 _COVERAGE_NOTE: Final = 0.5  # samples covering less of the time than this get the note
 _REST_WINDOWS: Final = 3  # quiet windows in a row before the vehicle counts as at rest
+_REST_FIXES: Final = 4  # position fixes of one kind over those windows before its rate counts
+_REST_FIXES_KEPT: Final = 256  # per kind, bounding the memory of a fast aid
 
 # Final: compiled, these are C statics rather than module-dict lookups
 _NAN: Final = float("nan")
@@ -173,6 +175,11 @@ class StreamRunner:
         self._rest_sum2 = 0.0
         self._rest_due = False  # a window just ended at rest: a zero-velocity update is due
         self._quiet_windows = 0
+        # (stamp_ns, position_m) of the GPS and BARO fixes of the last rest windows
+        self._rest_fixes: tuple[deque[tuple[int, float]], ...] = tuple(
+            deque(maxlen=_REST_FIXES_KEPT) for _ in (GPS, BARO)
+        )
+        self._rest_rate_var = zv.std_mps * zv.std_mps
         self.at_rest = False
         """The last at-rest window's verdict (see ``ZeroVelocityConfig``)."""
         self._coverage_noted = False
@@ -252,8 +259,49 @@ class StreamRunner:
         # bit-identical readings: a stuck or synthetic stream, no vehicle at rest
         quiet = n >= 5 and 0.0 < var <= self._rest_var
         self._quiet_windows = self._quiet_windows + 1 if quiet else 0
-        self.at_rest = self._quiet_windows >= _REST_WINDOWS
+        self.at_rest = self._quiet_windows >= _REST_WINDOWS and not self._aids_move(
+            stamp_ns - _REST_WINDOWS * self._rest_window_ns
+        )
         self._rest_due = self.at_rest
+
+    def _aids_move(self, since_ns: int) -> bool:
+        """True if both position aid kinds' fixes since ``since_ns`` say the vehicle moves.
+
+        A steady climb keeps the accelerometer as quiet as the ground does; the fixes do
+        not: per kind, the least-squares rate of its fixes is beyond 3σ, σ² the rate's own
+        variance from their scatter about the line plus ``std_mps²`` (a rate a zero-velocity
+        update explains is rest). GNSS and baro must agree: one alone is no evidence, since a
+        GNSS receiver still converging after start-up drifts at 0.8 m/s at rest (the 6.5 s
+        PX4 log) and a baro wanders with the propellers' wash.
+        """
+        verdicts = 0
+        for fixes in self._rest_fixes:
+            while fixes and fixes[0][0] <= since_ns:
+                fixes.popleft()
+            n = len(fixes)
+            if n < _REST_FIXES:
+                continue
+            t0 = fixes[0][0]
+            st = sy = 0.0
+            for stamp, y in fixes:
+                st += (stamp - t0) * 1e-9
+                sy += y
+            mt, my = st / n, sy / n
+            sxx = sxy = syy = 0.0
+            for stamp, y in fixes:
+                dt = (stamp - t0) * 1e-9 - mt
+                dy = y - my
+                sxx += dt * dt
+                sxy += dt * dy
+                syy += dy * dy
+            if sxx <= 0.0:
+                continue
+            rate = sxy / sxx
+            rate_var = max(syy - rate * sxy, 0.0) / ((n - 2) * sxx)
+            if rate * rate <= 9.0 * (rate_var + self._rest_rate_var):
+                return False
+            verdicts += 1
+        return verdicts == len(self._rest_fixes)
 
     def _note_coverage(self, stamp_ns: int, span_s: float, dt: float) -> None:
         """Once, after a few samples: how much of the time the samples cover (typical values)."""
@@ -365,6 +413,8 @@ class StreamRunner:
             self.released.clear()
         lim = self._pos_lim
         if -lim <= value <= lim and 0.0 < std <= lim:  # also false for NaN
+            if kind != GPS_VELOCITY and self._rest_window_ns:
+                self._rest_fixes[kind].append((stamp_ns, value))
             return True
         counts["aid_rejected_invalid"] += 1
         counts[self._kind_rejected[kind]] += 1
