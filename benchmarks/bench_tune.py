@@ -28,6 +28,7 @@ from pathlib import Path
 
 from navkf.batch import Batch
 from navkf.estimator.model import AccelErrorModel
+from navkf.report.flights import score_flight
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.tune.fit import _Objective, tune
@@ -157,8 +158,9 @@ def part_flights(args: argparse.Namespace) -> None:
                 continue
             toml = filter_toml(result)
             body = "\n".join(line for line in toml.splitlines() if not line.startswith("#"))
-            before = bf.score(path, driver, [args.aid], False, "", Path(tmp))
-            after = bf.score(path, driver, [args.aid], False, body, Path(tmp))
+            aids = (args.aid,)
+            before = score_flight(path, driver, Path(tmp), aids=aids)
+            after = score_flight(path, driver, Path(tmp), aids=aids, filter_toml=body)
             _, b1, _ = coverage(result.before[0])
             _, a1, _ = coverage(result.after[0])
             if isinstance(before, str) or isinstance(after, str):
