@@ -108,3 +108,20 @@ def test_without_position_aids_the_accelerometer_decides(rng: np.random.Generato
     for k in range(1001):  # 10 s: the first update at 1.5 s, then one per 0.5 s window
         nav.on_accel(k * T, float(rng.normal(0.0, 0.02)))
     assert 17 <= nav.counters["zero_velocity_updates"] <= 18
+
+
+def test_after_the_clock_goes_back_the_windows_start_again(rng: np.random.Generator) -> None:
+    cfg = NavigatorConfig(initial_position_m=0.0)
+    nav = Navigator(cfg)
+    back_ns = 100 * 1_000_000_000
+    for k in range(1001):  # 10 s at rest, then the clock goes back 100 s, 10 s more at rest
+        stamp = k * T + back_ns if k < 500 else (k - 500) * T
+        nav.on_accel(stamp, float(rng.normal(0.0, 0.02)))
+        if k % 10 == 7:
+            nav.on_position(stamp, float(rng.normal(0, 0.05)), 0.5, GPS)
+            nav.on_position(stamp, 40.0 + float(rng.normal(0, 0.05)), 0.5, BARO)
+    counts = nav.counters
+    assert counts["reinitialisations"] == 1
+    # (5 - 1.5) / 0.5 + 1 = 8 windows before, at least as many again on the new timeline
+    assert 14 <= counts["zero_velocity_updates"] <= 16
+    assert nav.at_rest

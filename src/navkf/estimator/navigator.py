@@ -380,6 +380,12 @@ class StreamRunner:
     def _reinit(self, stamp_ns: int, why: str) -> None:
         self._counts["reinitialisations"] += 1
         self._event(stamp_ns, f"re-initialised: {why}; waiting for an aid")
+        # the at-rest windows and fixes were on the old timeline (one started 100 s ahead
+        # of a clock that went back would hold every decision off for those 100 s)
+        self._rest_n = self._quiet_windows = 0
+        self.at_rest = self._rest_due = False
+        for fixes in self._rest_fixes:
+            fixes.clear()
         self._restart(stamp_ns)
         self._start(stamp_ns)
 
