@@ -6,11 +6,13 @@ on :func:`navkf.config.tables.coerce` itself.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
 import pytest
 
+from navkf.config.filter import filter_config, low_rate_table
 from navkf.config.tables import coerce
 from tests.conftest import run_navkf
 
@@ -54,3 +56,25 @@ def test_coerce_names_the_kind_only_when_it_differs(value: object, message: str)
     assert problems == [message]
     assert coerce("down", Literal["up", "down"], "k", problems) == "down"
     assert len(problems) == 1
+
+
+@pytest.mark.parametrize(
+    ("rate_hz", "table"),
+    [
+        (2.7, {"filter_rate_hz": 3.0, "accel_timeout_s": 3.0, "max_time_jump_s": 5.0}),
+        (4.99, {"filter_rate_hz": 5.0, "accel_timeout_s": 2.0, "max_time_jump_s": 5.0}),
+        (1.4, {"filter_rate_hz": 1.0, "accel_timeout_s": 8.0, "max_time_jump_s": 8.0}),
+        (0.2, {"filter_rate_hz": 1.0, "accel_timeout_s": 8.0, "max_time_jump_s": 8.0}),
+        (5.0, None),  # one sample per default accel_timeout_s (0.2 s): the defaults serve
+        (100.0, None),
+        (0.0, None),
+        (math.nan, None),
+    ],
+)
+def test_low_rate_table_runs_the_filter_at_a_slow_stream_s_rate(
+    rate_hz: float, table: dict[str, float] | None
+) -> None:
+    got = low_rate_table(rate_hz)
+    assert got == table
+    if got is not None:
+        filter_config(got)  # a table `navkf run` takes: max_time_jump_s >= accel_timeout_s

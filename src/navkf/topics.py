@@ -20,6 +20,8 @@ from typing import Final, Literal
 __all__ = [
     "ACCEL_TOPIC",
     "ESTIMATE_TOPIC",
+    "IMPORT_ACCEL_RATE",
+    "IMPORT_METADATA",
     "INPUT_TOPICS",
     "KEY_ROOT",
     "POSITION_TOPIC",
@@ -73,6 +75,12 @@ ROS2_POSITION: Final = "~/position"
 ROS2_BAG_NAMESPACE: Final = "/"
 ROS2_BAG_NODE: Final = "navkf"
 """A bag's topics are the node ``/navkf``'s: ``/navkf/odometry``..."""
+
+# -- MCAP metadata records --------------------------------------------------------------------
+IMPORT_METADATA: Final = "navkf.import"
+"""What a foreign log's conversion records (``navkf.replay.imports``): importer, mapping..."""
+IMPORT_ACCEL_RATE: Final = "accel_rate_hz"
+"""Its key for the accelerometer's mean rate [Hz] (a slow one sets the replay's filter rate)."""
 
 # -- Zenoh keys ------------------------------------------------------------------------------
 KEY_ROOT = "navkf"

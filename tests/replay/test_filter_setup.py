@@ -182,3 +182,54 @@ def test_a_setup_is_what_it_was_made_of() -> None:
         "here",
         "filtered",
     )
+
+
+def imported(rate: str) -> dict[str, dict[str, str]]:
+    return {"navkf.import": {"importer": "TlogImporter", "accel_rate_hz": rate}}
+
+
+SLOW = {"filter_rate_hz": 3.0, "accel_timeout_s": 3.0, "max_time_jump_s": 5.0}
+
+
+def test_a_slow_imported_accelerometer_sets_the_defaults_filter_rate() -> None:
+    setup = resolve_filter(metadata=imported("2.7"))
+    assert setup.table["filter_rate_hz"] == 3.0 and setup.pipeline.filter_rate_hz == 3.0
+    assert {k: setup.table[k] for k in SLOW} == SLOW
+    assert setup.origin == (
+        "defaults at the log's 2.7 Hz accelerometer "
+        "(filter_rate_hz = 3, accel_timeout_s = 3, max_time_jump_s = 5)"
+    )
+
+
+@pytest.mark.parametrize("rate", ["5", "8.6", "200", "0", "-3", "nan", "fast", ""])
+def test_an_accelerometer_fast_enough_or_no_rate_keeps_the_defaults(rate: str) -> None:
+    setup = resolve_filter(metadata=imported(rate))
+    assert setup.origin == "defaults"
+    assert setup.pipeline == resolve_filter().pipeline
+
+
+def test_the_slow_rate_under_a_config_of_sources_only(tmp_path: Path) -> None:
+    path = write(tmp_path, '[sources.t]\ndriver = "tlog"\n')
+    setup = resolve_filter(path, imported("2.7"))
+    assert setup.pipeline.filter_rate_hz == 3.0
+    assert setup.origin.startswith(f"--config {path} (defaults at the log's 2.7 Hz")
+    # a [filter] of the user's wins, whatever it says
+    path = write(tmp_path, "[filter]\nnis_gate = 9.0\n")
+    setup = resolve_filter(path, imported("2.7"))
+    assert setup.pipeline.filter_rate_hz == 100.0 and setup.origin == f"--config {path}"
+
+
+def test_the_log_s_own_record_comes_before_the_slow_rate() -> None:
+    setup = resolve_filter(metadata={**REPLAYED, **imported("2.7")})
+    assert setup.origin == f"log metadata {REPLAY_METADATA}"
+    assert setup.pipeline.filter_rate_hz == 100.0
+
+
+def test_a_config_of_sources_only_and_a_fast_accelerometer_is_the_defaults(
+    tmp_path: Path,
+) -> None:
+    path = write(tmp_path, '[sources.t]\ndriver = "tlog"\n')
+    for metadata in (imported("200"), {}):
+        setup = resolve_filter(path, metadata)
+        assert setup.origin == f"--config {path}"
+        assert setup.pipeline == resolve_filter().pipeline

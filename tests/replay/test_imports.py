@@ -7,21 +7,26 @@ importers (tlog, ULog, DataFlash, CAN logs) map is tested beside them.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
 
-from navkf import wire
+from navkf import __version__, wire
 from navkf.drivers import importer as importer_module
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
-from navkf.errors import ConfigError, LogFormatError
+from navkf.errors import ConfigError, LogError, LogFormatError
 from navkf.logs import LogReader
+from navkf.logs import writer as writer_module
 from navkf.replay import ReplayError, replay_log
 from navkf.replay.imports import (
     IMPORT_METADATA,
+    ConvertSummary,
     convert_log,
+    damage_line,
+    file_table,
     prepared,
     require_mapped,
     source_table,
@@ -34,16 +39,21 @@ RAW = "/textlog/lines"
 
 
 class TextImporter(LogImporter):
-    """``A <t_ns> <accel>`` / ``P <t_ns> <pos> <std>`` lines; log time = t + 1 ms; `x` lines bad."""
+    """``A <t_ns> <accel>`` / ``P <t_ns> <pos> <std>`` lines; log time = t + 1 ms; `x` lines bad.
+
+    ``E <t_ns> <text>`` is a note (an event), ``D <t_ns> <text>`` a damaged definition. Options:
+    ``gain`` (accel scale), ``lag_ns`` (log time after the stamp), ``label`` (any value, unused).
+    """
 
     driver: ClassVar[str] = "textlog"
 
     def __init__(self, path: Any, *, source: str = "", **options: Any) -> None:
-        unknown = set(options) - {"gain"}
+        unknown = set(options) - {"gain", "lag_ns", "label"}
         if unknown:
             raise ConfigError([f"sources.{source}: unknown key {k!r}" for k in sorted(unknown)])
         super().__init__(path, source=source, **options)
         self.gain = float(options.get("gain", 1.0))
+        self.lag_ns = int(options.get("lag_ns", 1_000_000))
 
     @property
     def raw_topics(self) -> tuple[RawTopic, ...]:
@@ -54,7 +64,7 @@ class TextImporter(LogImporter):
             self.counters["received"] += 1
             fields = line.split()
             stamp = int(fields[1])
-            log_time = stamp + 1_000_000
+            log_time = stamp + self.lag_ns
             yield log_time, RawRecord(RAW, line.encode())
             if fields[0] == "A":
                 self.counters["mapped"] += 1
@@ -62,11 +72,15 @@ class TextImporter(LogImporter):
             elif fields[0] == "P":
                 self.counters["mapped"] += 1
                 yield log_time, PositionFix(stamp, float(fields[2]), float(fields[3]), self.source)
+            elif fields[0] == "E":
+                self.events.append(" ".join(fields[2:]))
+            elif fields[0] == "D":
+                self.damage.append(" ".join(fields[2:]))
             else:
                 self.reject("bad_line")
 
     def describe(self) -> list[str]:
-        return [f"gain {self.gain:g}"]
+        return [f"gain {self.gain:g}", f"log time {self.lag_ns} ns after the stamp"]
 
 
 @pytest.fixture(autouse=True)
@@ -110,7 +124,10 @@ def test_convert_writes_inputs_raw_lines_and_metadata(tmp_path: Path) -> None:
     assert all(t == s.stamp_ns + 1_000_000 for t, s in got)
     assert lines[0].startswith("A 0 ") and sum(line.startswith("x ") for line in lines) == 1
     assert meta["importer"] == "TextImporter" and meta["path"] == str(src)
-    assert meta["config_origin"] == "defaults" and meta["mapping"] == "gain 1"
+    assert (
+        meta["config_origin"] == "defaults"
+        and meta["mapping"] == "gain 1\nlog time 1000000 ns after the stamp"
+    )
     assert "converted" in summary.describe() and "bad_line 1" in summary.describe()
 
 
@@ -205,6 +222,216 @@ def test_unknown_file_types_and_mcap_files(tmp_path: Path) -> None:
         assert path == renamed and conversion is None
 
 
+def test_the_conversion_keeps_every_time_in_range_and_records_its_mapping(tmp_path: Path) -> None:
+    config = tmp_path / "map.toml"
+    # keys out of order: the options are recorded sorted; a TOML date is no JSON value
+    config.write_text(
+        '[sources.fc]\ngain = 2.0\nlag_ns = 0\nlabel = 1979-05-27T07:32:00Z\ndriver = "textlog"\n'
+    )
+    top = wire.STAMP_MAX_NS
+    src = tmp_path / "edges.txtlog"
+    lines = ["A 0 0.5", "E 5 first note", "E 6 second note", "D 7 header one", "D 8 header two"]
+    lines += ["P 10 1.0 2.0", f"A {top} 0.25", f"A {top + 1} 0.125"]
+    src.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "edges.mcap"
+    summary = convert_log(src, out, config_path=config)
+    assert (summary.source, summary.out, summary.importer) == (src, out, "TextImporter")
+    # log time 0 and the largest stamp are kept; one past it loses its raw line and sample
+    assert summary.inputs == {"/navkf/accel": 2, "/navkf/position": 1}
+    assert summary.aids == {"gps": 1}
+    assert summary.raw == {RAW: 7}
+    assert summary.rejected_by_reason == {"time_out_of_range": 2}
+    assert summary.log_span_s == pytest.approx(top * 1e-9, rel=1e-12)
+    assert summary.events == ["first note", "second note"]
+    assert summary.damage == ["header one", "header two"]
+    with LogReader(out) as reader:
+        accel = [(t, s) for t, s in reader.iter_samples(["/navkf/accel"])]
+        meta = reader.metadata[IMPORT_METADATA]
+        channel = reader.topics[RAW]
+        schema = reader.schema_of(channel)
+    assert accel == [(0, AccelSample(0, 1.0, "fc")), (top, AccelSample(top, 0.5, "fc"))]
+    assert channel.message_encoding == "text"
+    assert schema is not None and (schema.name, schema.encoding) == ("textlog.line", "")
+    assert meta["options"] == ('{"gain": 2.0, "label": "1979-05-27 07:32:00+00:00", "lag_ns": 0}')
+    assert meta["mapping"] == "gain 2\nlog time 0 ns after the stamp"
+    assert meta["events"] == "first note\nsecond note"
+    assert meta["damage"] == "header one\nheader two"
+    assert meta["config_origin"] == f"--config {config}"
+    assert meta["navkf_version"] == __version__
+    assert meta["source"] == "fc" and meta["path"] == str(src)
+
+
+def test_the_converted_file_does_not_depend_on_how_long_the_conversion_took(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    src = tmp_path / "flight.txtlog"
+    write_textlog(src, seconds=2.0)
+    fast, slow = tmp_path / "fast.mcap", tmp_path / "slow.mcap"
+    convert_log(src, fast)
+    ticks = iter(range(0, 10**9, 10))  # a clock that moves 10 s at each look
+
+    def clock() -> float:
+        return float(next(ticks))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(writer_module, "_monotonic", clock)
+        patch.setattr(time, "monotonic", clock)
+        convert_log(src, slow)
+    with LogReader(fast) as a, LogReader(slow) as b:
+        # chunks closed by size only: the same layout, however slow the machine
+        assert len(a.chunks) == len(b.chunks) == 1
+        assert list(a.iter_raw([RAW])) == list(b.iter_raw([RAW]))
+
+
+def test_a_log_of_bad_lines_only_spans_no_time(tmp_path: Path) -> None:
+    src = tmp_path / "bad.txtlog"
+    src.write_text("x 100 a\nx 5000000000 b\n")
+    summary = convert_log(src, tmp_path / "bad.mcap")
+    assert summary.inputs == {} and summary.aids == {} and summary.raw == {RAW: 2}
+    assert summary.log_span_s == 0.0
+
+
+def test_a_conversion_that_cannot_write_raises_and_leaves_nothing(tmp_path: Path) -> None:
+    src = tmp_path / "flight.txtlog"
+    write_textlog(src, seconds=1.0)
+    out = tmp_path / "no-such-folder" / "flight.mcap"
+    with pytest.raises(LogError, match="cannot create log"):
+        convert_log(src, out)
+    assert not out.exists()
+
+
+def test_a_real_ulog_counts_each_input_and_aid_it_wrote(shared_data: Path, tmp_path: Path) -> None:
+    ulg = shared_data / "pyulog_sample_log_small.ulg"
+    out = tmp_path / "small.mcap"
+    summary = convert_log(ulg, out)
+    inputs = {"/navkf/accel": 1298, "/navkf/position": 152, "/navkf/velocity": 32}
+    assert summary.inputs == inputs
+    assert summary.aids == {"gps": 32, "baro": 120, "gps_velocity": 32}
+    assert summary.log_span_s == pytest.approx(6.496, abs=5e-4)
+    with LogReader(out) as reader:
+        written = {t: sum(1 for _ in reader.iter_raw([t])) for t in inputs}
+    assert written == inputs
+    assert "  aids: gps 32, baro 120, gps_velocity 32" in summary.describe().split("\n")
+    # the accelerometer's mean rate, recorded for the replay's filter: (n - 1) / span
+    with LogReader(out) as reader:
+        stamps = [s.stamp_ns for _, s in reader.iter_samples(["/navkf/accel"])]
+        recorded = float(reader.metadata["navkf.import"]["accel_rate_hz"])
+    assert recorded == pytest.approx(
+        (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9), rel=1e-5
+    )
+    assert 150.0 < recorded < 250.0  # sensor_combined of a PX4 log, ~200 Hz
+
+
+def test_describe_says_every_part_of_a_conversion() -> None:
+    summary = ConvertSummary(
+        Path("f.txtlog"),
+        Path("o.mcap"),
+        "TextImporter",
+        "defaults",
+        inputs={"/navkf/position": 3, "/navkf/accel": 10},
+        aids={"baro": 1, "gps": 2},
+        raw={"/a": 4, "/b": 5},
+        log_span_s=1.5,
+        mapping=["gain 1", "lag 0"],
+        rejected_by_reason={"z_reason": 1, "a_reason": 2},
+        events=["a note"],
+        damage=["FMT cut"],
+    )
+    rest = [
+        "  read by TextImporter, mapping from defaults",
+        "  gain 1",
+        "  lag 0",
+        "  aids: gps 2, baro 1",
+        "  rejected: a_reason 2, z_reason 1",
+        "  note: a note",
+        "  damaged: FMT cut",
+    ]
+    head = "1.500 s of log, 10 accel, 3 position; 9 raw messages on 2 topics"
+    assert summary.describe() == "\n".join([f"converted f.txtlog -> o.mcap: {head}", *rest])
+    assert summary.describe(temporary=True) == "\n".join([f"converted f.txtlog: {head}", *rest])
+    empty = ConvertSummary(Path("e.txtlog"), Path("o.mcap"), "TextImporter", "defaults")
+    assert empty.describe(temporary=True) == (
+        "converted e.txtlog: 0.000 s of log, no inputs; 0 raw messages on 0 topics\n"
+        "  read by TextImporter, mapping from defaults"
+    )
+
+
+def _conversion(**fields: Any) -> ConvertSummary:
+    return ConvertSummary(Path("f.bin"), Path("o.mcap"), "X", "defaults", **fields)
+
+
+def test_a_damaged_header_is_one_line_naming_the_first_damage() -> None:
+    one = _conversion(damage=["FMT 3 cut"])
+    assert damage_line(one, "gone") == "f.bin: damaged header: FMT 3 cut; gone"
+    two = _conversion(damage=["FMT 3 cut", "FMT 9 cut"])
+    assert damage_line(two, "gone") == (
+        "f.bin: damaged header: FMT 3 cut (and 1 more damaged definition); gone"
+    )
+    three = _conversion(damage=["FMT 3 cut", "FMT 9 cut", "FMT 12 cut"])
+    assert damage_line(three, "gone") == (
+        "f.bin: damaged header: FMT 3 cut (and 2 more damaged definitions); gone"
+    )
+
+
+def test_require_mapped_refuses_a_log_without_inputs_or_without_accel_after_damage() -> None:
+    with pytest.raises(ReplayError) as caught:
+        require_mapped(_conversion(damage=["FMT 3 cut"], inputs={"/navkf/position": 4}))
+    assert str(caught.value) == (
+        "f.bin: damaged header: FMT 3 cut; no accelerometer sample left to replay"
+    )
+    # damage that left the accelerometer, or no damage and some input: replayed
+    require_mapped(_conversion(damage=["FMT 3 cut"], inputs={"/navkf/accel": 1}))
+    require_mapped(_conversion(inputs={"/navkf/position": 1}))
+    with pytest.raises(ReplayError) as nothing:
+        require_mapped(_conversion())  # no counters at all: none read
+    assert str(nothing.value) == (
+        "f.bin: none of its 0 messages mapped to an accelerometer sample or a position fix "
+        "(the mapping is printed above; --config with a [sources.<name>] table changes it)"
+    )
+
+
+def test_file_table_takes_the_table_of_the_files_driver_then_the_one_file_table(
+    tmp_path: Path,
+) -> None:
+    def table_of(text: str, name: str = "hop.ulg") -> dict[str, Any]:
+        config = tmp_path / "c.toml"
+        config.write_text(text)
+        return file_table(config, tmp_path / name)
+
+    assert file_table(None, tmp_path / "hop.ulg") == {}
+    link = '[sources.fc]\ndriver = "mavlink"\nurl = "udpin:127.0.0.1:14550"\nrate = 4\n'
+    ulog = '[sources.u]\ndriver = "ulog"\naxis = "down"\n'
+    # the table of the file's own driver, its link keys dropped
+    assert table_of(link + ulog) == {"driver": "ulog", "axis": "down", "name": "u"}
+    # a live link's table of another driver is not applied to the file
+    assert table_of(link) == {}
+    assert table_of('[sources.s]\ndriver = "sim"\n') == {}
+    # the one table without link keys whose driver has an importer wins over the file's type
+    assert table_of(link + '[sources.t]\ndriver = "mavlink"\nrate = 4\n') == {
+        "driver": "mavlink",
+        "rate": 4,
+        "name": "t",
+    }
+    # a file of no known type: only such a table reads it; an empty driver is none
+    assert table_of(ulog, "notes.xyz") == {"driver": "ulog", "axis": "down", "name": "u"}
+    assert table_of('[sources.e]\ndriver = ""\n', "notes.xyz") == {}
+    config = tmp_path / "c.toml"
+    config.write_text('[sources.a]\ndriver = "mavlink"\n[sources.b]\ndriver = "dataflash"\n')
+    with pytest.raises(ConfigError) as caught:
+        file_table(config, tmp_path / "hop.ulg")
+    assert caught.value.problems == [
+        f"{config}: several [sources] tables could read hop.ulg (sources.a, sources.b): keep one"
+    ]
+
+
+def test_a_sources_key_that_is_no_table_names_the_file(tmp_path: Path) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text("sources = 3\n")
+    with pytest.raises(ConfigError) as caught:
+        source_table(config, "ulog")
+    assert caught.value.problems == [f"{config}: [sources] is not a table"]
+
+
 # -- the real CLI on real third-party logs (../shared/data) ---------------------------------------
 def estimates_of(path: Path) -> list[bytes]:
     with LogReader(path) as reader:
@@ -258,3 +485,24 @@ def test_navkf_log_convert_and_info_of_a_ulog(shared_data: Path, tmp_path: Path)
     assert str(out) not in info.stdout
     # the temporary converted file is gone when the command returns: the user's file is named
     assert f"file:        {ulg} (converted)" in info.stdout and "navkf-import" not in info.stdout
+
+
+@pytest.mark.parametrize(
+    ("lines", "rate"),
+    [
+        (["A 1000000000 0.1", "A 1250000000 0.1"], "4"),  # two samples 0.25 s apart: 4 Hz
+        (["A 1000000000 0.1", "A 1100000000 0.1", "A 1600000000 0.1"], "3.33333"),
+        (["A 1000000000 0.1", "P 1000000000 1.0 0.5"], None),  # one sample: no rate
+        (["A 1000000000 0.1", "A 1000000000 0.2"], None),  # no time between them
+        (["P 1000000000 1.0 0.5", "P 2000000000 1.0 0.5"], None),  # no accelerometer
+    ],
+)
+def test_the_accelerometer_rate_is_recorded_when_there_is_one(
+    tmp_path: Path, lines: list[str], rate: str | None
+) -> None:
+    src = tmp_path / "few.txtlog"
+    src.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "few.mcap"
+    convert_log(src, out)
+    with LogReader(out) as reader:
+        assert reader.metadata[IMPORT_METADATA].get("accel_rate_hz") == rate

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ __all__ = [
     "filter_levels",
     "filter_section",
     "filter_table",
+    "low_rate_table",
     "pipeline_config_from_toml",
 ]
 
@@ -184,6 +186,25 @@ def pipeline_config_from_toml(text: str) -> PipelineConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML: {exc}") from exc
     return filter_config(table.get("filter", {}))[0]
+
+
+def low_rate_table(accel_rate_hz: float) -> dict[str, Any] | None:
+    """The ``[filter]`` keys that run the filter at a slow accelerometer's own rate, or None.
+
+    A stream slower than one sample per default ``accel_timeout_s`` (a telemetry log's
+    2.7-3.8 Hz) leaves the default 100 Hz filter waiting through every gap. Then: the filter
+    at the stream's rate, a timeout of 8 of its intervals (at least 1 s), time jumps up
+    to 5 s (or the timeout).
+    """
+    if not 0.0 < accel_rate_hz < 1.0 / NavigatorConfig().accel_timeout_s:
+        return None
+    rate = max(1, round(accel_rate_hz))
+    timeout_s = max(1.0, float(math.ceil(8.0 / rate)))
+    return {
+        "filter_rate_hz": float(rate),
+        "accel_timeout_s": timeout_s,
+        "max_time_jump_s": max(5.0, timeout_s),
+    }
 
 
 def filter_table(sheet: AccelDatasheet, pipeline: PipelineConfig) -> dict[str, Any]:

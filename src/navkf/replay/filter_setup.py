@@ -9,7 +9,10 @@ The ``[filter]`` table of ``navkf run``'s TOML is the single description of a
 2. else the log's own record of it: the ``navkf.replay`` metadata of a log
    written by ``navkf replay``, or the ``navkf.service`` metadata (the
    effective TOML) of a log written by ``navkf run``;
-3. else the defaults.
+3. else the defaults — for a converted log whose accelerometer is slower than one
+   sample per ``accel_timeout_s`` (a telemetry log), run at its own rate
+   (:func:`~navkf.config.filter.low_rate_table`: the default 100 Hz filter would
+   mostly wait for samples).
 
 ``--approach`` then replaces ``approach``. The effective table is written into
 the output log, so replaying the output reproduces it bit for bit.
@@ -23,10 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from navkf.config.filter import RETIRED_KEYS, filter_config, filter_section
+from navkf.config.filter import RETIRED_KEYS, filter_config, filter_section, low_rate_table
 from navkf.config.toml import dump_toml, parse_toml, read_toml
 from navkf.errors import ConfigError
 from navkf.pipeline import PipelineConfig
+from navkf.topics import IMPORT_ACCEL_RATE, IMPORT_METADATA
 
 __all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
 
@@ -65,6 +69,20 @@ def _from_metadata(metadata: Mapping[str, Mapping[str, str]]) -> tuple[dict[str,
     return None
 
 
+def _defaults(metadata: Mapping[str, Mapping[str, str]]) -> tuple[dict[str, Any], str]:
+    """The defaults, at a slow accelerometer's own rate (an imported log's record of it)."""
+    text = metadata.get(IMPORT_METADATA, {}).get(IMPORT_ACCEL_RATE, "")
+    try:
+        rate_hz = float(text)
+    except ValueError:  # absent, or not a number: the record is no concern of the user's
+        return {}, "defaults"
+    slow = low_rate_table(rate_hz)
+    if slow is None:
+        return {}, "defaults"
+    keys = ", ".join(f"{k} = {v:g}" for k, v in slow.items())
+    return slow, f"defaults at the log's {rate_hz:.1f} Hz accelerometer ({keys})"
+
+
 def _build(table: Mapping[str, Any], where: str) -> tuple[PipelineConfig, dict[str, Any]]:
     """Validate a ``[filter]`` table with ``navkf run``'s parser."""
     try:
@@ -88,9 +106,12 @@ def resolve_filter(
     if config_path is not None:
         path = Path(config_path)
         table, origin = filter_section(read_toml(path), str(path)), f"--config {path}"
+        if not table:  # a file of [sources] only: the defaults, as for no file
+            table, defaults = _defaults(metadata or {})
+            origin += f" ({defaults})" if table else ""
     else:
         found = _from_metadata(metadata or {})
-        table, origin = found if found is not None else ({}, "defaults")
+        table, origin = found if found is not None else _defaults(metadata or {})
     if approach is not None and approach != table.get("approach"):
         table["approach"] = approach
         origin += f", approach {approach} from {approach_from}"

@@ -44,7 +44,13 @@ from navkf.inputs import LOG, regular_file
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
 from navkf.samples import AID_KINDS, AccelSample, PositionFix
-from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC, VELOCITY_TOPIC
+from navkf.topics import (
+    ACCEL_TOPIC,
+    IMPORT_ACCEL_RATE,
+    IMPORT_METADATA,
+    POSITION_TOPIC,
+    VELOCITY_TOPIC,
+)
 from navkf.wire import STAMP_MAX_NS
 
 __all__ = [
@@ -59,7 +65,6 @@ __all__ = [
     "source_table",
 ]
 
-IMPORT_METADATA = "navkf.import"
 """Name of the metadata record of a converted log: where it came from, how it was mapped."""
 
 # keys of a live link's table that a log file replaces
@@ -197,6 +202,8 @@ def convert_log(
     raw: Counter[str] = Counter()
     first_ns: int | None = None
     last_ns = 0
+    accel_first_ns: int | None = None
+    accel_last_ns = 0
     try:
         with importer, LogWriter(out_path, flush_interval_s=None) as writer:
             for topic in importer.raw_topics:
@@ -222,6 +229,9 @@ def convert_log(
                 writer.write(item, log_time_ns)
                 if type(item) is AccelSample:
                     inputs[ACCEL_TOPIC] += 1
+                    if accel_first_ns is None:
+                        accel_first_ns = item.stamp_ns
+                    accel_last_ns = item.stamp_ns
                 elif type(item) is PositionFix:
                     inputs[POSITION_TOPIC] += 1
                     aids[item.kind] += 1
@@ -246,6 +256,11 @@ def convert_log(
                 "config_origin": origin,
                 "navkf_version": __version__,
             }
+            n = inputs[ACCEL_TOPIC]
+            if accel_first_ns is not None and n > 1 and accel_last_ns > accel_first_ns:
+                # the filter's rate follows a slow stream (replay.filter_setup)
+                rate_hz = (n - 1) / ((accel_last_ns - accel_first_ns) * 1e-9)
+                meta[IMPORT_ACCEL_RATE] = f"{rate_hz:.6g}"
             writer.add_metadata(IMPORT_METADATA, meta)
     except BaseException:
         out_path.unlink(missing_ok=True)

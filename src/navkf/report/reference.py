@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from navkf.logs import LogReader
 from navkf.metrics import rms
 from navkf.report.series import EstimateSeries
+from navkf.topics import IMPORT_METADATA
 
 __all__ = [
     "DOPPLER",
@@ -40,7 +41,6 @@ __all__ = [
 ]
 
 DOPPLER = "GNSS Doppler"
-IMPORT_METADATA = "navkf.import"  # the record navkf.replay.imports writes (not imported: layers)
 
 Array = NDArray[np.float64]
 

@@ -19,7 +19,7 @@ from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.tlog import RAW_TOPIC, TlogImporter
 from navkf.logs import LogReader
 from navkf.replay.imports import convert_log
-from navkf.samples import AccelSample, PositionFix
+from navkf.samples import AccelSample, Estimate, PositionFix
 from tests.conftest import run_navkf
 from tests.drivers.mavlink.packets import G, Sender
 
@@ -190,6 +190,11 @@ def test_the_driver_plays_a_tlog_as_the_importer_maps_it(tmp_path: Path) -> None
     assert math.isclose(expected[3].position_m, 333.0)
 
 
+def _estimates(path: Path) -> list[Estimate]:
+    with LogReader(path) as reader:
+        return [x for _, x in reader.iter_samples(["/navkf/estimate"])]  # type: ignore[misc]
+
+
 def test_navkf_replay_of_the_real_tlog_says_why_the_estimate_is_poor(
     tmp_path: Path, shared_data: Path
 ) -> None:
@@ -200,19 +205,28 @@ def test_navkf_replay_of_the_real_tlog_says_why_the_estimate_is_poor(
     assert "23894 MAVLink messages of 41 types" in text
     assert "accelerometer: SCALED_IMU2" in text and "position aid: GPS_RAW_INT" in text
     assert "at 3.8 Hz" in text and "telemetry rate" in text
-    # the hint works: the filter at the log's rate estimates through the whole flight
-    hint = text.split("--config with [filter] ", 1)[1].split("\n", 1)[0]
-    config = tmp_path / "telemetry.toml"
-    config.write_text("[filter]\n" + hint.replace(", ", "\n") + "\n", encoding="utf-8")
-    tuned = run_navkf(
-        "replay", shared_data / VTOL, "--max", "-o", out, "--force", "--config", config
-    )
-    assert tuned.returncode == 0, tuned.stderr
-    with LogReader(out) as reader:
-        estimates = [x for _, x in reader.iter_samples(["/navkf/estimate"])]
-    assert len(estimates) >= 700
-    assert estimates[-1].status == "ok"
+    # with no [filter] of the user's, the filter runs at the log's 3.8 Hz, not 100 Hz waiting
+    keys = "filter_rate_hz = 4, accel_timeout_s = 2, max_time_jump_s = 5"
+    assert f"filter config from defaults at the log's 3.8 Hz accelerometer ({keys})" in text
+    estimates = _estimates(out)
+    assert 700 <= len(estimates) <= 800 and estimates[-1].status == "ok"
     # the climb of the flight, from the ground (587.85 m) up 40-80 m, and back
     heights = [e.position_m for e in estimates if e.status == "ok"]
     assert len(heights) >= 600
     assert 570.0 < min(heights) < 600.0 and 620.0 < max(heights) < 680.0
+    # the keys the note gives `navkf run` are that filter: the same estimates
+    assert f"(`navkf run`: [filter] {keys})" in text
+    config = tmp_path / "telemetry.toml"
+    config.write_text("[filter]\n" + keys.replace(", ", "\n") + "\n", encoding="utf-8")
+    given = tmp_path / "given.mcap"
+    done = run_navkf("replay", shared_data / VTOL, "--max", "-o", given, "--config", config)
+    assert done.returncode == 0, done.stderr
+    assert repr(_estimates(given)) == repr(estimates)  # bit for bit (repr: NaN equals NaN)
+    # a [filter] table of the user's wins, even one that keeps the 100 Hz default
+    config.write_text("[filter]\nfilter_rate_hz = 100.0\n", encoding="utf-8")
+    done = run_navkf(
+        "replay", shared_data / VTOL, "--max", "-o", given, "--force", "--config", config
+    )
+    assert done.returncode == 0, done.stderr
+    assert f"filter config from --config {config}\n" in done.stdout
+    assert len(_estimates(given)) < 50

@@ -33,6 +33,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
 
+from navkf.config.filter import low_rate_table
 from navkf.config.tables import build
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
 from navkf.drivers.mavlink.framing import Framer
@@ -302,16 +303,21 @@ class TlogImporter(LogImporter):
             f"{rates['position']:.1f} Hz"
         )
         if accel_n and rates["accel"] < 50.0:
-            rate = max(1, round(rates["accel"]))
-            lines.append(
+            line = (
                 f"the accelerometer comes at {rates['accel']:.1f} Hz, a telemetry rate, not the "
                 "sensor's: the filter integrates one reading over each gap, so the estimate is "
                 "poor (stream the IMU at 50-100 Hz: ArduPilot SR0_RAW_SENS, PX4 `mavlink stream "
-                "-s HIGHRES_IMU -r 100`); the default filter (100 Hz, 0.2 s accelerometer "
-                "timeout) mostly waits for samples here, to run it at this log's rate anyway: "
-                f"--config with [filter] filter_rate_hz = {rate}, "
-                f"accel_timeout_s = {max(1.0, math.ceil(8.0 / rate)):.1f}, max_time_jump_s = 5.0"
+                "-s HIGHRES_IMU -r 100`)"
             )
+            slow = low_rate_table(rates["accel"])
+            if slow is not None:
+                keys = ", ".join(f"{k} = {v:g}" for k, v in slow.items())
+                line += (
+                    "; the default filter (100 Hz, 0.2 s accelerometer timeout) would mostly "
+                    "wait for samples: replay and report run it at this log's rate unless "
+                    f"--config has a [filter] table (`navkf run`: [filter] {keys})"
+                )
+            lines.append(line)
         top = sorted(messages.items(), key=lambda kv: (-kv[1], kv[0]))
         shown = ", ".join(f"{name} {n}" for name, n in top[:12])
         more = f", … {len(top) - 12} more types" if len(top) > 12 else ""
