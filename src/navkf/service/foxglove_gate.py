@@ -98,8 +98,8 @@ class Gate:
         asyncio.set_event_loop(self._loop)
         try:
             self._server = self._loop.run_until_complete(self._serve(host, port))
-        except (OSError, WebSocketException) as exc:
-            self._error = exc
+        except Exception as exc:  # whatever stops the start (OverflowError for a port > 65535)
+            self._error = exc  # the constructor waits on _started: it must be set
             self._started.set()
             self._loop.close()
             return
