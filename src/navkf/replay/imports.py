@@ -65,8 +65,6 @@ __all__ = [
     "source_table",
 ]
 
-"""Name of the metadata record of a converted log: where it came from, how it was mapped."""
-
 # keys of a live link's table that a log file replaces
 _LINK_KEYS = ("url", "path", "interface", "channel", "bitrate", "baud")
 
