@@ -136,8 +136,9 @@ class FrameCodec(ABC):
         except DecodeError as exc:
             reject(exc.reason)
             out = []
-        for reason in self.take_rejections():
-            reject(reason)
+        if self._rejected:  # rare (a truncated transfer): no new list per frame otherwise
+            for reason in self.take_rejections():
+                reject(reason)
         return out
 
     def reject_beside(self, reason: str) -> None:
