@@ -156,13 +156,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--children", type=int, default=2, help="mutants tested at once")
     parser.add_argument("--show", action="store_true", help="print each survivor's diff")
     parser.add_argument("--min-score", type=float, default=0.0, help="exit 1 below this %%")
+    parser.add_argument(
+        "--targets", type=Path, default=TARGETS, help="the targets file (a draft of one)"
+    )
     args = parser.parse_args(argv)
-    modules, equivalent = load_targets()
+    modules, equivalent = load_targets(args.targets)
     chosen = [m.strip() for m in args.modules.replace(" ", ",").split(",") if m.strip()]
     unknown = [m for m in chosen if m not in modules]
     if unknown:
         known = "\n  ".join(modules)
-        raise SystemExit(f"not in {TARGETS.name}: {', '.join(unknown)}; known:\n  {known}")
+        raise SystemExit(f"not in {args.targets.name}: {', '.join(unknown)}; known:\n  {known}")
     rows: list[tuple[str, Counter[str]]] = []
     for module in chosen or list(modules):
         started = time.monotonic()
@@ -189,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             if n.startswith(module_name(module) + ".") and codes.get(n, 1) not in _SURVIVED
         ]
         for name in stale:
-            print(f"  listed as equivalent but killed or gone (update {TARGETS.name}): {name}")
+            print(f"  listed as equivalent but killed or gone (update {args.targets.name}): {name}")
     print()
     print(table(rows))
     return 1 if any(score(c) < args.min_score for _, c in rows) else 0
