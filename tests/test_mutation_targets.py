@@ -57,3 +57,73 @@ def test_the_scratch_copy_has_no_compiled_library_to_shadow_a_mutant(tmp_path: P
         (source / name).write_bytes(b"")
     tool._copy_pure_src(tmp_path / "copy", tmp_path / "src")
     assert sorted(p.name for p in (tmp_path / "copy").rglob("*")) == ["pkg", "wire.py"]
+
+
+# -- docs/testing.md tells what the targets file holds --------------------------------------------
+_DOCS = REPO / "docs" / "testing.md"
+# mutation testing's scope (docs/testing.md, issue "tests with teeth"): these packages and modules
+_SCOPE_DIRS = ("drivers", "logs", "replay", "service")
+_SCOPE_FILES = ("src/navkf/wire.py", "src/navkf/pipeline.py")
+
+
+def _scope() -> set[str]:
+    found = {
+        str(p.relative_to(REPO))
+        for d in _SCOPE_DIRS
+        for p in (REPO / "src" / "navkf" / d).rglob("*.py")
+        if p.name != "__init__.py"
+    }
+    return found | set(_SCOPE_FILES)
+
+
+def _short(module: str) -> str:
+    return module.removeprefix("src/navkf/").removesuffix(".py")
+
+
+def _results_rows() -> dict[str, list[str]]:
+    text = _DOCS.read_text("utf-8").split("### Results", 1)[1].split("\n\n| module |", 1)[1]
+    rows = {}
+    for line in text.split("\n\n", 1)[0].splitlines()[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows[_short(cells[0].strip("`"))] = cells[1:]
+    return rows
+
+
+def _expand(item: str) -> set[str]:
+    """``drivers/can/{codec, driver}`` → {drivers/can/codec, drivers/can/driver}."""
+    if "{" not in item:
+        return {item.removesuffix(".py")}
+    head, _, rest = item.partition("{")
+    return {head + name.strip() for name in rest.rstrip("}").split(",")}
+
+
+def test_the_results_table_has_a_true_row_for_every_module_of_the_targets_file() -> None:
+    modules, _ = _tool().load_targets()
+    rows = _results_rows()
+    assert set(rows) == {_short(m) for m in modules}
+    for module, cells in rows.items():
+        mutants, killed, survived, timeout, equivalent = (int(c) for c in cells[:5])
+        assert mutants == killed + survived + timeout + equivalent, module
+        score = 100.0 * (killed + timeout) / (mutants - equivalent)
+        assert cells[5] == f"{score:.1f} %", module
+        assert score >= 90.0, f"{module}: {score:.1f} % is below the goal"
+        first = float(cells[6].removesuffix(" %"))
+        assert 0.0 <= first <= 100.0, module
+
+
+def test_the_modules_not_measured_yet_are_named_and_counted() -> None:
+    modules, _ = _tool().load_targets()
+    text = _DOCS.read_text("utf-8").split("Not measured yet", 1)[1].split("\n\n", 1)[0]
+    counted, _, rest = text.partition(" modules in scope")
+    listed, _, compiled_text = rest.partition("), these:")[2].partition(".\nBesides them,")
+    named: set[str] = set()
+    for item in listed.replace("\n", " ").split("`")[1::2]:
+        named |= _expand(item)
+    setup = (REPO / "setup.py").read_text("utf-8")
+    scope = _scope()
+    compiled = {m for m in scope if f'"{m}"' in setup}
+    unmeasured = scope - set(modules)
+    assert named == {_short(m) for m in unmeasured - compiled}
+    assert all(f"{_short(m).rsplit('/', 1)[-1]}.py`" in compiled_text for m in compiled)
+    n_unmeasured, n_scope = counted.split()[-4], counted.split()[-1]
+    assert (int(n_unmeasured), int(n_scope)) == (len(unmeasured - compiled), len(scope))
