@@ -8,6 +8,8 @@ from collections import Counter
 from pathlib import Path
 from types import ModuleType
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -127,3 +129,17 @@ def test_the_modules_not_measured_yet_are_named_and_counted() -> None:
     assert all(f"{_short(m).rsplit('/', 1)[-1]}.py`" in compiled_text for m in compiled)
     n_unmeasured, n_scope = counted.split()[-4], counted.split()[-1]
     assert (int(n_unmeasured), int(n_scope)) == (len(unmeasured - compiled), len(scope))
+
+
+def test_results_of_a_run_stopped_while_mutmut_wrote_its_file(tmp_path: Path) -> None:
+    tool = _tool()
+    meta = tmp_path / "mutants" / "src" / "m.py.meta"
+    meta.parent.mkdir(parents=True)
+    whole = '{\n  "exit_code_by_key": {"m.x__mutmut_1": 1, "m.x__mutmut_2": 0},\n  "durations'
+    meta.write_text(whole + '_by_key": {"m.x__mutmut_1": 0.', "utf-8")  # cut after the results
+    assert tool.results(tmp_path, "src/m.py") == {"m.x__mutmut_1": 1, "m.x__mutmut_2": 0}
+    meta.write_text(whole[:45], "utf-8")  # cut inside them: no partial table passes as whole
+    with pytest.raises(SystemExit, match="cut short inside its results"):
+        tool.results(tmp_path, "src/m.py")
+    meta.write_text('{"exit_code_by_key": {"m.x__mutmut_1": 3}}', "utf-8")
+    assert tool.results(tmp_path, "src/m.py") == {"m.x__mutmut_1": 3}

@@ -110,8 +110,20 @@ def results(where: Path, module: str) -> dict[str, int | None]:
     if not meta.exists():
         tail = (where / "mutmut.log").read_text("utf-8", "replace")[-2000:]
         raise SystemExit(f"{module}: mutmut produced no results; its log ends:\n{tail}")
-    data = json.loads(meta.read_text("utf-8"))
-    codes: dict[str, int | None] = data["exit_code_by_key"]
+    text = meta.read_text("utf-8")
+    try:
+        codes: dict[str, int | None] = json.loads(text)["exit_code_by_key"]
+    except json.JSONDecodeError:
+        # a run stopped by its budget while mutmut rewrote the file: the results come first
+        # and are often whole; the rest (durations, spans) is not needed
+        start = text.find("{", text.find('"exit_code_by_key"') + 1)
+        try:
+            codes = json.JSONDecoder().raw_decode(text, start)[0] if start > 0 else {}
+        except json.JSONDecodeError:
+            codes = {}
+        if not codes:
+            raise SystemExit(f"{module}: {meta} is cut short inside its results") from None
+        print(f"{module}: {meta.name} was cut short after its results; read them", file=sys.stderr)
     return codes
 
 

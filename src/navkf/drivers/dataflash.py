@@ -62,6 +62,7 @@ from pymavlink import DFReader
 from navkf.config.tables import build
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import (
+    SNIFF_BYTES,
     ImportRecord,
     LogImporter,
     RawRecord,
@@ -150,7 +151,7 @@ class DataflashImporter(LogImporter):
         self.df_options = opts
         try:
             with open(self.path, "rb") as f:
-                head = f.read(3 + _FMT_LEN)
+                head = f.read(max(3 + _FMT_LEN, SNIFF_BYTES))  # as importer_class sniffs
         except OSError as exc:
             raise LogFormatError(
                 f"cannot open: {exc.strerror or exc}", path=str(self.path)
@@ -176,6 +177,7 @@ class DataflashImporter(LogImporter):
         present = self._present()
         self._time_of, self._unreadable = self._check_formats(present)
         if not any(n in present for n in _OLD_INSTANCE_NAMES["IMU"]):
+            self.close()  # refused: the reader's file is released now, not by the GC
             raise LogFormatError(
                 "no accelerometer (IMU records) in this DataFlash log "
                 f"(records: {', '.join(sorted(present)) or 'none'})",

@@ -41,6 +41,7 @@ __all__ = [
     "DRIVER_IMPORTERS",
     "IMPORTERS",
     "MCAP_MAGIC",
+    "SNIFF_BYTES",
     "ImportRecord",
     "LogImporter",
     "RawRecord",
@@ -73,7 +74,8 @@ DRIVER_IMPORTERS: dict[str, tuple[str, str]] = {
 }
 _TEXT_DATAFLASH = ".bin"
 """The importer of a ``.log`` whose content is an ArduPilot DataFlash text log."""
-_SNIFF_BYTES = 4096
+SNIFF_BYTES = 4096
+"""How much of a file's start picks its importer where the suffix is ambiguous (``.log``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,7 +172,7 @@ def is_dataflash_text(head: bytes) -> bool:
 def _head(path: str | os.PathLike[str]) -> bytes:
     try:
         with open(path, "rb") as f:
-            return f.read(_SNIFF_BYTES)
+            return f.read(SNIFF_BYTES)
     except OSError:
         return b""  # the importer says why it cannot open it
 

@@ -107,7 +107,7 @@ class McapDriver(Driver):
                 if out:
                     return out
                 pacer.sleep(min(remaining_ns * 1e-9, self.max_wait_s))
-                continue
+                return out  # empty: the loop polls again, or stops if asked (max_wait_s)
             sample = self._next[3]
             assert sample is not None
             self.counters["received"] += 1
