@@ -225,7 +225,7 @@ class TlogImporter(LogImporter):
         first_ns: int | None = None
         log_ns = 0
         for log_ns, data, reason in self._reader.records():
-            if first_ns is None:
+            if first_ns is None and not reason:  # leading damage has no time (0)
                 first_ns = log_ns
             if reason:
                 self.reject(reason)
@@ -261,6 +261,7 @@ class TlogImporter(LogImporter):
                         entry[2] += 1
                     yield log_ns, sample
         self._log_span_ns = (first_ns or 0, log_ns)
+        self._sync()  # first: it replaces the events with the mapper's
         repaired = self._reader.repaired_times
         if repaired:
             self.counters["repaired_times"] = repaired
@@ -268,7 +269,6 @@ class TlogImporter(LogImporter):
                 f"{repaired} record(s) with a damaged arrival time got the previous record's "
                 "(their packets passed the CRC and were kept)"
             )
-        self._sync()
 
     def _sync(self) -> None:
         """Copy the mapper's counts into the importer's counters and events."""
