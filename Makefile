@@ -75,8 +75,8 @@ unit: $(NATIVE) can-kernel
 # other driver, deployment and fault tests exercise I/O code that is the same in both
 # modes and run once, compiled (`make unit-pure PURE_TESTS=tests` runs everything).
 PURE_TESTS ?= tests/estimator tests/replay tests/report tests/logs tests/sim tests/identify \
-	tests/test_pipeline.py tests/test_pipeline_values.py tests/test_wire.py tests/test_bus.py \
-	tests/test_demo.py tests/test_demo_figures.py tests/test_pacing.py tests/test_imports.py \
+	tests/core/test_pipeline.py tests/core/test_pipeline_values.py tests/core/test_wire.py tests/core/test_bus.py \
+	tests/test_demo.py tests/test_demo_figures.py tests/util/test_pacing.py tests/test_imports.py \
 	tests/service/test_daemon.py tests/drivers/test_ulog.py tests/drivers/can/test_user_dbc.py \
 	tests/drivers/can/test_fuzz_daemon.py tests/drivers/mavlink/test_fuzz_daemon.py
 unit-pure: $(NATIVE)

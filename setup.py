@@ -22,7 +22,7 @@ HOT_PATH = [
     "src/navkf/estimator/covariance.py",
     "src/navkf/estimator/resample.py",
     "src/navkf/estimator/navigator.py",
-    "src/navkf/wire.py",
+    "src/navkf/core/wire.py",
     "src/navkf/replay/replayer.py",
 ]
 

@@ -24,12 +24,12 @@ import time
 
 import can
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import Truth
 from navkf.drivers import make_driver
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.dbc_codec import load_dbc
 from navkf.drivers.can.options import CanOptions
-from navkf.samples import Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

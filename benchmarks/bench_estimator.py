@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import KalmanFilter as FilterPyKF
 
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, InputSample, PositionFix
 from navkf.estimator import ErrorStateModel, navigator
-from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, InputSample, PositionFix
 from navkf.sim import SimConfig, simulate
 
 GOAL_RATIO = 5.0

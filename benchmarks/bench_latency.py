@@ -157,7 +157,7 @@ def read_receive_times(log_dir: Path) -> dict[int, int]:
     """accel stamp_ns → daemon receive wall time (the MCAP log time), read with the mcap package."""
     from mcap.reader import make_reader
 
-    from navkf import wire
+    from navkf.core import wire
 
     out: dict[int, int] = {}
     for path in sorted(log_dir.glob("*.mcap")):

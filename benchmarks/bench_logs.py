@@ -32,9 +32,9 @@ from typing import Any
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import Sample
 from navkf.logs import LogReader, LogWriter
-from navkf.samples import Sample
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

@@ -117,8 +117,8 @@ def run_ground(args: argparse.Namespace) -> None:
 
 def receive_times(log_dir: Path) -> dict[int, int]:
     """accel stamp_ns → the daemon's receive wall time (MCAP log time)."""
+    from navkf.core.samples import AccelSample
     from navkf.logs import LogReader
-    from navkf.samples import AccelSample
 
     out: dict[int, int] = {}
     for path in sorted(log_dir.glob("*.mcap")):

@@ -152,8 +152,8 @@ def profile_replay(source: Path, out: Path, top: int = 14) -> dict[str, float]:
 
 def feed_only(source: Path, repeats: int) -> float:
     """Seconds of ``Pipeline.feed`` alone over the log's decoded inputs (min of ``repeats``)."""
+    from navkf.core.pipeline import Pipeline
     from navkf.logs.source import LogSource
-    from navkf.pipeline import Pipeline
     from navkf.replay import resolve_filter
 
     setup = resolve_filter()
@@ -180,11 +180,11 @@ def stages(source: Path, folder: Path, repeats: int) -> dict[str, float]:
     Median seconds per stage; the differences attribute the replay's time to
     reading, writing, decoding, estimating and encoding without profiler bias.
     """
-    from navkf import wire
+    from navkf.core import wire
+    from navkf.core.pipeline import Pipeline
+    from navkf.core.topics import ESTIMATE_TOPIC, TRUTH_TOPIC
     from navkf.logs import LogReader, LogWriter
-    from navkf.pipeline import Pipeline
     from navkf.replay import replay_log, resolve_filter
-    from navkf.topics import ESTIMATE_TOPIC, TRUTH_TOPIC
 
     setup = resolve_filter()
     truth = TRUTH_TOPIC

@@ -38,9 +38,9 @@ LOSS_LIMIT = 0.005
 def _frames_log(path: Path, rate_hz: float, seconds: float) -> int:
     import can
 
+    from navkf.core.samples import AccelSample
     from navkf.drivers.can.codec import make_codec
     from navkf.drivers.can.options import CanOptions
-    from navkf.samples import AccelSample
 
     codec = make_codec(CanOptions(), "bench")
     n = round(rate_hz * seconds)
@@ -58,9 +58,9 @@ def _frames_log(path: Path, rate_hz: float, seconds: float) -> int:
 def _one_rate(tmp: Path, rate_hz: float, seconds: float) -> dict[str, float]:
     from tests.conftest import free_port
 
+    from navkf.core.samples import Status
+    from navkf.core.topics import STATUS_TOPIC
     from navkf.logs import LogReader
-    from navkf.samples import Status
-    from navkf.topics import STATUS_TOPIC
 
     log = tmp / f"frames-{rate_hz:g}.log"
     sent = _frames_log(log, rate_hz, seconds)

@@ -26,7 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from navkf.batch import Batch
 from navkf.estimator.model import AccelErrorModel
 from navkf.report.flights import score_flight
 from navkf.sim import SimConfig
@@ -35,6 +34,7 @@ from navkf.tune.fit import _Objective, tune
 from navkf.tune.likelihood import load_cached
 from navkf.tune.output import coverage, filter_toml
 from navkf.tune.params import ACCEL_PARAMS, aid_params
+from navkf.util.batch import Batch
 
 TRUTH = {
     "vrw_mg_per_rthz": 3.0,

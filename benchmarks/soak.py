@@ -42,11 +42,11 @@ from typing import Any
 import numpy as np
 import psutil
 
-from navkf import wire
 from navkf.client import Client, Message
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status
 from navkf.logs import LogReader, LogWriter
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import AccelSample, Estimate, PositionFix, Status
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

@@ -16,7 +16,6 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from navkf import wire
 from navkf.client import Client, Message, key_for
 from navkf.config.zenoh import (
     ZenohSettings,
@@ -25,8 +24,9 @@ from navkf.config.zenoh import (
     open_session,
     session_config,
 )
+from navkf.core import wire
+from navkf.core.samples import Estimate, Status
 from navkf.errors import ConfigError, DecodeError, TransportError
-from navkf.samples import Estimate, Status
 from navkf.service.zenoh_io import ServiceTransport
 from tests.conftest import free_port
 

@@ -25,12 +25,12 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
         (
             "navkf",  # the package itself (__version__, the public sample types)
             "navkf.errors",
-            "navkf.closing",
+            "navkf.core.samples",  # the shared data model (navkf.core): records, topic names,
+            "navkf.core.topics",
+            "navkf.core.pipeline",  # the estimator's one entry point
+            "navkf.util.closing",
             "navkf.config",  # ranges, TOML tables → dataclasses, the pure sections
-            "navkf.samples",
-            "navkf.topics",
             "navkf.estimator",
-            "navkf.pipeline",
             "navkf.sim",
             "navkf.identify.allan",  # the Allan-deviation fit: pure computation
         ),
@@ -39,22 +39,22 @@ LAYERS: tuple[tuple[str, tuple[str, ...], bool], ...] = (
     (
         "data",  # wire form, bus, logs, pacing, TOML files, Zenoh sessions
         (
-            "navkf.wire",
+            "navkf.core.wire",  # ... their wire form and the in-process bus
             "navkf.schemas",
-            "navkf.bus",
+            "navkf.core.bus",
             "navkf.logs",
-            "navkf.pacing",
-            "navkf.config.toml",  # TOML files in and out (reads files: navkf.inputs)
+            "navkf.util.pacing",
+            "navkf.config.toml",  # TOML files in and out (reads files: navkf.util.inputs)
             "navkf.config.ros2",  # [ros2]: its names checked by navkf.ros2.graph
             "navkf.config.listen",  # which hosts navkf may listen on (resolves names, interfaces)
             "navkf.config.foxglove",  # [foxglove]: its listen address checked by config.listen
-            "navkf.inputs",  # the one rule for files a user names (regular, capped)
+            "navkf.util.inputs",  # the one rule for files a user names (regular, capped)
             "navkf.config.zenoh",  # [zenoh]: endpoints, TLS, the session config and opening
             "navkf.ros2",  # ROS 2 messages (rosbags), rmw_zenoh's names, rosbag2 MCAP
             "navkf.sim.stream",
-            "navkf.metrics",  # RMS and its table files, shared by demo and report
-            "navkf.plotting",  # figure helpers (writes PNGs), shared by demo and report
-            "navkf.batch",  # jobs on processes or a Dask cluster (tune, replay of many logs)
+            "navkf.util.metrics",  # RMS and its table files, shared by demo and report
+            "navkf.util.plotting",  # figure helpers (writes PNGs), shared by demo and report
+            "navkf.util.batch",  # jobs on processes or a Dask cluster (tune, replay of many logs)
         ),
         False,
     ),
@@ -184,7 +184,13 @@ def test_no_module_imports_upward_or_sideways() -> None:
 
 def test_the_estimator_imports_nothing_with_io() -> None:
     """``navkf.estimator`` stays pure: only itself, samples, errors and config.ranges."""
-    allowed = ("navkf.estimator", "navkf.samples", "navkf.errors", "navkf.config.ranges", "navkf")
+    allowed = (
+        "navkf.estimator",
+        "navkf.core.samples",
+        "navkf.errors",
+        "navkf.config.ranges",
+        "navkf",
+    )
     graph = import_graph()
     for module in (m for m in graph if m.startswith("navkf.estimator")):
         for target in graph[module]:
@@ -206,13 +212,14 @@ def test_checker_sees_a_cycle_through_a_function_level_import(tmp_path: Path) ->
         {
             "__init__.py": "",
             "logs/__init__.py": "",
-            "logs/reader.py": "from navkf.bus import Bus\n",
-            "bus.py": "def f():\n    from navkf.logs import reader\n",
+            "logs/reader.py": "from navkf.core.bus import Bus\n",
+            "core/__init__.py": "",
+            "core/bus.py": "def f():\n    from navkf.logs import reader\n",
         },
     )
     graph = import_graph(src)
-    assert graph["navkf.bus"] == {"navkf.logs.reader"}
-    assert find_cycle(graph) == ["navkf.bus", "navkf.logs.reader", "navkf.bus"]
+    assert graph["navkf.core.bus"] == {"navkf.logs.reader"}
+    assert find_cycle(graph) == ["navkf.core.bus", "navkf.logs.reader", "navkf.core.bus"]
 
 
 def test_checker_flags_upward_and_sideways_but_not_downward(tmp_path: Path) -> None:
@@ -245,6 +252,10 @@ def test_checker_flags_upward_and_sideways_but_not_downward(tmp_path: Path) -> N
         ("navkf", "core"),
         ("navkf.sim.scenario", "core"),
         ("navkf.sim.stream", "data"),
+        ("navkf.core.samples", "core"),
+        ("navkf.core.wire", "data"),
+        ("navkf.util.closing", "core"),
+        ("navkf.util.batch", "data"),
         ("navkf.logs.source", "data"),
         ("navkf.drivers.mcap_source", "drivers"),
         ("navkf.client", "apps"),

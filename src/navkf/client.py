@@ -30,7 +30,7 @@ Through a router with mutual TLS (docs/deployment.md)::
     with Client("tls/router.example:7447", tls=tls, connect_timeout_s=5) as nk: ...
 
 A :class:`Message` carries the Zenoh key, the decoded
-:class:`~navkf.samples.Estimate` or :class:`~navkf.samples.Status`, the raw
+:class:`~navkf.core.samples.Estimate` or :class:`~navkf.core.samples.Status`, the raw
 JSON payload and the local arrival time. The client's session listens on
 nothing and never scouts by multicast; it only connects to the given
 endpoints. An endpoint or config file that is not valid raises
@@ -53,8 +53,6 @@ from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 
-from navkf import wire
-from navkf.closing import Closing
 from navkf.config.zenoh import (
     DEFAULT_ENDPOINT,
     TlsFiles,
@@ -63,12 +61,14 @@ from navkf.config.zenoh import (
     open_session,
     zenoh_errors,
 )
+from navkf.core import wire
+from navkf.core.samples import Estimate, Status
+from navkf.core.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
 from navkf.errors import DecodeError, TransportError
 from navkf.ros2 import graph
 from navkf.ros2 import messages as ros2_messages
 from navkf.ros2.graph import Attachment, Entity
-from navkf.samples import Estimate, Status
-from navkf.topics import TOPIC_OF_KIND, Kind, alive_key, key_for
+from navkf.util.closing import Closing
 
 __all__ = [
     "DEFAULT_ENDPOINT",

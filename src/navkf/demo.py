@@ -3,7 +3,7 @@
 :func:`run_demo` simulates the seed scenario, runs direct integration, filtered
 input, open-loop and closed-loop error-state KFs on the *same* samples, and
 returns a :class:`DemoResult`; :func:`write_figures` renders the seed's figures
-as PNG. RMS errors (:func:`navkf.metrics.rms`) are taken after ``settle_s`` so
+as PNG. RMS errors (:func:`navkf.util.metrics.rms`) are taken after ``settle_s`` so
 that start-up transients (the filters' prior) do not dominate.
 
 The open- and closed-loop KFs give the same estimate for this linear model;
@@ -26,10 +26,16 @@ from numpy.typing import NDArray
 
 from navkf.estimator import APPROACHES, ErrorStateModel, Trajectory, run_arrays
 from navkf.estimator.approaches import ClosedLoopKF, OpenLoopKF
-from navkf.metrics import RmsRow, format_rms_table, rms, write_rms_tables
-from navkf.plotting import APPROACH_COLORS, APPROACH_TITLES, TRUTH_STYLE, legend_outside, pyplot
-from navkf.plotting import save as save_figure
 from navkf.sim import SimBlock, SimConfig, simulate
+from navkf.util.metrics import RmsRow, format_rms_table, rms, write_rms_tables
+from navkf.util.plotting import (
+    APPROACH_COLORS,
+    APPROACH_TITLES,
+    TRUTH_STYLE,
+    legend_outside,
+    pyplot,
+)
+from navkf.util.plotting import save as save_figure
 
 __all__ = [
     "APPROACH_TITLES",
@@ -151,12 +157,12 @@ def run_demo(
 
 
 def format_table(rows: list[RmsRow], settle_s: float) -> str:
-    """A Markdown table of the RMS errors (:func:`navkf.metrics.format_rms_table`)."""
+    """A Markdown table of the RMS errors (:func:`navkf.util.metrics.format_rms_table`)."""
     return format_rms_table(rows, settle_s)
 
 
 def write_table(result: DemoResult, out_dir: Path) -> list[Path]:
-    """``rms.md`` and ``rms.csv`` in ``out_dir`` (:func:`navkf.metrics.write_rms_tables`)."""
+    """``rms.md`` and ``rms.csv`` in ``out_dir`` (:func:`navkf.util.metrics.write_rms_tables`)."""
     return write_rms_tables(result.rms, result.settle_s, out_dir)
 
 

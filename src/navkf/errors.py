@@ -72,7 +72,7 @@ class DecodeError(DriverError):
     """A frame or message that does not decode into a sample.
 
     ``reason`` is a short counter name (``bad_stamp``, ``stamp_out_of_range``,
-    ``not_json``...: :data:`navkf.wire.DECODE_REASONS`) for counting by kind.
+    ``not_json``...: :data:`navkf.core.wire.DECODE_REASONS`) for counting by kind.
     """
 
     def __init__(self, message: str, *, reason: str = "malformed") -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from navkf.cli.echo import RateMeter, format_line
-from navkf.samples import Estimate
+from navkf.core.samples import Estimate
 
 
 def test_a_start_up_burst_shows_no_rate_then_the_real_one() -> None:

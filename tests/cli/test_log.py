@@ -7,8 +7,8 @@ from pathlib import Path
 from click.testing import CliRunner
 
 from navkf.cli import cli
+from navkf.core.samples import Truth
 from navkf.logs import LogReader, LogWriter
-from navkf.samples import Truth
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from navkf.client import Client, Message
 from navkf.config.zenoh import TlsFiles
-from navkf.samples import Estimate
+from navkf.core.samples import Estimate
 
 
 def main() -> None:

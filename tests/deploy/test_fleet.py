@@ -15,10 +15,10 @@ from collections.abc import Iterator
 
 import pytest
 
-from navkf import wire
 from navkf.cli.echo import json_line
 from navkf.client import Client
-from navkf.samples import Estimate
+from navkf.core import wire
+from navkf.core.samples import Estimate
 from tests.conftest import free_port, on_a_terminal
 from tests.deploy.conftest import Router, child_env, navkf_cmd, stop_process
 from tests.deploy.test_security import service_toml

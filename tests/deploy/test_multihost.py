@@ -31,8 +31,8 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import Estimate, Status
 from navkf.logs import LogReader
-from navkf.samples import Estimate, Status
 from tests.deploy.conftest import REPO, Router, child_env, navkf_cmd, stop_process
 from tests.deploy.netns import (
     ROUTER_GROUND_IP,

@@ -23,12 +23,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from navkf import wire
 from navkf.client import Client
 from navkf.config.service import load_config
 from navkf.config.zenoh import TlsFiles, ZenohSettings, check_settings
+from navkf.core import wire
+from navkf.core.samples import Estimate, Status
 from navkf.errors import ConfigError, TransportError
-from navkf.samples import Estimate, Status
 from tests.conftest import free_port
 from tests.deploy.conftest import Router, child_env, navkf_cmd, stop_process
 from tests.deploy.pki import Pki

@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 
 import navkf
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, Sample
 from navkf.drivers import DRIVERS, driver_class, make_driver
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError, DecodeError, DriverError
-from navkf.samples import AccelSample, Sample
 
 
 class ScriptedDriver(Driver):
@@ -262,7 +262,7 @@ def test_a_stuck_reader_thread_does_not_keep_the_process_alive() -> None:
     """The reader is a daemon thread: a source stuck in I/O cannot block the exit."""
     code = """
 import threading
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
 from navkf.drivers.base import Driver
 class Stuck(Driver):
     def poll(self):

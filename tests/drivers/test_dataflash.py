@@ -26,6 +26,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import DFReader
 
 from navkf.cli import main
+from navkf.core.samples import AccelSample, Estimate, PositionFix
 from navkf.drivers.axis import G_MPS2, dcm_from_euler
 from navkf.drivers.dataflash import DataflashImporter
 from navkf.drivers.importer import RawRecord, open_importer
@@ -33,7 +34,6 @@ from navkf.errors import ConfigError, LogFormatError
 from navkf.estimator import ErrorStateModel
 from navkf.logs import read_samples
 from navkf.replay import replay_samples
-from navkf.samples import AccelSample, Estimate, PositionFix
 from navkf.sim import SimConfig, simulate
 
 Array = NDArray[np.float64]

@@ -22,9 +22,9 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import DFReader
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.dataflash import DataflashImporter
 from navkf.drivers.importer import importer_class
-from navkf.samples import AccelSample, PositionFix
 from tests.conftest import run_navkf
 from tests.drivers.test_dataflash import DataflashWriter
 

@@ -22,12 +22,12 @@ from pyulog import ULog  # type: ignore[import-untyped]
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import DFReader
 
+from navkf.core.samples import AID_KINDS, AccelSample, PositionFix, VelocityFix
 from navkf.drivers.dataflash import DataflashImporter
 from navkf.drivers.flightlog import DEFAULT_VERTICAL_AIDS, FlightLogOptions
 from navkf.drivers.importer import open_importer
 from navkf.drivers.ulog import UlogImporter, pressure_altitude_m
 from navkf.errors import ConfigError
-from navkf.samples import AID_KINDS, AccelSample, PositionFix, VelocityFix
 from tests.conftest import run_navkf
 
 ALL = list(AID_KINDS)

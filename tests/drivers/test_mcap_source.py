@@ -8,17 +8,17 @@ from pathlib import Path
 
 import pytest
 
-from navkf import wire
-from navkf.bus import SampleBus
+from navkf.core import wire
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, PositionFix, Sample, Truth
+from navkf.core.topics import INPUT_TOPICS
 from navkf.drivers import DRIVERS, driver_class, make_driver
 from navkf.drivers.mcap_source import McapDriver
 from navkf.errors import ConfigError, LogError
 from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
-from navkf.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples, write_sim_log
-from navkf.topics import INPUT_TOPICS
 
 
 def sim_log(path: Path, duration_s: float, seed: int = 0) -> list[Sample]:

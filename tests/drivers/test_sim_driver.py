@@ -7,11 +7,11 @@ import time
 
 import pytest
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.drivers import driver_class, make_driver
 from navkf.drivers.sim import SimDriver
 from navkf.errors import ConfigError
-from navkf.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

@@ -18,14 +18,14 @@ import pytest
 from numpy.typing import NDArray
 from pyulog import ULog
 
-from navkf import wire
 from navkf.cli import main
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, PositionFix
 from navkf.drivers.importer import RawRecord, open_importer
 from navkf.drivers.ulog import UlogImporter
 from navkf.errors import ConfigError, LogFormatError
 from navkf.logs import LogReader, read_samples
 from navkf.replay import replay_samples
-from navkf.samples import AccelSample, Estimate, PositionFix
 
 Array = NDArray[np.float64]
 EVENTS = "pyulog_sample_px4_events.ulg"  # PX4 SITL, 31 s: take-off, a ~2 m hop, landing

@@ -26,9 +26,9 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import pytest
 
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import AccelSample, Estimate, InputSample, PositionFix
 from navkf.estimator.config import NavigatorConfig
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix
 from navkf.sim import SimBlock, SimConfig, profile, simulate
 
 STEP_NS = 10_000_000

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter, rts_smoother
 
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.estimator.model import ErrorStateModel
 from navkf.estimator.smoother import rts_smooth
-from navkf.pipeline import PipelineConfig
 from navkf.replay.smooth import StepRecorder
-from navkf.samples import AccelSample, PositionFix, Truth
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

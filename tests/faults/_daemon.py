@@ -23,9 +23,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import Estimate, Sample, Status
 from navkf.logs import LogReader
-from navkf.samples import Estimate, Sample, Status
 from tests.drivers.can.live import _toml_value
 
 __all__ = [

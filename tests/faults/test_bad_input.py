@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.logs import LogReader, LogWriter
-from navkf.samples import AccelSample, PositionFix
 from tests.conftest import run_navkf
 from tests.logs._util import sim_samples
 

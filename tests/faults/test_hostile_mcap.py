@@ -23,8 +23,8 @@ import lz4.frame  # type: ignore[import-untyped]
 import pytest
 import zstandard
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.logs import LogReader, LogWriter
-from navkf.samples import AccelSample, PositionFix
 from tests.faults._measure import Measured, run_measured
 from tests.logs._util import sim_samples
 

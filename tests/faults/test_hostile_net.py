@@ -234,8 +234,8 @@ def test_echo_shows_escapes_from_the_wire_escaped_on_a_terminal(tmp_path: Path) 
 
     import zenoh
 
-    from navkf import wire
-    from navkf.samples import Status
+    from navkf.core import wire
+    from navkf.core.samples import Status
 
     port = free_port()
     config = zenoh.Config.from_json5(
@@ -621,7 +621,7 @@ def _vm(pid: int, field: str) -> float:
 
 
 def _status_of(zport: int) -> dict[str, Any]:
-    from navkf.samples import Status
+    from navkf.core.samples import Status
 
     with Client(f"tcp/127.0.0.1:{zport}") as client:
         status = client.latest(VEHICLE, "status", timeout_s=10)

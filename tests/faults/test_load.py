@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from navkf.client import Client, Message
-from navkf.samples import AccelSample, Estimate, PositionFix
+from navkf.core.samples import AccelSample, Estimate, PositionFix
 from tests.conftest import free_port, free_udp_port
 from tests.drivers.mavlink.packets import G, Sender
 from tests.faults._daemon import (

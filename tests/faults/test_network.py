@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from navkf.client import Client, Message
-from navkf.samples import Estimate
+from navkf.core.samples import Estimate
 from tests.conftest import free_port
 from tests.deploy.conftest import Router
 from tests.faults._daemon import (

@@ -24,8 +24,8 @@ from pathlib import Path
 import pytest
 
 from navkf.client import Client, Message
+from navkf.core.samples import Estimate, Status
 from navkf.logs import LogReader
-from navkf.samples import Estimate, Status
 from tests.conftest import free_port, run_navkf
 from tests.faults._daemon import (
     Daemon,

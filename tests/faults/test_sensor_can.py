@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from navkf.client import Client
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Truth
 from navkf.drivers.emulator import open_emulator
-from navkf.samples import AccelSample, Estimate, PositionFix, Truth
 from tests.conftest import free_port
 from tests.drivers.can.live import VEHICLE, scenario, write_config
 from tests.drivers.can.ptyrelay import PtyRelay

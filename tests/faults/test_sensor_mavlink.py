@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from navkf.client import Client
-from navkf.samples import AccelSample, Estimate, PositionFix, Truth
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Truth
 from tests.conftest import free_port, free_udp_port
 from tests.drivers.can.live import scenario
 from tests.drivers.mavlink.packets import G, Sender

@@ -6,8 +6,8 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from navkf import wire
-from navkf.samples import AccelSample, PositionFix, Sample, Truth
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

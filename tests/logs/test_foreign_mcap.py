@@ -15,13 +15,13 @@ from typing import Any
 import pytest
 from mcap.writer import Writer
 
-from navkf import wire
 from navkf.cli import main
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, PositionFix
 from navkf.logs import LogReader, LogWriter, read_samples
 from navkf.logs.source import LogSource
 from navkf.replay import ReplayError, replay_log, replay_samples
 from navkf.report.load import load_log
-from navkf.samples import AccelSample, Estimate, PositionFix
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

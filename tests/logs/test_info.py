@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from navkf import wire
 from navkf.cli.log import log as log_command
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix, Truth, VelocityFix
 from navkf.logs import LogReader, LogWriter, log_info
 from navkf.logs.info import WALL_CLOCK_NS, iso_utc
-from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from tests.logs._mcap import FINISH, HEADER, MAGIC, channel, chunk, message, rec, text

@@ -12,10 +12,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.errors import LogError, LogFormatError
 from navkf.logs import LogReader, LogWriter, read_samples
-from navkf.samples import AccelSample, PositionFix, Truth
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
 

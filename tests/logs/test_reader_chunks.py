@@ -20,7 +20,8 @@ import lz4.frame  # type: ignore[import-untyped]
 import pytest
 import zstandard
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.errors import ConfigError, LogError, LogFormatError
 from navkf.logs import LogReader, read_samples
 from navkf.logs.reader import (
@@ -29,7 +30,6 @@ from navkf.logs.reader import (
     chunk_ceiling_bytes,
     chunk_ratio_limit,
 )
-from navkf.samples import AccelSample, PositionFix
 from tests.logs._mcap import FINISH, HEADER, MAGIC, channel, chunk, message, rec, schema, text
 
 

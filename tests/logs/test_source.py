@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample
 from navkf.errors import DecodeError, LogError
 from navkf.logs.source import LogSource
-from navkf.samples import AccelSample
 from tests.logs._mcap import FINISH, HEADER, MAGIC, channel, chunk, message
 
 

@@ -24,11 +24,11 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Chunk, Message, MessageIndex
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status, VelocityFix
 from navkf.errors import ConfigError, LogError
 from navkf.logs import LogReader, LogWriter, rotated_path
 from navkf.logs.writer import MAGIC
-from navkf.samples import AccelSample, Estimate, PositionFix, Status, VelocityFix
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
 

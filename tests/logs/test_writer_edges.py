@@ -24,11 +24,12 @@ from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.summary import Summary
 
 import navkf.logs.writer as writer_module
-from navkf import __version__, wire
+from navkf import __version__
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.errors import ConfigError, LogError
 from navkf.logs import LogReader, LogWriter, rotated_path
 from navkf.logs.writer import MAGIC
-from navkf.samples import AccelSample, PositionFix
 from tests.logs._util import expected_raw, mcap_messages, sim_samples
 
 _FOOTER_SIZE = 1 + 8 + 8 + 8 + 4

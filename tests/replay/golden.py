@@ -20,14 +20,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+from navkf.core.samples import Estimate
+from navkf.core.topics import ESTIMATE_TOPIC
 from navkf.estimator.approaches import APPROACHES
 from navkf.logs import read_samples
 from navkf.logs.source import LogSource
 from navkf.replay import replay_log, resolve_filter
-from navkf.samples import Estimate
 from navkf.sim.scenario import SimConfig
 from navkf.sim.stream import write_sim_log
-from navkf.topics import ESTIMATE_TOPIC
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "golden"
 DURATION_S = 30.0

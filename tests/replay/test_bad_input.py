@@ -3,7 +3,7 @@
 The files are written with the ``mcap`` package's own ``Writer`` (a foreign
 writer, schemas and channels inside chunks), as another tool would write
 them. Each bad message is a well-formed JSON message whose only fault is its
-stamp (``sec = 10**12``, negative, or one past :data:`navkf.wire.STAMP_MAX_SEC`).
+stamp (``sec = 10**12``, negative, or one past :data:`navkf.core.wire.STAMP_MAX_SEC`).
 Before the fix one such accel sample aborted ``navkf replay`` with an error
 about the *output* file, crashed ``navkf report`` with an OverflowError and
 left ``navkf run`` (mcap source) without a single ``/navkf/status``.
@@ -18,11 +18,11 @@ from pathlib import Path
 
 from mcap.writer import Writer
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.logs import LogReader
 from navkf.replay import replay_log
 from navkf.report.load import load_log
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from tests.conftest import free_port, run_navkf
 
 ACCEL_N = 1000  # 10 s at 100 Hz

@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from navkf.cli import cli
+from navkf.core.samples import Truth
 from navkf.logs import LogReader, LogWriter
-from navkf.samples import Truth
 from tests.conftest import on_a_terminal, run_navkf
 from tests.replay.conftest import SimLog
 from tests.replay.test_verify import tamper

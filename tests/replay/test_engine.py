@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 
 import navkf
-from navkf import wire
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.errors import LogError
 from navkf.logs import LogReader, LogWriter
-from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.replay import (
     Replayer,
     ReplayError,
@@ -20,7 +21,6 @@ from navkf.replay import (
     replay_samples,
     resolve_filter,
 )
-from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 from tests.replay.conftest import SimLog

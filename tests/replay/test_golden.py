@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navkf.core.samples import Truth
+from navkf.core.topics import TRUTH_TOPIC
 from navkf.logs import read_samples
-from navkf.samples import Truth
-from navkf.topics import TRUTH_TOPIC
 from tests.conftest import REPO, _hot_path
 from tests.replay import golden
 

@@ -14,7 +14,9 @@ from typing import Any, ClassVar
 
 import pytest
 
-from navkf import __version__, wire
+from navkf import __version__
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers import importer as importer_module
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
 from navkf.errors import ConfigError, LogError, LogFormatError
@@ -31,7 +33,6 @@ from navkf.replay.imports import (
     require_mapped,
     source_table,
 )
-from navkf.samples import AccelSample, PositionFix
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

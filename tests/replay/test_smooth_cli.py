@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navkf.core.topics import ESTIMATE_TOPIC, SMOOTHED_TOPIC, TRUTH_TOPIC
 from navkf.errors import NavkfError
 from navkf.logs.source import LogSource
 from navkf.replay.filter_setup import resolve_filter
 from navkf.replay.smooth import smooth_log
-from navkf.topics import ESTIMATE_TOPIC, SMOOTHED_TOPIC, TRUTH_TOPIC
 from tests.conftest import run_navkf
 
 

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import Estimate
 from navkf.errors import LogError
 from navkf.logs import LogReader, LogWriter, recover
 from navkf.replay import ReplayError, first_mismatch, replay_log, verify_log
 from navkf.replay.verify import same_value
-from navkf.samples import Estimate
 from tests.replay.conftest import SimLog
 
 

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import Estimate
+from navkf.core.topics import INPUT_TOPICS
 from navkf.logs.source import LogSource
-from navkf.pipeline import Pipeline
 from navkf.replay.imports import convert_log
 from navkf.report.flights import doppler_std
 from navkf.report.reference import DOPPLER, at_stamps, read_references
-from navkf.samples import Estimate
-from navkf.topics import INPUT_TOPICS
 
 
 def test_the_px4_log_at_rest_is_held_at_rest(shared_data: Path, tmp_path: Path) -> None:

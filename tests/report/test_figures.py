@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.samples import AccelSample, Estimate, InputSample, PositionFix, Status
+from navkf.core.wire import TOPICS
 from navkf.estimator.config import NavigatorConfig
 from navkf.logs import LogReader
 from navkf.logs.source import LogSource
-from navkf.metrics import RMS_CSV_COLUMNS, RmsRow, rms, write_rms_tables
-from navkf.pipeline import PipelineConfig
 from navkf.replay import replay_log, replay_samples
 from navkf.report import write_report
 from navkf.report.accuracy import common_start, run_approaches
@@ -27,10 +28,9 @@ from navkf.report.figures import (
 )
 from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import EstimateSeries, LogSeries
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
-from navkf.wire import TOPICS
+from navkf.util.metrics import RMS_CSV_COLUMNS, RmsRow, rms, write_rms_tables
 
 
 def test_rms_leaves_out_nan_and_keeps_inf() -> None:

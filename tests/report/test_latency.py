@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from navkf.pipeline import PipelineConfig
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.samples import PositionFix, Truth
 from navkf.report.latency import DELAY_GRID_S, latency_advice
-from navkf.samples import PositionFix, Truth
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 

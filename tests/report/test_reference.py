@@ -9,6 +9,7 @@ import numpy as np
 import orjson
 import pytest
 
+from navkf.core.samples import Estimate
 from navkf.drivers.importer import RawTopic
 from navkf.logs import LogWriter
 from navkf.replay.imports import IMPORT_METADATA
@@ -20,7 +21,6 @@ from navkf.report.reference import (
     reference_rows,
 )
 from navkf.report.series import EstimateSeries
-from navkf.samples import Estimate
 
 GPS = "/ulog/vehicle_gps_position"
 EKF = "/ulog/vehicle_local_position"

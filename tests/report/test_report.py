@@ -11,10 +11,10 @@ import pytest
 from click.testing import CliRunner
 
 from navkf.cli import cli
+from navkf.core.samples import Estimate, PositionFix, Truth
 from navkf.logs import LogReader
 from navkf.replay import ReplayError, replay_log, resolve_filter
 from navkf.report import default_report_dir, load_log, write_report
-from navkf.samples import Estimate, PositionFix, Truth
 from tests.report.conftest import SimLog
 
 

@@ -20,11 +20,11 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status
+from navkf.core.topics import ACCEL_TOPIC, ESTIMATE_TOPIC, POSITION_TOPIC, STATUS_TOPIC
 from navkf.logs import LogReader
 from navkf.ros2.messages import definition, type_hash
-from navkf.samples import AccelSample, Estimate, PositionFix, Status
-from navkf.topics import ACCEL_TOPIC, ESTIMATE_TOPIC, POSITION_TOPIC, STATUS_TOPIC
 from tests.conftest import run_navkf
 
 SIM_S = 12

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status
 from navkf.errors import DecodeError
 from navkf.ros2 import messages
-from navkf.samples import AccelSample, Estimate, PositionFix, Status
 
 ROSIDL_HASHES = {
     # diagnostic_msgs/msg/detail/diagnostic_array__description.c

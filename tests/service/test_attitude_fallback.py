@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from navkf.samples import AccelSample, Status
+from navkf.core.samples import AccelSample, Status
 from tests.conftest import daemon_env, free_port, free_udp_port, kill_process, navkf_argv
 from tests.faults._daemon import log_records
 

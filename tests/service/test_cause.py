@@ -6,8 +6,8 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import Status
 from navkf.estimator.config import NavigatorConfig
-from navkf.samples import Status
 from navkf.service.cause import StatusCause, cause_of, describe_age, source_problems, status_cause
 
 CFG = NavigatorConfig()  # accel_timeout_s 0.2, aid_timeout_s 3, max_dead_reckoning_s 30

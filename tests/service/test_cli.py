@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from navkf import wire
 from navkf.config.zenoh import ZenohSettings, open_session
-from navkf.samples import Estimate
+from navkf.core import wire
+from navkf.core.samples import Estimate
 from navkf.service.zenoh_io import ServiceTransport
 from tests.conftest import free_port, terminal_sigint
 

@@ -12,9 +12,9 @@ from navkf.config.filter import filter_keys, pipeline_config_from_toml
 from navkf.config.ranges import RANGES, Range
 from navkf.config.service import Overrides, load_config
 from navkf.config.toml import dump_toml
+from navkf.core.pipeline import PipelineConfig
 from navkf.errors import ConfigError
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2
-from navkf.pipeline import PipelineConfig
 from navkf.replay.filter_setup import resolve_filter
 
 REPO = Path(__file__).resolve().parents[2]

@@ -22,13 +22,13 @@ from pathlib import Path
 
 import pytest
 
-from navkf import wire
 from navkf.client import Client, Message
 from navkf.config.service import load_config
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.logs import LogReader
-from navkf.pipeline import Pipeline
 from navkf.replay.verify import first_mismatch
-from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.service.clock import SensorClock
 from tests.conftest import daemon_env as _env
 from tests.conftest import free_port

@@ -25,6 +25,9 @@ import numpy as np
 import pytest
 
 from navkf.config.service import ServiceConfig
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Truth
+from navkf.core.topics import ACCEL_TOPIC
 from navkf.drivers.axis import G_MPS2
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.dronecan_codec import effective_vrw_mg_per_rthz, float16_step
@@ -33,9 +36,6 @@ from navkf.errors import DecodeError
 from navkf.estimator import ErrorStateModel
 from navkf.estimator.model import AccelErrorModel
 from navkf.logs import LogReader
-from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, Estimate, PositionFix, Truth
-from navkf.topics import ACCEL_TOPIC
 from tests.drivers.can.live import (
     CanRun,
     dare_position_std_m,

@@ -33,14 +33,11 @@ import pytest
 import websockets
 from mcap.reader import make_reader
 
-from navkf import wire
 from navkf.config.foxglove import FoxgloveSettings
 from navkf.config.service import Overrides, load_config
-from navkf.errors import ConfigError, TransportError
-from navkf.logs import LogReader
-from navkf.samples import AccelSample, Estimate, Status
-from navkf.service.foxglove import SUBPROTOCOL, LiveView
-from navkf.topics import (
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, Status
+from navkf.core.topics import (
     ACCEL_TOPIC,
     ESTIMATE_TOPIC,
     POSITION_TOPIC,
@@ -48,6 +45,9 @@ from navkf.topics import (
     TRUTH_TOPIC,
     VELOCITY_TOPIC,
 )
+from navkf.errors import ConfigError, TransportError
+from navkf.logs import LogReader
+from navkf.service.foxglove import SUBPROTOCOL, LiveView
 from tests.conftest import REPO, free_port
 from tests.conftest import daemon_env as _env
 

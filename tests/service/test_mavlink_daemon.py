@@ -12,7 +12,7 @@ Oracles:
 * every sample the emulator sent reached the log, with the values the
   simulator drew (accelerometer to float32, altitude to the mm);
 * accuracy: the same seed is re-simulated here and run through the same
-  :class:`~navkf.pipeline.Pipeline` as an ideal, lossless source (exactly what
+  :class:`~navkf.core.pipeline.Pipeline` as an ideal, lossless source (exactly what
   the sim source gives; its accuracy is the Monte Carlo's, ``RMS error / RMS σ
   = 1.00 ± 0.03`` in tests/estimator/test_monte_carlo.py). The daemon's
   estimates must equal it within what the link's rounding allows (mm), and
@@ -35,12 +35,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navkf import wire
 from navkf.client import Client, Message
 from navkf.config.service import load_config
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.logs import LogReader
-from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 from tests.conftest import daemon_env as _env

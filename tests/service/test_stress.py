@@ -25,12 +25,12 @@ import pytest
 from navkf.client import Client
 from navkf.config.service import ServiceConfig, load_config
 from navkf.config.zenoh import ZenohSettings, open_session
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.drivers.base import Driver
 from navkf.errors import NavkfError, TransportError
 from navkf.logs import LogReader, LogWriter
-from navkf.pipeline import Pipeline
 from navkf.replay import verify_log
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.service import daemon as daemon_module
 from navkf.service.daemon import Service
 from navkf.service.log_sink import LogSink
@@ -184,7 +184,7 @@ def test_a_failure_in_the_filter_finishes_the_log_and_stops_with_one_error(
 
 _INJECTED = """
 import sys
-from navkf.pipeline import Pipeline
+from navkf.core.pipeline import Pipeline
 from navkf.cli import main
 real, calls = Pipeline.feed, [0]
 def feed(self, sample):

@@ -14,10 +14,10 @@ import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
 
-from navkf import wire
 from navkf.cli.sim import sim as sim_command
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.logs import LogReader
-from navkf.samples import AccelSample, PositionFix, Truth
 from navkf.sim import SimConfig, Simulator, simulate
 from navkf.sim.stream import (
     CHUNK_S,

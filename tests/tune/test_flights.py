@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from navkf.batch import Batch
 from navkf.report.flights import score_flight
 from navkf.tune.fit import tune
 from navkf.tune.output import coverage, filter_toml
+from navkf.util.batch import Batch
 
 HOP = "pyulog_sample_px4_events.ulg"
 

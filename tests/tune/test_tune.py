@@ -13,13 +13,13 @@ from pathlib import Path
 
 import pytest
 
-from navkf.batch import Batch
 from navkf.estimator.model import AccelErrorModel
 from navkf.logs.source import LogSource
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.tune.fit import TuneResult, tune
 from navkf.tune.likelihood import HOLD_OUT_EVERY, evaluate, load_log
+from navkf.util.batch import Batch
 from tests.conftest import run_navkf
 
 CLAIMED_M = 2.5

@@ -14,12 +14,12 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from navkf.cli.zenoh_flags import ClientFlags, client_flags
+from navkf.core.samples import Estimate, Status
 from navkf.errors import NavkfError
 from navkf.ros2.graph import data_key_expr, namespace_problem
 from navkf.ros2.messages import to_plain
-from navkf.samples import Estimate, Status
 from navkf.service.cause import cause_of
-from navkf.terminal import printable
+from navkf.util.terminal import printable
 
 if TYPE_CHECKING:
     from navkf.client import Client
@@ -240,7 +240,7 @@ def echo(
 
     On a terminal: one compact line, rewritten in place. With --json or when
     stdout is not a terminal: one JSON object per line, exactly as published
-    (navkf.wire) plus the vehicle it came from, a last key "vehicle" (the key's
+    (navkf.core.wire) plus the vehicle it came from, a last key "vehicle" (the key's
     middle chunk). Ctrl-C exits cleanly. While nothing arrives it says on
     stderr what it waits for and where, and gives up after --timeout.
 

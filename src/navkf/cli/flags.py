@@ -2,7 +2,7 @@
 
 * Output: ``-o/--out`` everywhere, metavar ``FILE`` or ``DIR``.
 * Inputs: must exist and be regular files (:data:`input_file`, the rule of
-  :mod:`navkf.inputs`): a missing input, a FIFO or a device is a usage
+  :mod:`navkf.util.inputs`): a missing input, a FIFO or a device is a usage
   error, exit code 2, like every other usage error.
 * Writable: an output whose folder cannot be written (read-only, no permission) is
   refused before any work, one line, exit code 1 (:func:`check_writable`): the
@@ -27,8 +27,8 @@ import click
 
 from navkf.config.ranges import problem
 from navkf.errors import NavkfError
-from navkf.inputs import not_regular
 from navkf.logs.info import plural
+from navkf.util.inputs import not_regular
 
 __all__ = [
     "MAX_AID_RATE_HZ",

@@ -25,10 +25,10 @@ import click
 
 from navkf.cli.flags import input_file
 from navkf.cli.zenoh_flags import ClientFlags, client_flags
+from navkf.core.samples import Status
 from navkf.errors import ConfigError, NavkfError
-from navkf.samples import Status
 from navkf.service.cause import cause_of
-from navkf.terminal import printable
+from navkf.util.terminal import printable
 
 __all__ = ["health"]
 

@@ -17,11 +17,11 @@ from navkf.cli.flags import (
     jobs_option,
     out_file_option,
 )
+from navkf.core.topics import ESTIMATE_TOPIC, SMOOTHED_TOPIC, TRUTH_TOPIC
 from navkf.estimator.approaches import APPROACHES
 from navkf.logs.source import LogSource
 from navkf.replay.imports import damage_line, is_mcap, prepared, require_mapped
 from navkf.ros2.bag import convert_to_bag
-from navkf.topics import ESTIMATE_TOPIC, SMOOTHED_TOPIC, TRUTH_TOPIC
 
 __all__ = ["replay"]
 
@@ -297,8 +297,8 @@ def _replay_many(
     dask: str | None,
 ) -> None:
     """Several SOURCEs, or any with --jobs/--dask: one job per log (navkf.replay.many)."""
-    from navkf.batch import Batch
     from navkf.replay.many import out_paths, replay_to
+    from navkf.util.batch import Batch
 
     if verify or speed is not None:
         raise click.UsageError(

@@ -7,8 +7,8 @@ from pathlib import Path
 import click
 
 from navkf.cli.flags import check_out_dir, force_option, input_file, out_dir_option
+from navkf.core.topics import TRUTH_TOPIC
 from navkf.replay.imports import prepared, require_mapped
-from navkf.topics import TRUTH_TOPIC
 
 __all__ = ["report"]
 

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from navkf.cli.flags import input_file, seed_option
-from navkf.samples import Estimate, Status
+from navkf.core.samples import Estimate, Status
 from navkf.sim.profiles import PROFILES
 
 if TYPE_CHECKING:

@@ -25,10 +25,10 @@ from navkf.cli.flags import (
 from navkf.drivers.emulator import EMULATORS, Emulator, open_emulator
 from navkf.errors import ConfigError
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2, AccelErrorModel
-from navkf.pacing import Pacer
 from navkf.sim.profiles import PROFILES
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples, write_sim_log
+from navkf.util.pacing import Pacer
 
 __all__ = ["sim"]
 

@@ -67,11 +67,11 @@ def tune(
     line): logs of different vehicles mixed, too little aid data, a parameter
     running to its bound. See docs/tune.md.
     """
-    from navkf.batch import Batch
     from navkf.config.filter import filter_section
     from navkf.config.toml import read_toml
     from navkf.tune.fit import tune as run_tune
     from navkf.tune.output import describe, filter_toml, plot
+    from navkf.util.batch import Batch
 
     if jobs > 1 and dask is not None:
         raise click.UsageError("--jobs and --dask exclude each other")

@@ -18,7 +18,7 @@ and ``to_table()`` (the effective table ``--check`` prints and logs record):
   user's file, the flags) assembled into one :class:`~navkf.config.service.ServiceConfig`.
 
 The ``[filter]`` dataclasses (:class:`~navkf.estimator.config.NavigatorConfig`,
-:class:`~navkf.estimator.model.ErrorStateModel`, :class:`~navkf.pipeline.PipelineConfig`)
+:class:`~navkf.estimator.model.ErrorStateModel`, :class:`~navkf.core.pipeline.PipelineConfig`)
 stay with the estimator and the pipeline: they are what the pure runners take, checked
 on construction against :mod:`~navkf.config.ranges`, and the estimator may import nothing
 that parses TOML. :mod:`~navkf.config.filter` maps ``[filter]`` keys onto them and back.

@@ -1,4 +1,4 @@
-"""The ``[filter]`` table: TOML keys → a validated :class:`~navkf.pipeline.PipelineConfig`.
+"""The ``[filter]`` table: TOML keys → a validated :class:`~navkf.core.pipeline.PipelineConfig`.
 
 The one parser of ``[filter]`` for ``navkf run`` (:mod:`navkf.config.service`)
 and ``navkf replay`` (:mod:`navkf.replay.filter_setup`): the same keys, the same
@@ -31,10 +31,10 @@ from typing import Any
 
 from navkf.config.ranges import check_fields
 from navkf.config.tables import build, field_types
+from navkf.core.pipeline import PipelineConfig
 from navkf.errors import ConfigError
 from navkf.estimator.config import NavigatorConfig
 from navkf.estimator.model import AccelErrorModel, ErrorStateModel
-from navkf.pipeline import PipelineConfig
 
 __all__ = [
     "RETIRED_KEYS",

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from navkf.config.tables import build
-from navkf.paths import state_dir
+from navkf.util.paths import state_dir
 
 __all__ = ["LogSettings", "default_log_dir"]
 

@@ -3,7 +3,7 @@
 Every config dataclass (:class:`~navkf.estimator.model.AccelErrorModel`,
 :class:`~navkf.estimator.model.ErrorStateModel`,
 :class:`~navkf.estimator.config.NavigatorConfig`,
-:class:`~navkf.pipeline.PipelineConfig`, the ``[filter]`` datasheet, the
+:class:`~navkf.core.pipeline.PipelineConfig`, the ``[filter]`` datasheet, the
 ``sim`` and ``mcap`` driver options, ``[log]`` and ``[bus]``) validates its
 numeric fields with :func:`check_fields` against :data:`RANGES`; the TOML
 readers turn the ``ValueError`` into one config problem per key, and

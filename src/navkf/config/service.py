@@ -30,9 +30,9 @@ from navkf.config.sources import SourceSpec, parse_sources
 from navkf.config.toml import parse_toml, read_toml
 from navkf.config.vehicle import VehicleSettings
 from navkf.config.zenoh import ZenohSettings
+from navkf.core.pipeline import PipelineConfig
 from navkf.drivers import make_driver
 from navkf.errors import ConfigError
-from navkf.pipeline import PipelineConfig
 
 __all__ = ["SECTIONS", "Overrides", "ServiceConfig", "load_config"]
 

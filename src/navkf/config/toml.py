@@ -21,7 +21,7 @@ from typing import Any
 import tomli_w
 
 from navkf.errors import ConfigError
-from navkf.inputs import CONFIG, read_text_input
+from navkf.util.inputs import CONFIG, read_text_input
 
 __all__ = ["MAX_DEPTH", "dump_toml", "parse_toml", "read_toml"]
 
@@ -32,7 +32,7 @@ MAX_DEPTH = 32
 def read_toml(path: Path) -> dict[str, Any]:
     """A TOML file as a table; :class:`ConfigError` naming the file if unreadable.
 
-    A regular file of at most 1 MiB (:data:`navkf.inputs.CONFIG`).
+    A regular file of at most 1 MiB (:data:`navkf.util.inputs.CONFIG`).
     """
     return parse_toml(read_text_input(path, CONFIG), str(path))
 

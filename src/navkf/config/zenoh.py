@@ -38,7 +38,7 @@ import zenoh
 from navkf.config.listen import listen_host_problem
 from navkf.config.tables import build
 from navkf.errors import ConfigError, TransportError
-from navkf.inputs import TLS, read_input
+from navkf.util.inputs import TLS, read_input
 
 __all__ = [
     "DEFAULT_ENDPOINT",

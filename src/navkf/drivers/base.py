@@ -1,7 +1,7 @@
 """The driver interface: one small base class for every sample source.
 
 A driver owns one reader thread. ``start(bus)`` opens the source and begins
-pushing :mod:`navkf.samples` records onto a :class:`~navkf.bus.SampleBus`;
+pushing :mod:`navkf.core.samples` records onto a :class:`~navkf.core.bus.SampleBus`;
 ``stop()`` asks the thread to end and joins it. Subclasses implement
 :meth:`Driver.open`, :meth:`Driver.poll` and :meth:`Driver.close` only; the
 base class runs the loop, counts what happened and maps errors.
@@ -22,9 +22,9 @@ from collections import Counter
 from collections.abc import Iterable
 from typing import Any, ClassVar
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import Sample
 from navkf.errors import DecodeError, DriverError
-from navkf.samples import Sample
 
 __all__ = ["Driver"]
 

@@ -60,6 +60,7 @@ import orjson
 from pymavlink import DFReader
 
 from navkf.config.tables import build
+from navkf.core.samples import PositionFix, VelocityFix
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import (
     SNIFF_BYTES,
@@ -71,7 +72,6 @@ from navkf.drivers.importer import (
     quiet_library,
 )
 from navkf.errors import ConfigError, LogFormatError
-from navkf.samples import PositionFix, VelocityFix
 
 __all__ = ["DataflashImporter", "DataflashOptions"]
 

@@ -17,10 +17,10 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from typing import Any, ClassVar
 
-from navkf.closing import Closing
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError
-from navkf.samples import AccelSample, PositionFix, Truth
+from navkf.util.closing import Closing
 
 __all__ = ["EMULATORS", "Emulator", "emulator_class", "open_emulator"]
 

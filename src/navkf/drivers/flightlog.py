@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Literal
 import orjson
 
 from navkf.config.ranges import check_fields
+from navkf.core.samples import AID_KINDS, AccelSample, PositionFix, VelocityFix
 from navkf.drivers.axis import (
     AXES,
     LEVEL,
@@ -33,7 +34,6 @@ from navkf.drivers.axis import (
     line_position_m,
 )
 from navkf.drivers.importer import RawTopic
-from navkf.samples import AID_KINDS, AccelSample, PositionFix, VelocityFix
 
 if TYPE_CHECKING:
     from navkf.drivers.importer import LogImporter
@@ -57,7 +57,7 @@ VERTICAL_ONLY = ("baro", "gps_velocity")
 def aid_kinds(value: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...] | None:
     """The ``aid`` option as a tuple of kinds (``None``: the default), or ``ValueError``.
 
-    One kind or a list of them, each exactly one of :data:`~navkf.samples.AID_KINDS`.
+    One kind or a list of them, each exactly one of :data:`~navkf.core.samples.AID_KINDS`.
     """
     if value is None:
         return None

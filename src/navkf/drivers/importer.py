@@ -1,8 +1,8 @@
 """Logs written by other tools (tlog, ULog, DataFlash, CAN logs) read as sample streams.
 
 A :class:`LogImporter` reads one foreign log file and yields, in log-time
-order, the samples it maps (:class:`~navkf.samples.AccelSample`,
-:class:`~navkf.samples.PositionFix`) and the raw messages they came from
+order, the samples it maps (:class:`~navkf.core.samples.AccelSample`,
+:class:`~navkf.core.samples.PositionFix`) and the raw messages they came from
 (:class:`RawRecord`, on the importer's own topics, so a converted log loses
 nothing). It uses the same mapping code as the live driver of that protocol
 (a tlog goes through the MAVLink driver's mapper), so a log and a live link
@@ -32,10 +32,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
-from navkf.closing import Closing
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, LogFormatError
-from navkf.samples import AccelSample, PositionFix, VelocityFix
+from navkf.util.closing import Closing
 
 __all__ = [
     "DRIVER_IMPORTERS",

@@ -3,7 +3,7 @@
 :class:`McapDriver` is a thin :class:`~navkf.drivers.base.Driver` over
 :class:`navkf.logs.source.LogSource`: it plays the log's inputs onto the bus
 like any live source, paced by the log's timestamps on the monotonic clock
-(:class:`navkf.pacing.Pacer`), or unpaced.
+(:class:`navkf.util.pacing.Pacer`), or unpaced.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from typing import Any, ClassVar
 
 from navkf.config.ranges import check_fields
 from navkf.config.tables import build
+from navkf.core.samples import Sample
+from navkf.core.topics import INPUT_TOPICS, TRUTH_TOPIC
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError, DriverError, LogError
 from navkf.logs.source import LogSource, Record
-from navkf.pacing import Pacer
-from navkf.samples import Sample
-from navkf.topics import INPUT_TOPICS, TRUTH_TOPIC
+from navkf.util.pacing import Pacer
 
 __all__ = ["McapDriver", "McapOptions"]
 

@@ -29,10 +29,10 @@ from typing import Any, ClassVar, Literal
 
 from navkf.config.ranges import check_fields
 from navkf.config.tables import build
+from navkf.core.samples import PositionFix, Sample, Truth
 from navkf.drivers.base import Driver
 from navkf.errors import ConfigError
 from navkf.estimator.model import AccelErrorModel
-from navkf.samples import PositionFix, Sample, Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

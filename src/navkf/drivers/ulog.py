@@ -45,11 +45,11 @@ from numpy.typing import NDArray
 from pyulog import ULog  # type: ignore[import-untyped]
 
 from navkf.config.tables import build
+from navkf.core.samples import PositionFix, VelocityFix
 from navkf.drivers.axis import ISA_P0_PA
 from navkf.drivers.flightlog import FlightLogOptions, LineMapper, json_raw_topic, resolve_aids
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic, quiet_library
 from navkf.errors import ConfigError, LogFormatError
-from navkf.samples import PositionFix, VelocityFix
 
 __all__ = ["UlogImporter", "UlogOptions"]
 

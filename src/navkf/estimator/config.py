@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from navkf.config.ranges import check_fields
+from navkf.core.samples import AID_KINDS
 from navkf.estimator.model import ErrorStateModel
-from navkf.samples import AID_KINDS
 
 __all__ = [
     "ACCEL_COUNTERS",
@@ -60,7 +60,7 @@ class AidOutcome(StrEnum):
 
 
 class Health(StrEnum):
-    """The ``status`` word of estimates and of :class:`~navkf.samples.Status`."""
+    """The ``status`` word of estimates and of :class:`~navkf.core.samples.Status`."""
 
     OK = "ok"
     DEGRADED = "degraded"

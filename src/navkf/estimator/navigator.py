@@ -50,6 +50,7 @@ import math
 from collections import deque
 from typing import Final
 
+from navkf.core.samples import AID_KINDS, Estimate
 from navkf.estimator import covariance
 from navkf.estimator.approaches import Approach, DiscreteModelCache, make_approach
 from navkf.estimator.config import (
@@ -65,7 +66,6 @@ from navkf.estimator.config import (
 from navkf.estimator.covariance import NO_CROSS, Cross, Flat
 from navkf.estimator.model import ErrorStateModel
 from navkf.estimator.resample import Resampler
-from navkf.samples import AID_KINDS, Estimate
 
 __all__ = [
     "AID_CODES",

@@ -1,7 +1,7 @@
 """Bring accelerometer samples of any rate to the filter rate, conserving delta-velocity.
 
 Each input sample ``(t_i, ā_i)`` is the mean acceleration over ``(t_{i-1}, t_i]``
-(what a delta-velocity IMU reports; see :class:`navkf.samples.AccelSample`), so
+(what a delta-velocity IMU reports; see :class:`navkf.core.samples.AccelSample`), so
 its delta-velocity is ``ā_i (t_i - t_{i-1})``. The :class:`Resampler` emits
 filter steps ``(stamp_ns, ā, dt_ns)`` with ``ā`` the mean acceleration over the
 step, in two regimes chosen per input sample by its interval ``Δt_in``:

@@ -10,7 +10,7 @@ from navkf.config.toml import dump_toml
 from navkf.estimator.model import STANDARD_GRAVITY_MPS2
 from navkf.identify.allan import CONFIDENCE, FLICKER_FACTOR, ValueCI, gm_avar
 from navkf.identify.record import Identification
-from navkf.plotting import legend_outside, pyplot, save
+from navkf.util.plotting import legend_outside, pyplot, save
 
 __all__ = ["ADEV_FIGURE", "describe", "filter_toml", "plot_adev"]
 

@@ -28,12 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from navkf.core.samples import AccelSample, PositionFix
+from navkf.core.topics import ACCEL_TOPIC, POSITION_TOPIC
 from navkf.errors import NavkfError
 from navkf.identify.allan import AllanFit, allan_fit
 from navkf.logs.source import LogSource
 from navkf.replay.imports import prepared, require_mapped
-from navkf.samples import AccelSample, PositionFix
-from navkf.topics import ACCEL_TOPIC, POSITION_TOPIC
 
 __all__ = [
     "MAX_GAP_FRACTION",

@@ -1,6 +1,6 @@
 """MCAP logs of navkf samples: write, read, inspect, recover.
 
-The wire form of each message is :mod:`navkf.wire`; ``docs/logs.md`` lists the
+The wire form of each message is :mod:`navkf.core.wire`; ``docs/logs.md`` lists the
 API and ``docs/wire-contract.md`` the message contract.
 """
 

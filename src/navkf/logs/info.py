@@ -3,7 +3,7 @@
 :func:`log_info` reads every message once with :class:`~navkf.logs.LogReader`,
 which gives exact per-topic counts and times for finished and unfinished
 files alike and surfaces every problem, and (``decode=True``, the default)
-decodes every ``/navkf/...`` message with :func:`navkf.wire.decode`, the
+decodes every ``/navkf/...`` message with :func:`navkf.core.wire.decode`, the
 decoder replay and the service use, counting the failures by topic and
 reason (``decode_error``); a 1-hour, 724k-message log takes a few seconds.
 For a finished file it also opens the summary with the ``mcap`` package's
@@ -23,11 +23,11 @@ from typing import Any
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AID_KINDS, PositionFix, VelocityFix
 from navkf.errors import DecodeError, LogError
-from navkf.inputs import LOG, open_input
 from navkf.logs.reader import LogReader
-from navkf.samples import AID_KINDS, PositionFix, VelocityFix
+from navkf.util.inputs import LOG, open_input
 
 __all__ = [
     "WALL_CLOCK_NS",
@@ -73,11 +73,11 @@ class TopicInfo:
 
 @dataclass(frozen=True, slots=True)
 class DecodeFailure:
-    """Messages of one topic that :func:`navkf.wire.decode` refused for one reason."""
+    """Messages of one topic that :func:`navkf.core.wire.decode` refused for one reason."""
 
     topic: str
     reason: str
-    """The :class:`~navkf.errors.DecodeError` reason (:data:`navkf.wire.DECODE_REASONS`)."""
+    """The :class:`~navkf.errors.DecodeError` reason (:data:`navkf.core.wire.DECODE_REASONS`)."""
     messages: int
     first_log_time_ns: int
     example: str
@@ -195,7 +195,7 @@ class LogInfo:
 def log_info(path: str | os.PathLike[str], *, decode: bool = True) -> LogInfo:
     """Read ``path`` once and describe it; :class:`~navkf.errors.LogError` if not MCAP.
 
-    ``decode``: also decode every ``/navkf/...`` message (:func:`navkf.wire.decode`)
+    ``decode``: also decode every ``/navkf/...`` message (:func:`navkf.core.wire.decode`)
     and count those that fail, by topic and reason, as the ``decode_error`` problem.
     """
     counts: dict[int, int] = {}

@@ -20,7 +20,7 @@ crashed writer) the same way, and keeps everything that is valid:
 
 :meth:`LogReader.iter_raw` yields ``(topic, log_time_ns, data)`` (the fast
 path: decode only what you need); :meth:`LogReader.iter_samples` decodes
-``/navkf/...`` messages with :func:`navkf.wire.decode` and also reports
+``/navkf/...`` messages with :func:`navkf.core.wire.decode` and also reports
 non-finite measurements and stamps going backwards per topic.
 """
 
@@ -55,12 +55,12 @@ from mcap.records import (
     Statistics,
 )
 
-from navkf import wire
-from navkf.closing import Closing
+from navkf.core import wire
+from navkf.core.samples import AccelSample, PositionFix, Sample
 from navkf.errors import ConfigError, DecodeError, LogError, LogFormatError
-from navkf.inputs import LOG, open_input
 from navkf.logs.writer import MAGIC
-from navkf.samples import AccelSample, PositionFix, Sample
+from navkf.util.closing import Closing
+from navkf.util.inputs import LOG, open_input
 
 __all__ = [
     "MAX_CHUNK_BYTES",

@@ -14,12 +14,12 @@ from collections import Counter
 from collections.abc import Collection, Generator, Iterator, Mapping
 from pathlib import Path
 
-from navkf import wire
-from navkf.closing import Closing
+from navkf.core import wire
+from navkf.core.samples import Sample
+from navkf.core.topics import ACCEL_TOPIC, INPUT_TOPICS, POSITION_TOPIC, REQUIRED_INPUT_TOPICS
 from navkf.errors import DecodeError, LogError
 from navkf.logs.reader import LogReader
-from navkf.samples import Sample
-from navkf.topics import ACCEL_TOPIC, INPUT_TOPICS, POSITION_TOPIC, REQUIRED_INPUT_TOPICS
+from navkf.util.closing import Closing
 
 __all__ = ["LogSource", "Record", "Refusal"]
 
@@ -94,7 +94,7 @@ class LogSource(Closing):
         """``(log_time_ns, topic, data, sample)`` of ``topics``, in log-time order.
 
         Messages of the topics in ``decode`` (default: all of ``topics``) are
-        decoded with :func:`navkf.wire.decode`; one that does not decode is
+        decoded with :func:`navkf.core.wire.decode`; one that does not decode is
         counted and skipped. The others carry ``sample=None`` and their bytes
         untouched (for copying).
         """

@@ -2,7 +2,7 @@
 
 A :class:`LogWriter` writes one MCAP file (or a numbered series with rotation)
 that any MCAP reader opens: JSON messages (``message_encoding="json"``) with
-the JSON Schemas of :mod:`navkf.wire` (``encoding="jsonschema"``), chunked,
+the JSON Schemas of :mod:`navkf.core.wire` (``encoding="jsonschema"``), chunked,
 compressed, indexed, with a summary section when closed.
 
 Why not :class:`mcap.writer.Writer`: its per-message path costs ≈ 4 µs
@@ -67,10 +67,11 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from navkf import __version__, wire
-from navkf.closing import Closing
+from navkf import __version__
+from navkf.core import wire
+from navkf.core.samples import Sample
 from navkf.errors import ConfigError, LogError
-from navkf.samples import Sample
+from navkf.util.closing import Closing
 
 __all__ = ["COMPRESSIONS", "MAGIC", "LogWriter", "rotated_path"]
 
@@ -274,7 +275,7 @@ class LogWriter(Closing):
         self._topics[topic] = _TopicDef(schema_name, schema_data, schema_encoding, message_encoding)
 
     def write(self, sample: Sample, log_time_ns: int | None = None) -> None:
-        """Log one sample on its topic (:func:`navkf.wire.topic_of`)."""
+        """Log one sample on its topic (:func:`navkf.core.wire.topic_of`)."""
         try:
             topic = wire.topic_of(sample)
         except KeyError:

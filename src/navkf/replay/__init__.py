@@ -7,7 +7,7 @@
 * :func:`resolve_filter` — which ``[filter]`` configuration a replay runs.
 
 The log is read through :class:`navkf.logs.source.LogSource` and paced by
-:class:`navkf.pacing.Pacer`; ``docs/replay.md`` has the commands and numbers.
+:class:`navkf.util.pacing.Pacer`; ``docs/replay.md`` has the commands and numbers.
 """
 
 from navkf.replay.engine import (

@@ -12,7 +12,7 @@ path (report, verify).
 Determinism: nothing here reads a clock or a random source to compute; the
 same inputs in the same order with the same :class:`PipelineConfig` give the
 same estimates, bit for bit (the JSON wire form round-trips floats exactly).
-Pacing (:mod:`navkf.pacing`) only decides *when* an input is processed.
+Pacing (:mod:`navkf.util.pacing`) only decides *when* an input is processed.
 """
 
 from __future__ import annotations
@@ -24,14 +24,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from navkf import __version__
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.samples import Sample, Status
 from navkf.errors import NavkfError
 from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
-from navkf.pacing import Pacer
-from navkf.pipeline import PipelineConfig
 from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
 from navkf.replay.replayer import Progress, Replayer, merged_samples, run_log
-from navkf.samples import Sample, Status
+from navkf.util.pacing import Pacer
 
 __all__ = [
     "ReplayError",

@@ -1,7 +1,7 @@
 """Which filter configuration a replay runs, and where it came from.
 
 The ``[filter]`` table of ``navkf run``'s TOML is the single description of a
-:class:`~navkf.pipeline.PipelineConfig`; it is parsed and validated by
+:class:`~navkf.core.pipeline.PipelineConfig`; it is parsed and validated by
 :func:`navkf.config.filter.filter_config` (so ``navkf run`` and
 ``navkf replay`` accept exactly the same keys). The table is chosen as:
 
@@ -28,9 +28,9 @@ from typing import Any
 
 from navkf.config.filter import RETIRED_KEYS, filter_config, filter_section, low_rate_table
 from navkf.config.toml import dump_toml, parse_toml, read_toml
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.topics import IMPORT_ACCEL_RATE, IMPORT_METADATA
 from navkf.errors import ConfigError
-from navkf.pipeline import PipelineConfig
-from navkf.topics import IMPORT_ACCEL_RATE, IMPORT_METADATA
 
 __all__ = ["REPLAY_METADATA", "SERVICE_METADATA", "FilterSetup", "resolve_filter"]
 

@@ -31,6 +31,15 @@ from typing import Any
 from navkf import __version__
 from navkf.config.sources import source_tables
 from navkf.config.toml import read_toml
+from navkf.core.samples import AID_KINDS, AccelSample, PositionFix
+from navkf.core.topics import (
+    ACCEL_TOPIC,
+    IMPORT_ACCEL_RATE,
+    IMPORT_METADATA,
+    POSITION_TOPIC,
+    VELOCITY_TOPIC,
+)
+from navkf.core.wire import STAMP_MAX_NS
 from navkf.drivers.importer import (
     DRIVER_IMPORTERS,
     LogImporter,
@@ -40,18 +49,9 @@ from navkf.drivers.importer import (
     open_importer,
 )
 from navkf.errors import ConfigError, LogError, LogFormatError
-from navkf.inputs import LOG, regular_file
 from navkf.logs import LogWriter
 from navkf.replay.engine import ReplayError
-from navkf.samples import AID_KINDS, AccelSample, PositionFix
-from navkf.topics import (
-    ACCEL_TOPIC,
-    IMPORT_ACCEL_RATE,
-    IMPORT_METADATA,
-    POSITION_TOPIC,
-    VELOCITY_TOPIC,
-)
-from navkf.wire import STAMP_MAX_NS
+from navkf.util.inputs import LOG, regular_file
 
 __all__ = [
     "IMPORT_METADATA",
@@ -79,7 +79,7 @@ class ConvertSummary:
     config_origin: str
     inputs: dict[str, int] = field(default_factory=dict)
     aids: dict[str, int] = field(default_factory=dict)
-    """Aids written, by kind (:data:`~navkf.samples.AID_KINDS`)."""
+    """Aids written, by kind (:data:`~navkf.core.samples.AID_KINDS`)."""
     raw: dict[str, int] = field(default_factory=dict)
     log_span_s: float = 0.0
     mapping: list[str] = field(default_factory=list)

@@ -1,7 +1,7 @@
 """The estimation side of a replay and its per-message loop (compiled by mypyc, setup.py).
 
-:class:`Replayer` is one :class:`~navkf.pipeline.Pipeline` fed input samples in
-order, plus one :class:`~navkf.samples.Status` per second of *sensor* time (at
+:class:`Replayer` is one :class:`~navkf.core.pipeline.Pipeline` fed input samples in
+order, plus one :class:`~navkf.core.samples.Status` per second of *sensor* time (at
 the first input at or after each whole second, and after the last input).
 :func:`replay_records` is the one loop that feeds a Replayer from a log's records
 (raw messages, decoded here, or samples decoded already) and yields each record
@@ -18,13 +18,9 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Iterable, Iterator
 from typing import Final, NamedTuple
 
-from navkf import wire
-from navkf.errors import DecodeError
-from navkf.logs import LogWriter
-from navkf.logs.source import LogSource
-from navkf.pacing import Pacer
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import (
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import (
     AccelSample,
     Estimate,
     InputSample,
@@ -33,7 +29,7 @@ from navkf.samples import (
     Status,
     VelocityFix,
 )
-from navkf.topics import (
+from navkf.core.topics import (
     ACCEL_TOPIC,
     ESTIMATE_TOPIC,
     INPUT_TOPICS,
@@ -42,6 +38,10 @@ from navkf.topics import (
     TRUTH_TOPIC,
     VELOCITY_TOPIC,
 )
+from navkf.errors import DecodeError
+from navkf.logs import LogWriter
+from navkf.logs.source import LogSource
+from navkf.util.pacing import Pacer
 
 __all__ = [
     "END",

@@ -1,6 +1,6 @@
 """``navkf replay --smooth``: the RTS smoother over the closed-loop filter of a replay.
 
-:class:`StepRecorder` drives the same :class:`~navkf.pipeline.Pipeline` a
+:class:`StepRecorder` drives the same :class:`~navkf.core.pipeline.Pipeline` a
 replay runs and keeps, per filter step, what the smoother needs: the
 prediction ``x⁻, P⁻`` (re-computed with the filter's own mechanization and
 covariance arithmetic, :mod:`navkf.estimator.covariance`, so it equals the
@@ -38,7 +38,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import AccelSample, Estimate, InputSample
+from navkf.core.topics import ESTIMATE_TOPIC, INPUT_TOPICS, SMOOTHED_TOPIC
 from navkf.estimator import covariance
 from navkf.estimator.approaches import DiscreteModelCache
 from navkf.estimator.config import AccelOutcome, AidOutcome
@@ -47,12 +50,9 @@ from navkf.estimator.navigator import Navigator
 from navkf.estimator.smoother import rts_smooth
 from navkf.logs import LogWriter
 from navkf.logs.source import LogSource
-from navkf.pipeline import Pipeline, PipelineConfig
 from navkf.replay.engine import ReplayError
 from navkf.replay.filter_setup import REPLAY_METADATA, FilterSetup, resolve_filter
 from navkf.replay.replayer import Replayer, replay_records
-from navkf.samples import AccelSample, Estimate, InputSample
-from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, SMOOTHED_TOPIC
 
 __all__ = [
     "SMOOTH_METADATA",

@@ -27,15 +27,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import Estimate
+from navkf.core.topics import ESTIMATE_TOPIC, INPUT_TOPICS
 from navkf.errors import DecodeError
 from navkf.logs.recover import RECOVERED_METADATA
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError
 from navkf.replay.filter_setup import FilterSetup, resolve_filter
 from navkf.replay.replayer import Replayer, replay_records
-from navkf.samples import Estimate
-from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS
 
 __all__ = [
     "ESTIMATE_FIELDS",

@@ -5,7 +5,7 @@ estimates is replayed in memory), writes PNG figures (states with ±1σ,
 innovations and NIS, health and counters) and, when the log holds simulator
 truth, the errors with ±1σ, the four approaches over the same inputs (all
 started the same way, :func:`~navkf.report.accuracy.common_start`) and the
-RMS table (``rms.md``, ``rms.csv``: :mod:`navkf.metrics`, the same as
+RMS table (``rms.md``, ``rms.csv``: :mod:`navkf.util.metrics`, the same as
 ``navkf demo``'s).
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navkf.metrics import RmsRow, format_rms_table, write_rms_tables
+from navkf.core.samples import VelocityFix
 from navkf.report.accuracy import common_start, rms_rows, run_approaches
 from navkf.report.figures import (
     plot_approaches,
@@ -35,7 +35,7 @@ from navkf.report.reference import (
     reference_rows,
 )
 from navkf.report.series import EstimateSeries, LogSeries
-from navkf.samples import VelocityFix
+from navkf.util.metrics import RmsRow, format_rms_table, write_rms_tables
 
 ZOOM_S = 60.0
 """Logs longer than twice this also get ``states_zoom.png`` of their last ``ZOOM_S`` seconds."""

@@ -3,12 +3,12 @@
 Each approach (direct, filtered, open_loop, closed_loop) is run over the
 *same* recorded inputs through the replay engine in memory
 (:func:`navkf.replay.replay_samples`, i.e. the production
-:class:`~navkf.pipeline.Pipeline`), and all four start the same way
+:class:`~navkf.core.pipeline.Pipeline`), and all four start the same way
 (:func:`common_start`): from the first position aid and the configured
 initial velocity, never from the simulator's true start, which a real
 vehicle does not know. ``closed_loop`` is the production Navigator (χ²
 gating, resets, delayed aids); the other three are the seed's bare
-approaches. RMS errors (:func:`navkf.metrics.rms`) are taken over estimates
+approaches. RMS errors (:func:`navkf.util.metrics.rms`) are taken over estimates
 with ``t ≥ settle_s`` (the filters' start-up prior would dominate otherwise),
 like ``navkf demo``.
 """
@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.samples import Estimate, InputSample, PositionFix
 from navkf.estimator.approaches import APPROACHES
-from navkf.metrics import RmsRow, format_rms_table, rms, write_rms_tables
-from navkf.pipeline import PipelineConfig
 from navkf.replay.engine import replay_samples
 from navkf.report.series import EstimateSeries, LogSeries, TruthSeries
-from navkf.samples import Estimate, InputSample, PositionFix
+from navkf.util.metrics import RmsRow, format_rms_table, rms, write_rms_tables
 
 __all__ = [
     "Errors",
@@ -147,5 +147,5 @@ def rms_rows(
 
 
 def write_rms_table(rows: list[RmsRow], settle_s: float, out_dir: Path) -> list[Path]:
-    """``rms.md`` and ``rms.csv`` in ``out_dir`` (:func:`navkf.metrics.write_rms_tables`)."""
+    """``rms.md`` and ``rms.csv`` in ``out_dir`` (:func:`navkf.util.metrics.write_rms_tables`)."""
     return write_rms_tables(rows, settle_s, out_dir)

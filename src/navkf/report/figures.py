@@ -2,7 +2,7 @@
 
 Every figure has a title naming the log and what it shows (the approach on
 a second line), axis labels with units and a legend outside the axes
-(:func:`navkf.plotting.legend_outside`), so no legend covers data. Truth is
+(:func:`navkf.util.plotting.legend_outside`), so no legend covers data. Truth is
 drawn thin and transparent underneath the estimate. Long logs are thinned for
 drawing only (at most ``MAX_POINTS`` points per line; statistics use every
 sample). An axis that clips data says so (how many points, and the largest).
@@ -20,13 +20,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from navkf.plotting import APPROACH_COLORS, APPROACH_TITLES, TRUTH_STYLE, legend_outside, pyplot
-from navkf.plotting import save as _save
+from navkf.core.samples import Status
+from navkf.core.topics import STATUS_TOPIC
 from navkf.report.accuracy import Start, errors_against
 from navkf.report.reference import DOPPLER, Reference, at_stamps
 from navkf.report.series import EstimateSeries, LogSeries
-from navkf.samples import Status
-from navkf.topics import STATUS_TOPIC
+from navkf.util.plotting import (
+    APPROACH_COLORS,
+    APPROACH_TITLES,
+    TRUTH_STYLE,
+    legend_outside,
+    pyplot,
+)
+from navkf.util.plotting import save as _save
 
 __all__ = [
     "GAP_PERIODS",

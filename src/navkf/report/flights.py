@@ -2,7 +2,7 @@
 
 :func:`score_flight` converts a flight log (:func:`~navkf.replay.imports.convert_log`)
 with the aids asked for (GNSS altitude and baro by default: the Doppler is *not* fused),
-runs it through the :class:`~navkf.pipeline.Pipeline` that ``navkf replay`` runs,
+runs it through the :class:`~navkf.core.pipeline.Pipeline` that ``navkf replay`` runs,
 recorded for the RTS smoother as ``navkf replay --smooth`` does, and scores at every
 Doppler stamp of one window (from :data:`WARMUP_S` after navkf's position is known to the
 end, where navkf and the autopilot both have a value):
@@ -40,14 +40,14 @@ import orjson
 from numpy.typing import NDArray
 
 from navkf.config.filter import filter_config
+from navkf.core.samples import Estimate, InputSample, VelocityFix
+from navkf.core.topics import INPUT_TOPICS
 from navkf.logs import LogReader
 from navkf.logs.source import LogSource
-from navkf.metrics import rms
 from navkf.replay.imports import convert_log
 from navkf.replay.smooth import StepRecorder
 from navkf.report.reference import DOPPLER, at_stamps, read_references
-from navkf.samples import Estimate, InputSample, VelocityFix
-from navkf.topics import INPUT_TOPICS
+from navkf.util.metrics import rms
 
 __all__ = ["WARMUP_S", "FlightScore", "doppler_std", "score_flight"]
 
@@ -77,7 +77,7 @@ class FlightScore:
     ekf_label: str
     lag_s: float
     events: list[str] = field(default_factory=list)
-    """navkf's last events (``navkf.samples.Status.events``)."""
+    """navkf's last events (``navkf.core.samples.Status.events``)."""
 
 
 def doppler_std(conv: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:

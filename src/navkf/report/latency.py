@@ -2,7 +2,7 @@
 
 A GNSS solution describes an instant 0.1-0.2 s before it is stamped; fused at its stamp it
 drags the estimate behind the motion. For each aid kind present in a log, the same
-:class:`~navkf.pipeline.Pipeline` the replay runs is re-run with
+:class:`~navkf.core.pipeline.Pipeline` the replay runs is re-run with
 ``[filter.aids.<kind>] delay_s`` on a grid, and the negative log-likelihood of that kind's
 accepted innovations (the prediction-error decomposition, ``Σ log S + ν²/S`` per aid,
 normalised by the count) is compared: ``navkf report`` prints the best delay as advice when
@@ -16,9 +16,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import AID_KINDS, InputSample, PositionFix, VelocityFix
 from navkf.estimator.navigator import AID_CODES
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import AID_KINDS, InputSample, PositionFix, VelocityFix
 
 __all__ = ["DELAY_GRID_S", "LatencyAdvice", "latency_advice"]
 

@@ -16,14 +16,14 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, VelocityFix
+from navkf.core.topics import SMOOTHED_TOPIC
 from navkf.logs.source import LogSource
 from navkf.replay.engine import ReplayError, replay_samples
 from navkf.replay.filter_setup import FilterSetup, resolve_filter
 from navkf.report.outcomes import aid_outcomes
 from navkf.report.series import SMOOTHED_NAME, EstimateSeries, LogSeries
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Sample, VelocityFix
-from navkf.topics import SMOOTHED_TOPIC
 
 __all__ = ["LoadedLog", "load_log"]
 

@@ -2,7 +2,7 @@
 
 A log records aids and estimates but not each aid's fate (accepted, rejected
 by the gate, late, …). :func:`aid_outcomes` re-runs the inputs through the
-production :class:`~navkf.pipeline.Pipeline` in memory (replay's loop,
+production :class:`~navkf.core.pipeline.Pipeline` in memory (replay's loop,
 :func:`~navkf.replay.replayer.replay_records`): the same inputs in the
 same order with the same configuration give the same outcomes as the run
 that wrote the log (replay is bit for bit). Buffered aids get their final
@@ -17,10 +17,10 @@ from __future__ import annotations
 import bisect
 from collections.abc import Sequence
 
+from navkf.core.pipeline import PipelineConfig
+from navkf.core.samples import AccelSample, InputSample, PositionFix, VelocityFix
 from navkf.estimator.config import AidOutcome
-from navkf.pipeline import PipelineConfig
 from navkf.replay.replayer import Replayer, replay_records, sample_items
-from navkf.samples import AccelSample, InputSample, PositionFix, VelocityFix
 
 __all__ = ["FUSED", "aid_outcomes"]
 

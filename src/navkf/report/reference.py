@@ -25,10 +25,10 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
+from navkf.core.topics import IMPORT_METADATA
 from navkf.logs import LogReader
-from navkf.metrics import rms
 from navkf.report.series import EstimateSeries
-from navkf.topics import IMPORT_METADATA
+from navkf.util.metrics import rms
 
 __all__ = [
     "DOPPLER",

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 from navkf.report.outcomes import FUSED
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth
 
 __all__ = ["SMOOTHED_NAME", "EstimateSeries", "InnovationSeries", "LogSeries", "TruthSeries"]
 

@@ -32,6 +32,20 @@ from mcap.writer import CompressionType, Writer
 from ruamel.yaml import YAML
 
 from navkf import __version__
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Sample, Status
+from navkf.core.topics import (
+    ACCEL_TOPIC,
+    ESTIMATE_TOPIC,
+    POSITION_TOPIC,
+    ROS2_ACCEL_BIAS,
+    ROS2_BAG_NAMESPACE,
+    ROS2_BAG_NODE,
+    ROS2_IMU,
+    ROS2_ODOMETRY,
+    ROS2_POSITION,
+    ROS2_STATUS,
+    STATUS_TOPIC,
+)
 from navkf.errors import LogError
 from navkf.logs import LogReader
 from navkf.ros2 import graph
@@ -45,20 +59,6 @@ from navkf.ros2.messages import (
     definition,
     encode,
     type_hash,
-)
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status
-from navkf.topics import (
-    ACCEL_TOPIC,
-    ESTIMATE_TOPIC,
-    POSITION_TOPIC,
-    ROS2_ACCEL_BIAS,
-    ROS2_BAG_NAMESPACE,
-    ROS2_BAG_NODE,
-    ROS2_IMU,
-    ROS2_ODOMETRY,
-    ROS2_POSITION,
-    ROS2_STATUS,
-    STATUS_TOPIC,
 )
 
 __all__ = ["BAG_QOS", "BAG_TOPICS", "BagSummary", "Ros2BagWriter", "convert_to_bag"]

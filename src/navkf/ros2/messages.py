@@ -40,8 +40,8 @@ from typing import Any, Final
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status
 from navkf.errors import DecodeError
-from navkf.samples import AccelSample, Estimate, PositionFix, Status
 
 __all__ = [
     "ACCEL_BIAS_TYPE",

@@ -16,8 +16,8 @@ import re
 import time
 from typing import Any
 
+from navkf.core.samples import Status
 from navkf.estimator.config import NavigatorConfig
-from navkf.samples import Status
 
 __all__ = ["StatusCause", "cause_of", "describe_age", "source_problems", "status_cause"]
 

@@ -46,16 +46,25 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from navkf import wire
-from navkf.bus import SampleBus
 from navkf.config.service import ServiceConfig
 from navkf.config.toml import dump_toml
 from navkf.config.zenoh import open_session
+from navkf.core import wire
+from navkf.core.bus import SampleBus
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import (
+    AccelSample,
+    Estimate,
+    PositionFix,
+    Sample,
+    Status,
+    Truth,
+    VelocityFix,
+)
+from navkf.core.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 from navkf.drivers import Driver, make_driver
 from navkf.errors import ConfigError, LogError, NavkfError, TransportError
 from navkf.logs import LogWriter
-from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth, VelocityFix
 from navkf.service import systemd
 from navkf.service.cause import StatusCause
 from navkf.service.clock import SensorClock, SourceMeter
@@ -63,7 +72,6 @@ from navkf.service.foxglove import LiveView
 from navkf.service.log_sink import Item, LogSink
 from navkf.service.ros2 import Ros2Face, Ros2Names
 from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
-from navkf.topics import ESTIMATE_TOPIC, INPUT_TOPICS, STATUS_TOPIC, TRUTH_TOPIC
 
 __all__ = ["STATUS_PERIOD_S", "Service", "log_path"]
 

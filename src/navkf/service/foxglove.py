@@ -31,7 +31,7 @@ from collections.abc import Iterable
 import foxglove
 from foxglove.websocket import ChannelView, Client, ServerListener
 
-from navkf import wire
+from navkf.core import wire
 from navkf.errors import TransportError
 from navkf.service.foxglove_gate import Gate
 from navkf.service.log_sink import DropBuffer

@@ -29,9 +29,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from navkf.core.samples import Sample
 from navkf.errors import LogError
 from navkf.logs import LogWriter
-from navkf.samples import Sample
 
 __all__ = ["DropBuffer", "Item", "LogSink"]
 

@@ -32,6 +32,8 @@ from typing import Any, Final
 import zenoh
 
 from navkf.config.zenoh import zenoh_errors
+from navkf.core.samples import Estimate, Status
+from navkf.core.topics import ROS2_ACCEL_BIAS, ROS2_ODOMETRY, ROS2_STATUS
 from navkf.ros2 import graph
 from navkf.ros2.messages import (
     ACCEL_BIAS_TYPE,
@@ -41,8 +43,6 @@ from navkf.ros2.messages import (
     dds_type_name,
     type_hash,
 )
-from navkf.samples import Estimate, Status
-from navkf.topics import ROS2_ACCEL_BIAS, ROS2_ODOMETRY, ROS2_STATUS
 
 __all__ = ["PUBLISHER_QOS", "Ros2Face", "Ros2Names"]
 

@@ -1,6 +1,6 @@
 """The daemon's Zenoh side: publishers, queryables and the liveliness token.
 
-Keys are :mod:`navkf.topics`' (``navkf/<vehicle>/estimate|status|alive``);
+Keys are :mod:`navkf.core.topics`' (``navkf/<vehicle>/estimate|status|alive``);
 sessions are opened by :mod:`navkf.config.zenoh`. Every :class:`zenoh.ZError`
 is re-raised as :class:`~navkf.errors.TransportError` or counted.
 """
@@ -15,8 +15,8 @@ from typing import Any
 import zenoh
 
 from navkf.config.zenoh import TlsFiles, ZenohSettings, open_session, zenoh_errors
+from navkf.core.topics import alive_key, estimate_key, link_key, status_key
 from navkf.errors import TransportError
-from navkf.topics import alive_key, estimate_key, link_key, status_key
 
 __all__ = ["ServiceTransport", "alive_behind", "alive_elsewhere"]
 

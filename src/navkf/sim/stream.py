@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 
 from navkf import __version__
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.logs.info import plural
 from navkf.logs.writer import LogWriter
-from navkf.samples import AccelSample, PositionFix, Truth
 from navkf.sim.scenario import SimBlock, SimConfig, Simulator
 
 __all__ = [

@@ -3,7 +3,7 @@ over several logs of one vehicle type.
 
 SciPy's bounded quasi-Newton (L-BFGS-B) in the coordinates of :mod:`.params`, its
 gradient by forward differences evaluated as one batch (every point × every log is an
-independent filter run: :class:`~navkf.batch.Batch` spreads them over processes or a
+independent filter run: :class:`~navkf.util.batch.Batch` spreads them over processes or a
 Dask cluster, and sums in a fixed order, so the numbers do not depend on where they
 ran). The 95 % intervals come from the observed Fisher information: the numerical
 Hessian of the NLL at the optimum. A parameter the logs do not pin down (the Hessian
@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from navkf.batch import Batch
+from navkf.core.samples import AID_KINDS
 from navkf.errors import NavkfError
 from navkf.estimator.config import NavigatorConfig
-from navkf.samples import AID_KINDS
 from navkf.tune.likelihood import LogEval, LogInputs, load_cached, log_job
 from navkf.tune.params import ACCEL_PARAMS, Param, aid_params, get_path, with_values
+from navkf.util.batch import Batch
 
 __all__ = [
     "MIN_AIDS_PER_PARAM",

@@ -11,7 +11,7 @@ the σ coverage a tuned filter claims, on data it did not see.
 
 :func:`load_log` reads a log (any format: a foreign one is converted first) into the
 list of input samples once; :func:`evaluate` runs the same compiled
-:class:`~navkf.pipeline.Pipeline` as ``navkf replay`` over it for one ``[filter]``
+:class:`~navkf.core.pipeline.Pipeline` as ``navkf replay`` over it for one ``[filter]``
 table. :func:`log_job` is the worker-side entry point: a log loaded once per process.
 """
 
@@ -26,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 from navkf.config.filter import filter_config
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AID_KINDS, AccelSample, InputSample, PositionFix, VelocityFix
+from navkf.core.topics import INPUT_TOPICS
 from navkf.estimator.navigator import AID_CODES
 from navkf.logs.source import LogSource
-from navkf.pipeline import Pipeline
 from navkf.replay.imports import convert_log, is_mcap, require_mapped
-from navkf.samples import AID_KINDS, AccelSample, InputSample, PositionFix, VelocityFix
-from navkf.topics import INPUT_TOPICS
 
 __all__ = [
     "HOLD_OUT_EVERY",

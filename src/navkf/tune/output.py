@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 
 from navkf.config.toml import dump_toml
-from navkf.plotting import legend_outside, pyplot, save
-from navkf.samples import AID_KINDS
+from navkf.core.samples import AID_KINDS
 from navkf.tune.fit import Z95, Fitted, TuneResult
 from navkf.tune.likelihood import LogEval
+from navkf.util.plotting import legend_outside, pyplot, save
 
 __all__ = ["coverage", "describe", "filter_toml", "plot"]
 

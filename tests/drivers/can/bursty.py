@@ -18,9 +18,9 @@ from pathlib import Path
 import can
 import numpy as np
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import parse_can_options
-from navkf.samples import AccelSample, PositionFix
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

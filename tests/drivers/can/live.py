@@ -29,11 +29,11 @@ from numpy.typing import NDArray
 
 from navkf.client import Client, Message
 from navkf.config.service import ServiceConfig, load_config
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import CanOptions, parse_can_options
 from navkf.estimator import ErrorStateModel
-from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, Estimate, PositionFix, Status, Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 from tests.conftest import daemon_env as _env

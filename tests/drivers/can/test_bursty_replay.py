@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navkf.core.samples import AccelSample, Estimate
+from navkf.core.topics import ESTIMATE_TOPIC
 from navkf.logs import LogReader
-from navkf.samples import AccelSample, Estimate
-from navkf.topics import ESTIMATE_TOPIC
 from tests.conftest import run_navkf
 from tests.drivers.can.bursty import bursty_frames, sensor_samples, write_candump
 

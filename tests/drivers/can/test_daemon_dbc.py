@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navkf.core.samples import Estimate, Truth
 from navkf.logs import LogReader
 from navkf.replay.verify import first_mismatch
-from navkf.samples import Estimate, Truth
 from tests.drivers.can.live import (
     CanRun,
     dare_position_std_m,

@@ -11,11 +11,11 @@ import can
 import cantools
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.dbc_codec import DbcCodec, crc8_sae_j1850, load_dbc
 from navkf.drivers.can.options import parse_can_options
 from navkf.errors import ConfigError, DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth
 
 ACCEL_ID, POSITION_ID = 0x120, 0x121
 DB = load_dbc("")

@@ -19,13 +19,13 @@ from pathlib import Path
 import can
 import pytest
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, PositionFix, Sample
 from navkf.drivers import make_driver
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.driver import CanDriver, classify_error_frame
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import DriverError
-from navkf.samples import AccelSample, PositionFix, Sample
 from tests.conftest import free_port, run_navkf
 from tests.drivers.can.ptyrelay import PtyRelay
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from dronecan.transport import Frame, Transfer
 
+from navkf.core.samples import AccelSample, PositionFix, Truth, VelocityFix
 from navkf.drivers.axis import G_MPS2, dcm_from_euler, kinematic_accel_mps2
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.dronecan_codec import (
@@ -27,7 +28,6 @@ from navkf.drivers.can.dronecan_codec import (
 )
 from navkf.drivers.can.options import parse_can_options
 from navkf.errors import ConfigError, DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 
 T0_NS = 1_700_000_000_000_000_000
 

@@ -10,12 +10,12 @@ from pathlib import Path
 import can
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.emulator import CanEmulator
 from navkf.drivers.can.options import CanOptions
 from navkf.drivers.emulator import open_emulator
 from navkf.errors import ConfigError
-from navkf.samples import AccelSample, PositionFix, Truth
 from tests.conftest import run_navkf
 from tests.drivers.can.ptyrelay import PtyRelay
 

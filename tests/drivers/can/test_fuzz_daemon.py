@@ -30,13 +30,13 @@ import pytest
 
 from navkf.client import Client, Message
 from navkf.config.service import load_config
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import Estimate, Status, Truth
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import CanOptions, parse_can_options
 from navkf.errors import DecodeError
 from navkf.logs import LogReader
-from navkf.pipeline import Pipeline
 from navkf.replay.verify import first_mismatch
-from navkf.samples import Estimate, Status, Truth
 from tests.conftest import free_port
 from tests.drivers.can.live import (
     VEHICLE,

@@ -18,16 +18,16 @@ import dronecan
 import pytest
 from dronecan.transport import Transfer
 
+from navkf.core.samples import AccelSample, PositionFix
+from navkf.core.topics import ESTIMATE_TOPIC
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.logfile import CAN_FRAMES_TOPIC, CanLogImporter
 from navkf.drivers.can.options import parse_can_options
 from navkf.drivers.importer import RawRecord, open_importer
 from navkf.errors import ConfigError, LogError, LogFormatError
 from navkf.logs import LogReader
-from navkf.samples import AccelSample, PositionFix
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
-from navkf.topics import ESTIMATE_TOPIC
 from tests.conftest import run_navkf
 
 # the ASC header keeps the start to the ms: a log starting on a whole second keeps its µs

@@ -25,13 +25,13 @@ import can
 import cantools
 import pytest
 
-from navkf.bus import SampleBus
 from navkf.config.service import load_config
+from navkf.core.bus import SampleBus
+from navkf.core.pipeline import Pipeline
+from navkf.core.samples import AccelSample, Estimate, PositionFix, Sample, Truth
 from navkf.drivers import make_driver
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import CanOptions
-from navkf.pipeline import Pipeline
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Truth
 from tests.drivers.can.live import scenario
 
 VEHICLE_DBC = Path(__file__).with_name("vehicle.dbc")

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.axis import G_MPS2
 from navkf.drivers.mavlink.emulator import BOOT_S, MavlinkEmulator
 from navkf.drivers.mavlink.mapper import MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.samples import AccelSample, PositionFix
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 from tests.drivers.mavlink._link import UdpSink, decode

@@ -19,14 +19,14 @@ from typing import Any
 
 import pytest
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, PositionFix, Sample
 from navkf.drivers import driver_class, make_driver
 from navkf.drivers.mavlink import driver as driver_module
 from navkf.drivers.mavlink.driver import MavlinkDriver
 from navkf.drivers.mavlink.signing import signing_timestamp
 from navkf.drivers.mavlink.timeline import RESYNC_AFTER
 from navkf.errors import ConfigError, DriverError
-from navkf.samples import AccelSample, PositionFix, Sample
 from tests.conftest import free_udp_port
 from tests.drivers.mavlink.packets import G, Sender, decode
 

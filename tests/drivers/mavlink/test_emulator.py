@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.axis import (
     G_MPS2,
     Dcm,
@@ -32,7 +33,6 @@ from navkf.drivers.axis import (
 from navkf.drivers.emulator import open_emulator
 from navkf.drivers.mavlink.emulator import BOOT_S, MavlinkEmulator
 from navkf.errors import ConfigError
-from navkf.samples import AccelSample, PositionFix, Truth
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 from tests.drivers.mavlink._link import (

@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 
 from navkf.client import Client
+from navkf.core.samples import Estimate, Status
 from navkf.logs import LogReader
-from navkf.samples import Estimate, Status
 from tests.conftest import free_port, free_udp_port
 from tests.drivers.mavlink.packets import G, Sender
 

@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.axis import geodetic_to_ned_m
 from navkf.drivers.importer import open_importer
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import FUSED_GRACE_S, MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.samples import AccelSample, PositionFix, VelocityFix
 from tests.drivers.mavlink.packets import G, Sender, decode
 
 T0 = 1_700_000_000 * 10**9  # arrival time of the first message (wall-clock ns)

@@ -14,11 +14,11 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.axis import geodetic_to_ned_m
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import FUSED_GRACE_S, MavlinkMapper
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US
-from navkf.samples import AccelSample, PositionFix, VelocityFix
 from tests.drivers.mavlink.packets import G, Sender, decode
 from tests.drivers.mavlink.test_mapper import LAT, LON, T0, mapper, rejected
 

@@ -7,6 +7,7 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import (
     ATTITUDE_STALE_S,
@@ -16,7 +17,6 @@ from navkf.drivers.mavlink.mapper import (
     MavlinkMapper,
 )
 from navkf.drivers.mavlink.options import MavlinkOptions
-from navkf.samples import AccelSample, PositionFix, VelocityFix
 from tests.drivers.mavlink.packets import G, Sender, decode
 
 T0 = 1_700_000_000 * 10**9

@@ -13,10 +13,10 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.mapper import ATTITUDE_STALE_S, FUSED_GRACE_S, MAX_SPECIFIC_FORCE_MPS2
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US, RESYNC_AFTER
-from navkf.samples import AccelSample, PositionFix
 from tests.drivers.mavlink.packets import G, Sender, decode
 from tests.drivers.mavlink.test_mapper import LAT, LON, T0, mapper, quaternion_roll
 from tests.drivers.mavlink.test_mapper_edges import at, rejected

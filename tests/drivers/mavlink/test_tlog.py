@@ -12,14 +12,14 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, Estimate, PositionFix
 from navkf.drivers import make_driver
 from navkf.drivers.importer import RawRecord, importer_class, open_importer
 from navkf.drivers.mavlink import dialect
 from navkf.drivers.mavlink.tlog import RAW_TOPIC, TlogImporter
 from navkf.logs import LogReader
 from navkf.replay.imports import convert_log
-from navkf.samples import AccelSample, Estimate, PositionFix
 from tests.conftest import run_navkf
 from tests.drivers.mavlink.packets import G, Sender
 

@@ -44,11 +44,11 @@ from collections.abc import Callable
 
 import can
 
+from navkf.core.samples import AccelSample, PositionFix, Truth, VelocityFix
 from navkf.drivers.can.options import CanOptions
 from navkf.drivers.dejitter import ArrivalClock
 from navkf.drivers.registry import lazy_class
 from navkf.errors import ConfigError, DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 
 __all__ = ["CODECS", "CodecOutput", "FrameCodec", "codec_class", "make_codec"]
 

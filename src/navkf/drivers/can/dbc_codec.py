@@ -57,11 +57,11 @@ from cantools.database import Database
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.can.codec import CodecOutput, FrameCodec
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import ConfigError, DecodeError
-from navkf.inputs import DBC, read_input
-from navkf.samples import AccelSample, PositionFix, Truth
+from navkf.util.inputs import DBC, read_input
 
 __all__ = [
     "CHECKSUM_SIGNAL",

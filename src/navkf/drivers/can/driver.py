@@ -45,11 +45,11 @@ from typing import Any, ClassVar
 
 import can
 
+from navkf.core.samples import Sample
 from navkf.drivers.base import Driver
 from navkf.drivers.can.codec import FrameCodec, make_codec
 from navkf.drivers.can.options import CanOptions, parse_can_options
 from navkf.errors import DriverError
-from navkf.samples import Sample
 
 __all__ = ["MAX_TIMESTAMP_SKEW_S", "CanDriver", "classify_error_frame", "open_bus"]
 

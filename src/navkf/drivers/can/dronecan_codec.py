@@ -71,6 +71,7 @@ import can
 import dronecan
 from dronecan.transport import Frame, Transfer, TransferError
 
+from navkf.core.samples import AccelSample, PositionFix, Truth, VelocityFix
 from navkf.drivers.axis import (
     G_MPS2,
     LEVEL,
@@ -86,7 +87,6 @@ from navkf.drivers.axis import (
 from navkf.drivers.can.codec import CodecOutput, FrameCodec
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import DecodeError
-from navkf.samples import AccelSample, PositionFix, Truth, VelocityFix
 
 __all__ = [
     "EMULATOR_NODE_ID",

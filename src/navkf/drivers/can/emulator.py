@@ -23,12 +23,12 @@ from typing import Any, ClassVar
 
 import can
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.can.codec import FrameCodec, make_codec
 from navkf.drivers.can.driver import open_bus
 from navkf.drivers.can.options import PROTOCOLS, CanOptions
 from navkf.drivers.emulator import Emulator
 from navkf.errors import ConfigError, DecodeError, DriverError
-from navkf.samples import AccelSample, PositionFix, Truth
 
 __all__ = ["SEND_RETRY_S", "CanEmulator"]
 

@@ -40,12 +40,12 @@ from typing import Any
 
 import can
 
+from navkf.core.wire import STAMP_MAX_SEC
 from navkf.drivers.can.codec import FrameCodec, make_codec
 from navkf.drivers.can.options import parse_can_options
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
 from navkf.errors import LogError, LogFormatError
-from navkf.inputs import LOG, open_input
-from navkf.wire import STAMP_MAX_SEC
+from navkf.util.inputs import LOG, open_input
 
 __all__ = ["CAN_FRAMES_TOPIC", "CAN_FRAME_SCHEMA", "CanLogImporter", "frame_record"]
 

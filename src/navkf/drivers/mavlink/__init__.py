@@ -4,7 +4,7 @@ Modules: :mod:`.options` (the ``[sources.<name>]`` keys), :mod:`.link` (the
 byte transports: UDP, TCP, serial, tlog), :mod:`.framing` (robust packet
 splitting and decoding), :mod:`.signing` (MAVLink 2 signature checks),
 :mod:`.timeline` (sensor time → one monotonic timeline), :mod:`.mapper`
-(messages → :class:`~navkf.samples.AccelSample` / :class:`~navkf.samples.PositionFix`
+(messages → :class:`~navkf.core.samples.AccelSample` / :class:`~navkf.core.samples.PositionFix`
 through :mod:`navkf.drivers.axis`), :mod:`.driver` (the live source) and
 :mod:`.tlog` (the log importer).
 

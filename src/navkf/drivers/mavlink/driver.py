@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from navkf.config.tables import build
+from navkf.core.samples import Sample
 from navkf.drivers.base import Driver
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.link import Link, LinkLostError, LinkUrl, open_link, parse_url
@@ -48,9 +49,8 @@ from navkf.drivers.mavlink.signing import (
 )
 from navkf.drivers.mavlink.tlog import TlogReader
 from navkf.errors import ConfigError, DriverError, LogError
-from navkf.pacing import Pacer
-from navkf.paths import state_dir
-from navkf.samples import Sample
+from navkf.util.pacing import Pacer
+from navkf.util.paths import state_dir
 
 __all__ = ["LINK_TIMEOUT_S", "RECONNECT_PERIOD_S", "MavlinkDriver"]
 

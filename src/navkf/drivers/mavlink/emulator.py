@@ -46,6 +46,7 @@ from typing import Any, Literal
 
 from pymavlink import mavutil  # the package's __init__, run first, has set MAVLINK20=1
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.axis import (
     G_MPS2,
     Dcm,
@@ -59,7 +60,6 @@ from navkf.drivers.emulator import Emulator
 from navkf.drivers.mavlink import dialect as mavlink2
 from navkf.drivers.mavlink.signing import load_key, signing_timestamp
 from navkf.errors import ConfigError, DriverError
-from navkf.samples import AccelSample, PositionFix, Truth
 
 __all__ = ["BOOT_S", "EMULATED_AXES", "MavlinkEmulator"]
 

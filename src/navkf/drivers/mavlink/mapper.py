@@ -51,6 +51,7 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.axis import (
     LEVEL,
     Dcm,
@@ -71,7 +72,6 @@ from navkf.drivers.mavlink.options import (
 )
 from navkf.drivers.mavlink.timeline import EPOCH_MIN_US, RESYNC_AFTER, TimeMapper
 from navkf.drivers.mavlink.vehicle import VehicleSelector
-from navkf.samples import AccelSample, PositionFix, VelocityFix
 
 __all__ = [
     "FUSED_GRACE_S",

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from navkf.errors import ConfigError
-from navkf.inputs import SIGNING_KEY, read_input
+from navkf.util.inputs import SIGNING_KEY, read_input
 
 __all__ = [
     "MAX_AHEAD_S",

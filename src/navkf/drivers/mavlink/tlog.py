@@ -35,14 +35,14 @@ from typing import Any, ClassVar
 
 from navkf.config.filter import low_rate_table
 from navkf.config.tables import build
+from navkf.core.samples import AccelSample
 from navkf.drivers.importer import ImportRecord, LogImporter, RawRecord, RawTopic
 from navkf.drivers.mavlink.framing import Framer
 from navkf.drivers.mavlink.mapper import MavlinkMapper
 from navkf.drivers.mavlink.options import MavlinkOptions
 from navkf.drivers.mavlink.signing import SignatureCheck, is_signed, load_key
 from navkf.errors import ConfigError, LogError
-from navkf.inputs import TLOG, read_input
-from navkf.samples import AccelSample
+from navkf.util.inputs import TLOG, read_input
 
 __all__ = [
     "MAX_GAP_S",

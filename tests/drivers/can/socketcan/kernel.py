@@ -16,11 +16,11 @@ from pathlib import Path
 
 import can
 
+from navkf.core.samples import AccelSample, Estimate, PositionFix
+from navkf.core.topics import ESTIMATE_TOPIC
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.options import parse_can_options
 from navkf.logs import LogReader
-from navkf.samples import AccelSample, Estimate, PositionFix
-from navkf.topics import ESTIMATE_TOPIC
 
 __all__ = [
     "candump",

@@ -19,9 +19,9 @@ import can
 import pytest
 from dronecan.transport import Transfer
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.can.dronecan_codec import DronecanCodec
 from navkf.drivers.can.options import CanOptions
-from navkf.samples import AccelSample, PositionFix
 from tests.drivers.can.bursty import sensor_samples
 from tests.drivers.can.live import run_can_daemon
 from tests.drivers.can.socketcan.kernel import candump, read_candump, vcan

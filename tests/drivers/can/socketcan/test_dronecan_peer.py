@@ -21,9 +21,9 @@ from pathlib import Path
 import can
 import pytest
 
+from navkf.core.samples import AccelSample, Estimate
+from navkf.core.topics import ESTIMATE_TOPIC
 from navkf.logs import LogReader
-from navkf.samples import AccelSample, Estimate
-from navkf.topics import ESTIMATE_TOPIC
 from tests.conftest import run_navkf
 from tests.drivers.can.bursty import sensor_samples
 from tests.drivers.can.live import run_can_daemon

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from navkf.core.samples import PositionFix
 from navkf.replay.verify import first_mismatch
-from navkf.samples import PositionFix
 from tests.drivers.can.live import reference_estimates, run_can_daemon, scenario
 from tests.drivers.can.ptyrelay import PtyRelay
 from tests.drivers.can.socketcan.kernel import (

@@ -16,11 +16,11 @@ from pathlib import Path
 import cantools
 import pytest
 
+from navkf.core.samples import AccelSample, Estimate, PositionFix
+from navkf.core.topics import ESTIMATE_TOPIC
 from navkf.drivers.can.dbc_codec import NAVKF_DBC
 from navkf.logs import LogReader
 from navkf.replay.verify import first_mismatch
-from navkf.samples import AccelSample, Estimate, PositionFix
-from navkf.topics import ESTIMATE_TOPIC
 from tests.conftest import run_navkf
 from tests.drivers.can.live import reference_estimates, run_can_daemon, scenario
 from tests.drivers.can.socketcan.kernel import candump, logged_estimates, read_candump

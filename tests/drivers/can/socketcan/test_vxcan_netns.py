@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 
 from navkf.config.service import load_config
+from navkf.core.samples import Estimate, PositionFix, Status
+from navkf.core.topics import ESTIMATE_TOPIC, STATUS_TOPIC
 from navkf.logs import LogReader
 from navkf.replay.verify import first_mismatch
-from navkf.samples import Estimate, PositionFix, Status
-from navkf.topics import ESTIMATE_TOPIC, STATUS_TOPIC
 from tests.conftest import daemon_env, free_port, navkf_argv
 from tests.drivers.can.live import reference_estimates, scenario, write_config
 from tests.drivers.can.socketcan.kernel import netns, sh, wait_for

@@ -1,7 +1,7 @@
 """The one path from input samples to estimates, shared by the live service and replay.
 
-``Pipeline.feed(sample)`` takes an :class:`~navkf.samples.AccelSample` or
-:class:`~navkf.samples.PositionFix` and returns the :class:`Estimate` it
+``Pipeline.feed(sample)`` takes an :class:`~navkf.core.samples.AccelSample` or
+:class:`~navkf.core.samples.PositionFix` and returns the :class:`Estimate` it
 produced (one per filter step, ``seq`` +1 each) or ``None``; ``last_outcome``
 says what the sample did. ``status(now_ns)`` summarises health, counters, ages,
 the running NIS mean and the events since the previous call. Pure: no clocks,
@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from navkf.config.ranges import check_fields
+from navkf.core.samples import AccelSample, Estimate, InputSample, PositionFix, Status, VelocityFix
 from navkf.estimator.approaches import APPROACHES
 from navkf.estimator.config import AccelOutcome, AidOutcome, Health, NavigatorConfig
 from navkf.estimator.navigator import AID_CODES, ApproachRunner, Navigator
-from navkf.samples import AccelSample, Estimate, InputSample, PositionFix, Status, VelocityFix
 
 __all__ = ["Pipeline", "PipelineConfig", "Runner"]
 

@@ -1,6 +1,6 @@
 """Every name a navkf message travels under: MCAP topics and Zenoh keys.
 
-The MCAP log and Zenoh carry the same JSON bytes (:mod:`navkf.wire`); this
+The MCAP log and Zenoh carry the same JSON bytes (:mod:`navkf.core.wire`); this
 module is the one place their names are spelled. Zenoh keys of vehicle ``V``::
 
     navkf/V/estimate   put at every filter step; get → the latest estimate

@@ -16,7 +16,7 @@ import collections
 import threading
 from collections.abc import Iterator
 
-from navkf.samples import Sample
+from navkf.core.samples import Sample
 
 __all__ = ["SampleBus"]
 

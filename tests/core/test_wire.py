@@ -13,9 +13,17 @@ import numpy as np
 import orjson
 import pytest
 
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import (
+    AccelSample,
+    Estimate,
+    PositionFix,
+    Sample,
+    Status,
+    Truth,
+    VelocityFix,
+)
 from navkf.errors import DecodeError
-from navkf.samples import AccelSample, Estimate, PositionFix, Sample, Status, Truth, VelocityFix
 
 
 def _validator(topic: str) -> jsonschema.Draft202012Validator:

@@ -14,10 +14,10 @@ import math
 import numpy as np
 import pytest
 
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import AccelSample, InputSample, PositionFix
 from navkf.estimator import ErrorStateModel
 from navkf.estimator.config import NavigatorConfig
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import AccelSample, InputSample, PositionFix
 from navkf.sim import SimBlock, SimConfig, simulate
 from tests.estimator._oracles import error_state_oracle, open_loop_oracle
 

@@ -11,12 +11,9 @@ import jsonschema
 import numpy as np
 import pytest
 
-from navkf import wire
-from navkf.estimator.config import AccelOutcome, AidOutcome, NavigatorConfig
-from navkf.estimator.navigator import AID_CODES, ApproachRunner, Navigator
-from navkf.estimator.run import run_arrays
-from navkf.pipeline import Pipeline, PipelineConfig
-from navkf.samples import (
+from navkf.core import wire
+from navkf.core.pipeline import Pipeline, PipelineConfig
+from navkf.core.samples import (
     AccelSample,
     Estimate,
     InputSample,
@@ -24,6 +21,9 @@ from navkf.samples import (
     Truth,
     VelocityFix,
 )
+from navkf.estimator.config import AccelOutcome, AidOutcome, NavigatorConfig
+from navkf.estimator.navigator import AID_CODES, ApproachRunner, Navigator
+from navkf.estimator.run import run_arrays
 from navkf.sim import SimBlock, SimConfig, profile, simulate
 
 S = 1_000_000_000

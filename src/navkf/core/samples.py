@@ -15,7 +15,7 @@ fresh for every status and never changed after it is handed on; a consumer
 must treat them as read-only (copy before changing) — nothing stops a write.
 
 The JSON wire form of each record (``/navkf/...`` MCAP topics and Zenoh keys)
-is defined in :mod:`navkf.wire` and documented in ``docs/wire-contract.md``.
+is defined in :mod:`navkf.core.wire` and documented in ``docs/wire-contract.md``.
 """
 
 from __future__ import annotations

@@ -20,9 +20,8 @@ from typing import Any, Final
 
 import orjson
 
-from navkf import topics
-from navkf.errors import DecodeError
-from navkf.samples import (
+from navkf.core import topics
+from navkf.core.samples import (
     POSITION_KINDS,
     AccelSample,
     Estimate,
@@ -32,6 +31,7 @@ from navkf.samples import (
     Truth,
     VelocityFix,
 )
+from navkf.errors import DecodeError
 
 __all__ = [
     "DECODE_REASONS",

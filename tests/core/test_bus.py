@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from navkf.bus import SampleBus
-from navkf.samples import AccelSample
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample
 
 
 def _accel(i: int) -> AccelSample:

@@ -1,4 +1,4 @@
-"""navkf.pacing: arithmetic on a fake clock; real wall time (through a replay) in slow tests."""
+"""navkf.util.pacing: arithmetic on a fake clock; real wall time (via a replay) in slow tests."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from navkf.pacing import Pacer
 from navkf.replay import replay_log, resolve_filter
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
+from navkf.util.pacing import Pacer
 
 
 class FakeClock:
