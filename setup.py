@@ -18,6 +18,24 @@ from setuptools.command.build_ext import build_ext
 # The per-sample path of Pipeline.feed (live and replay), the wire form every message goes
 # through and replay's per-message loop; the config, the seed's array approaches (Monte
 # Carlo on NumPy arrays) and everything else stay interpreted.
+#
+# What compiling asks of this source, in one place (each site has a one-line reminder):
+# - Module constants are `Final` (navigator, topics, wire): compiled, they are C statics,
+#   not a module-dict lookup per sample.
+# - The filter's numbers are `float` and fixed-length float tuples (covariance's `Flat`,
+#   `Cross`): compiled, they stay unboxed. That is why the closed-loop filter exists twice:
+#   `estimator.approaches.ClosedLoopKF` takes NumPy arrays (one covariance, N Monte Carlo
+#   runs at once) and stays interpreted; `estimator.navigator._Filter` is its float-typed
+#   twin with the barometer's offset state. The covariance arithmetic is one implementation
+#   (`estimator/covariance.py`), each keeps its three lines of mechanization and feedback,
+#   and tests/estimator/test_navigator.py holds the two equal bit for bit.
+# - A value a user sets is taken as `object` and checked by hand (resample's rate): a
+#   compiled `float` parameter would coerce True and refuse "100" with a TypeError before
+#   the check could name the setting.
+# - Samples reach the wire form as `Any` (wire): a compiled `stamp_ns: int` read would
+#   refuse the numpy.int64 a driver may hand over; int()/float() make plain JSON numbers.
+# - Hot functions are module-level and called by name (replayer, wire.decode): compiled,
+#   those are direct C calls.
 HOT_PATH = [
     "src/navkf/estimator/covariance.py",
     "src/navkf/estimator/resample.py",

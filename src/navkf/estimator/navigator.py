@@ -490,7 +490,7 @@ class _Filter:
     The same mechanization, feedback and covariance arithmetic (shared through
     :mod:`navkf.estimator.covariance`); typed ``float`` so that, compiled, the
     hot path stays unboxed. ``ClosedLoopKF`` keeps the array-capable form for
-    Monte Carlo; a test holds the two equal bit for bit.
+    Monte Carlo; a test holds the two equal bit for bit (why twice: setup.py, by HOT_PATH).
 
     The state is augmented with a barometer's offset ``c`` (seed eqs. 13-15,
     :class:`~navkf.estimator.config.BaroConfig`) once a barometer is heard:
