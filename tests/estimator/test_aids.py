@@ -229,7 +229,7 @@ def test_decimated_samples_add_the_unobserved_motion_as_process_noise(
     noise = short._noise_var
     assert 0.5 * 64 < noise < 2 * 64
     u = 1 - 0.0032 / 0.116
-    assert short.step_q_vv == pytest.approx(0.116**2 * u * noise / (1 + u * noise), rel=1e-12)
+    assert short.step_accel_var == pytest.approx(u * noise / (1 + u * noise), rel=1e-12)
     assert short.kf.P[3] > before
     # the vibration is not integrated: the full-coverage reading of the same samples drifts
     v_full, v_short = full.estimate().velocity_mps, short.estimate().velocity_mps

@@ -15,6 +15,7 @@ __all__ = [
     "NO_CROSS",
     "Cross",
     "Flat",
+    "add_accel_error",
     "flat",
     "predict",
     "predict_cross",
@@ -54,6 +55,17 @@ def predict(P: Flat, phi: Flat, q: Flat) -> Flat:
         A12 * f + q[4],
         f * p22 * f + q[5],
     )
+
+
+def add_accel_error(P: Flat, dt_s: float, accel_var: float) -> Flat:
+    """``P`` plus an acceleration error of variance ``accel_var`` held over ``dt_s``.
+
+    Integrated twice, a constant error ``ε`` moves the velocity by ``ε dt`` and the
+    position by ``ε dt²/2``: it adds ``[dt⁴/4, dt³/2; dt³/2, dt²]·accel_var`` to the
+    position-velocity block (the unobserved part of a decimated interval, a dropout).
+    """
+    w = dt_s * dt_s * accel_var
+    return (P[0] + 0.25 * w * dt_s * dt_s, P[1] + 0.5 * w * dt_s, P[2], P[3] + w, P[4], P[5])
 
 
 def update(P: Flat, var_m2: float) -> tuple[Flat, float, float, float, float]:

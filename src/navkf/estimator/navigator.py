@@ -185,9 +185,10 @@ class StreamRunner:
         self._coverage_noted = False
         self._span_sum = 0.0  # Σ span_s and Σ Δt of the samples before the coverage note
         self._dt_sum = 0.0
-        self.step_q_vv = 0.0
-        """Velocity variance added to the last filter step for the time no sample saw
-        [(m/s)²] (0 unless the accelerometer is decimated; see :meth:`on_accel`)."""
+        self.step_accel_var = 0.0
+        """Variance of an error of the last step's acceleration, constant over the step
+        [(m/s²)²]: the part of a decimated interval no sample saw, an accelerometer dropout
+        (0 otherwise; see :meth:`on_accel`)."""
 
     # -- accelerometer path -------------------------------------------------------------
 
@@ -221,20 +222,27 @@ class StreamRunner:
             return self._off_timeline(stamp_ns, gap)
         if self._off_count:
             self._off_count = 0  # an isolated bad stamp: back on the timeline
+        accel_var = 0.0
         if gap > self._accel_timeout_ns:
             self._counts["accel_dropouts"] += 1
             self._dropout(stamp_ns, gap)
+            # the step bridges the gap on this one reading: what the vehicle did meanwhile
+            # is unknown by what its acceleration spreads by, and no evidence of rest
+            accel_var = self._motion_var
+            self._rest_n = self._quiet_windows = 0
+            self.at_rest = self._rest_due = False
         self.last_accel_ns = stamp_ns
         self.accel_accepted += 1
         if self._rest_window_ns:
             self._rest_sample(stamp_ns, accel_mps2)
-        q_vv = 0.0
         if span_s > 0.0:
-            accel_mps2, q_vv = self._unobserved(stamp_ns, gap, accel_mps2, span_s)
+            accel_mps2, unobserved = self._unobserved(stamp_ns, gap, accel_mps2, span_s)
+            if unobserved > accel_var:
+                accel_var = unobserved
         rs = self.resampler
         if not rs.push(stamp_ns, accel_mps2):
             return AccelOutcome.ACCUMULATED, None
-        self.step_q_vv = q_vv
+        self.step_accel_var = accel_var
         estimate = self._step(rs.stamp_ns, rs.accel_mps2, rs.dt_ns / 1e9)
         if self._failing:  # a step went through: a later failure is news again
             self._failing = False
@@ -325,7 +333,7 @@ class StreamRunner:
     def _unobserved(
         self, stamp_ns: int, gap: int, accel_mps2: float, span_s: float
     ) -> tuple[float, float]:
-        """The acceleration to integrate over ``gap`` and the velocity variance it adds."""
+        """The acceleration to integrate over ``gap`` and the variance of its error."""
         last = self._last_accel
         self._last_accel = accel_mps2
         if last == last:  # not NaN: a difference to learn the acceleration's spread from
@@ -343,7 +351,7 @@ class StreamRunner:
         if noise <= 0.0:
             return accel_mps2, 0.0
         gain = motion / (motion + noise)
-        return gain * accel_mps2, dt * dt * motion * noise / (motion + noise)
+        return gain * accel_mps2, motion * noise / (motion + noise)
 
     def _off_timeline(self, stamp_ns: int, gap: int) -> tuple[AccelOutcome, Estimate | None]:
         if gap == 0:
@@ -521,7 +529,9 @@ class _Filter:
         self._phi_c = 1.0
         self._q_c = 0.0
 
-    def propagate(self, accel_mps2: float, dt_s: float, q_vv: float = 0.0) -> None:
+    def propagate(self, accel_mps2: float, dt_s: float, accel_var: float = 0.0) -> None:
+        """One step; ``accel_var``: the variance of an error of ``accel_mps2`` held over the
+        step (:func:`~navkf.estimator.covariance.add_accel_error`)."""
         if dt_s != self._dt_s:
             if not (dt_s > 0.0 and dt_s < 1.0e9):
                 raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
@@ -538,8 +548,8 @@ class _Filter:
             self.baro_offset_m = mean + self._phi_c * (self.baro_offset_m - mean)
             self.C = covariance.predict_cross(self.P, self.C, self._phi, self._phi_c, self._q_c)
         P = covariance.predict(self.P, self._phi, self._q)
-        if q_vv > 0.0:
-            P = (P[0], P[1], P[2], P[3] + q_vv, P[4], P[5])
+        if accel_var > 0.0:
+            P = covariance.add_accel_error(P, dt_s, accel_var)
         self.P = P
 
     def offset_discrete(self, dt_s: float) -> tuple[float, float]:
@@ -639,7 +649,7 @@ class _Step:
         self.stamp_ns = 0
         self.accel_mps2 = 0.0
         self.dt_s = 0.0
-        self.q_vv = 0.0
+        self.accel_var = 0.0
         self.position_m = 0.0
         self.velocity_mps = 0.0
         self.accel_bias_mps2 = 0.0
@@ -834,7 +844,7 @@ class Navigator(StreamRunner):
         step.stamp_ns = stamp_ns
         step.accel_mps2 = accel_mps2
         step.dt_s = dt_s
-        step.q_vv = self.step_q_vv
+        step.accel_var = self.step_accel_var
         step.aids = None
         self.kf.save(step)
         return step
@@ -847,7 +857,7 @@ class Navigator(StreamRunner):
 
     def _step(self, stamp_ns: int, accel_mps2: float, dt_s: float) -> Estimate:
         # the common case: one filter step, its history entry, its estimate
-        self.kf.propagate(accel_mps2, dt_s, self.step_q_vv)
+        self.kf.propagate(accel_mps2, dt_s, self.step_accel_var)
         entry = self._push(stamp_ns, accel_mps2, dt_s)
         self.stamp_ns = stamp_ns
         if self._pending:
@@ -884,7 +894,7 @@ class Navigator(StreamRunner):
         self.stamp_ns = self.last_accel_ns = stamp_ns
         self.resampler.start(stamp_ns)
         self._size = 0
-        self.step_q_vv = 0.0
+        self.step_accel_var = 0.0
         self._push(stamp_ns, 0.0, 0.0)
         self.accel_accepted += 1
         counts = self._counts
@@ -1223,7 +1233,7 @@ class Navigator(StreamRunner):
         kf = self.kf
         for i in range(start, self._size):
             entry = self._at(i)
-            kf.propagate(entry.accel_mps2, entry.dt_s, entry.q_vv)
+            kf.propagate(entry.accel_mps2, entry.dt_s, entry.accel_var)
             kf.save(entry)
             for k, z, s in entry.aids or ():
                 kf.apply(k, z, s)

@@ -188,9 +188,9 @@ class StepRecorder:
         P3: Flat = P_prev[:6]  # type: ignore[assignment]
         accel = rs.accel_mps2 - b
         P_pred3 = covariance.predict(P3, phi, q)
-        q_vv = nav.step_q_vv  # the unobserved motion of a decimated accelerometer
-        if q_vv > 0.0:
-            P_pred3 = (P_pred3[0], P_pred3[1], P_pred3[2], P_pred3[3] + q_vv, *P_pred3[4:])
+        accel_var = nav.step_accel_var  # a decimated accelerometer's unobserved motion, a dropout
+        if accel_var > 0.0:
+            P_pred3 = covariance.add_accel_error(P_pred3, dt_s, accel_var)
         if kf.baro:
             phi_c, q_c = kf.offset_discrete(dt_s)
             mean = kf.baro_mean_m
