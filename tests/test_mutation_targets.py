@@ -65,7 +65,7 @@ def test_the_scratch_copy_has_no_compiled_library_to_shadow_a_mutant(tmp_path: P
 _DOCS = REPO / "docs" / "testing.md"
 # mutation testing's scope (docs/testing.md, issue "tests with teeth"): these packages and modules
 _SCOPE_DIRS = ("drivers", "logs", "replay", "service")
-_SCOPE_FILES = ("src/navkf/wire.py", "src/navkf/pipeline.py")
+_SCOPE_FILES = ("src/navkf/core/wire.py", "src/navkf/core/pipeline.py")
 
 
 def _scope() -> set[str]:

@@ -19,11 +19,11 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.axis import G_MPS2
 from navkf.drivers.dataflash import DataflashImporter, DataflashOptions, _time_column
 from navkf.drivers.importer import RawRecord
 from navkf.errors import ConfigError, LogFormatError
-from navkf.samples import AccelSample, PositionFix, VelocityFix
 from tests.drivers.test_dataflash import FORMATS, HEADER, DataflashWriter
 
 US = 1_000  # ns per µs

@@ -15,6 +15,7 @@ from typing import Any
 import orjson
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.drivers.axis import (
     G_MPS2,
     LEVEL,
@@ -32,7 +33,6 @@ from navkf.drivers.flightlog import (
     resolve_aids,
 )
 from navkf.drivers.importer import ImportRecord, LogImporter, RawTopic
-from navkf.samples import AccelSample, PositionFix, VelocityFix
 
 NAN, INF = math.nan, math.inf
 KINDS_SAID = "aid must be one of 'gps', 'baro', 'gps_velocity', or a list of them"

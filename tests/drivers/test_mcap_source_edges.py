@@ -1,6 +1,6 @@
 """The ``mcap`` driver's poll/close contract and its pacing, on hand-written MCAP logs.
 
-The pacing checks run the driver's own :class:`~navkf.pacing.Pacer` on a fake monotonic
+The pacing checks run the driver's own :class:`~navkf.util.pacing.Pacer` on a fake monotonic
 clock (the pacer's injectable ``clock``/``sleep``), so each release time is exact; one
 check runs on the real clock, bounded on both sides.
 """
@@ -13,13 +13,13 @@ from pathlib import Path
 
 import pytest
 
-from navkf.bus import SampleBus
+from navkf.core.bus import SampleBus
+from navkf.core.samples import AccelSample, Sample, Truth
 from navkf.drivers import make_driver, mcap_source
 from navkf.drivers.mcap_source import McapDriver
 from navkf.errors import DriverError
 from navkf.logs import LogWriter
-from navkf.pacing import Pacer
-from navkf.samples import AccelSample, Sample, Truth
+from navkf.util.pacing import Pacer
 
 
 def accel_log(path: Path, stamps_ns: list[int], bad: frozenset[int] = frozenset()) -> Path:
