@@ -6,11 +6,11 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix, Truth
 from navkf.drivers.can.emulator import CanEmulator
 from navkf.drivers.emulator import EMULATORS, Emulator, emulator_class, open_emulator
 from navkf.drivers.mavlink.emulator import MavlinkEmulator
 from navkf.errors import ConfigError
-from navkf.samples import AccelSample, PositionFix, Truth
 
 
 class StubEmulator(Emulator):

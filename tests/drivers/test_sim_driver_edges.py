@@ -11,10 +11,10 @@ from typing import Any
 import pytest
 
 import navkf.drivers.sim as sim_module
+from navkf.core.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.drivers.sim import SimDriver, SimOptions
 from navkf.errors import ConfigError
 from navkf.estimator.model import AccelErrorModel
-from navkf.samples import AccelSample, PositionFix, Sample, Truth
 from navkf.sim import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

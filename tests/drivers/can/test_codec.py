@@ -7,12 +7,12 @@ import itertools
 import can
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.can.codec import FrameCodec, codec_class, make_codec
 from navkf.drivers.can.dbc_codec import DbcCodec
 from navkf.drivers.can.dronecan_codec import DronecanCodec
 from navkf.drivers.can.options import parse_can_options
 from navkf.errors import ConfigError, DecodeError
-from navkf.samples import AccelSample, PositionFix
 
 MS = 1_000_000
 T0_NS = 1_000_000_000

@@ -13,12 +13,12 @@ from typing import Any
 import can
 import pytest
 
+from navkf.core.samples import AccelSample, PositionFix
 from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.logfile import CAN_FRAMES_TOPIC, CanLogImporter, frame_record
 from navkf.drivers.can.options import parse_can_options
 from navkf.drivers.importer import RawRecord, open_importer
 from navkf.errors import ConfigError, LogError, LogFormatError
-from navkf.samples import AccelSample, PositionFix
 from navkf.sim.scenario import SimConfig, Simulator
 from navkf.sim.stream import block_samples
 

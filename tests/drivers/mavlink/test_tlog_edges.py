@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from navkf.core.samples import AccelSample
 from navkf.drivers.importer import RawRecord, open_importer
 from navkf.drivers.mavlink.tlog import (
     MAX_GAP_S,
@@ -21,7 +22,6 @@ from navkf.drivers.mavlink.tlog import (
     raw_json,
 )
 from navkf.errors import ConfigError, LogError
-from navkf.samples import AccelSample
 from tests.drivers.mavlink.packets import G, Sender, decode
 
 T0_US = 1_700_000_000 * 10**6
