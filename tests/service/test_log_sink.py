@@ -20,11 +20,11 @@ from typing import Any
 import pytest
 
 import navkf
-from navkf import wire
+from navkf.core import wire
+from navkf.core.samples import AccelSample
 from navkf.errors import LogError, LogFormatError
 from navkf.logs import LogReader, LogWriter
 from navkf.logs.reader import RawMessage
-from navkf.samples import AccelSample
 from navkf.service.log_sink import DropBuffer, LogSink
 
 pytestmark = pytest.mark.timeout(60)
