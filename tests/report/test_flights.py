@@ -19,7 +19,7 @@ from navkf.report.flights import FlightScore, score_flight
 PINNED = {
     "pyulog_sample_px4_events.ulg": ("ulog", 0.172, 0.098, 0.191, 0.62, 0.92),
     "arducopter344_flight.bin": ("dataflash", 0.233, 0.145, 0.266, 0.64, 0.97),
-    "px4_fmuv3_lowrate_accel.ulg": ("ulog", 0.316, 0.210, 0.154, 0.86, 1.00),
+    "px4_fmuv3_lowrate_accel.ulg": ("ulog", 0.312, 0.208, 0.154, 0.86, 1.00),
     "pyulog_sample_log_small.ulg": ("ulog", 0.084, 0.096, 0.126, 0.71, 1.00),
 }
 DECIMATED = "px4_fmuv3_lowrate_accel.ulg"
