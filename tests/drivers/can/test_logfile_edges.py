@@ -14,71 +14,13 @@ import can
 import pytest
 
 from navkf.core.samples import AccelSample, PositionFix
-from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.logfile import CAN_FRAMES_TOPIC, CanLogImporter, frame_record
-from navkf.drivers.can.options import parse_can_options
 from navkf.drivers.importer import RawRecord, open_importer
 from navkf.errors import ConfigError, LogError, LogFormatError
-from navkf.sim.scenario import SimConfig, Simulator
-from navkf.sim.stream import block_samples
+from tests.drivers.can.test_logfile import encode, read, scenario, table, write
 
 T0_S = 1_700_000_000
 T0_NS = T0_S * 10**9
-WRITERS: dict[str, Any] = {
-    ".log": can.CanutilsLogWriter,
-    ".asc": can.ASCWriter,
-    ".blf": can.BLFWriter,
-    ".trc": can.TRCWriter,
-}
-
-
-# -- the helpers of test_logfile.py: the emulator's frames of the seed scenario --------------
-def scenario(seconds: float) -> list[AccelSample | PositionFix]:
-    block = Simulator(SimConfig(seed=5)).generate(int(seconds * 100) + 1)
-    return [
-        s._replace(stamp_ns=s.stamp_ns + T0_NS)
-        for s in block_samples(block)
-        if isinstance(s, AccelSample | PositionFix)
-    ]
-
-
-def table(protocol: str, stamp_signal: str = "") -> dict[str, Any]:
-    return {"driver": "can", "protocol": protocol, "stamp_signal": stamp_signal}
-
-
-def encode(protocol: str, samples: list[AccelSample | PositionFix]) -> list[can.Message]:
-    codec = make_codec(parse_can_options({"protocol": protocol}, "emu"), "emu")
-    frames = [f for s in samples for f in codec.encode(s)]
-    previous, j = -1.0, 0
-    for f in frames:  # the frames of one stamp 0.1 ms apart, as on a bus
-        j = j + 1 if f.timestamp == previous else 0
-        previous = f.timestamp
-        f.timestamp = round(f.timestamp, 6) + j * 1e-4
-    return frames
-
-
-def write(path: Path, frames: list[can.Message]) -> Path:
-    writer = WRITERS[path.suffix](path)
-    for f in frames:
-        writer.on_message_received(f)
-    writer.stop()
-    return path
-
-
-def read(
-    path: Path, tbl: dict[str, Any]
-) -> tuple[CanLogImporter, list[tuple[int, Any]], list[tuple[int, dict[str, Any]]]]:
-    importer = open_importer(path, tbl)
-    assert isinstance(importer, CanLogImporter)
-    samples, raw = [], []
-    with importer:
-        for log_ns, item in importer.records():
-            if isinstance(item, RawRecord):
-                assert item.topic == CAN_FRAMES_TOPIC
-                raw.append((log_ns, json.loads(item.data)))
-            else:
-                samples.append((log_ns, item))
-    return importer, samples, raw
 
 
 # -- the tests ---------------------------------------------------------------------------------
