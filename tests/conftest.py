@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import navkf
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -116,6 +118,23 @@ def run_navkf(*args: str | Path, timeout_s: float = 60.0) -> subprocess.Complete
         capture_output=True,
         text=True,
         timeout=timeout_s,
+        check=False,
+    )
+
+
+def run_python(
+    script: str, *args: str, timeout_s: float = 20.0
+) -> subprocess.CompletedProcess[str]:
+    """``python -c SCRIPT ARGS`` importing the navkf this test imports (under mutation testing:
+    the mutated copy), output captured, bounded in time."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(Path(navkf.__file__).resolve().parents[1])
+    return subprocess.run(
+        [sys.executable, "-c", script, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=env,
         check=False,
     )
 

@@ -8,9 +8,6 @@ Real :class:`LogWriter` files in ``tmp_path``, read back with :class:`LogReader`
 from __future__ import annotations
 
 import logging
-import os
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -19,13 +16,13 @@ from typing import Any
 
 import pytest
 
-import navkf
 from navkf.core import wire
 from navkf.core.samples import AccelSample
 from navkf.errors import LogError, LogFormatError
 from navkf.logs import LogReader, LogWriter
 from navkf.logs.reader import RawMessage
 from navkf.service.log_sink import DropBuffer, LogSink
+from tests.conftest import run_python
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -457,17 +454,7 @@ def test_a_writer_hung_for_good_never_keeps_the_process_from_exiting(tmp_path: P
     finally:
         writer.release.set()
     # the same in a process of its own, whose writer never comes back: it exits all the same
-    env = dict(os.environ)
-    # the navkf this test imports (under mutation testing: the mutated copy)
-    env["PYTHONPATH"] = str(Path(navkf.__file__).resolve().parents[1])
     t0 = time.monotonic()
-    done = subprocess.run(
-        [sys.executable, "-c", HUNG_SCRIPT, str(tmp_path / "hung.mcap")],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        env=env,
-        check=False,
-    )
+    done = run_python(HUNG_SCRIPT, str(tmp_path / "hung.mcap"))
     assert (done.returncode, done.stdout) == (0, "False True\n"), done.stderr
     assert time.monotonic() - t0 < 10.0

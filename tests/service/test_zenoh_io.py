@@ -29,7 +29,7 @@ from navkf.config.zenoh import TlsFiles, ZenohSettings, open_session
 from navkf.errors import TransportError
 from navkf.service import zenoh_io
 from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
-from tests.conftest import free_port
+from tests.conftest import free_port, run_python
 from tests.deploy.pki import make_pki
 
 pytestmark = pytest.mark.timeout(60)
@@ -653,17 +653,7 @@ def test_a_transport_never_closed_never_keeps_the_process_from_exiting() -> None
     assert transport.counters["zenoh_put_errors"] == 1
     transport.close()
     # in a process of its own that exits without transport.close()
-    env = dict(os.environ)
-    # the navkf this test imports (under mutation testing: the mutated copy)
-    env["PYTHONPATH"] = str(Path(navkf.__file__).resolve().parents[1])
     t0 = time.monotonic()
-    done = subprocess.run(
-        [sys.executable, "-c", UNCLOSED_SCRIPT, _endpoint()],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        env=env,
-        check=False,
-    )
+    done = run_python(UNCLOSED_SCRIPT, _endpoint())
     assert (done.returncode, done.stdout) == (0, "0\n"), done.stderr
     assert time.monotonic() - t0 < 10.0
