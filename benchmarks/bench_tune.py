@@ -42,10 +42,15 @@ TRUTH = {
     "bias_tau_s": 30.0,
     "aids.gps.std_scale": 0.32,
     "aids.gps.delay_s": 0.0,
+    "innovation_tail": 0.0,
 }
+NEAR_ZERO = {"aids.gps.delay_s": 0.02, "innovation_tail": 0.05}
+"""Within 20 % of a truth of 0: below these (20 ms; more than 20 degrees of freedom)."""
 
 
-def _sim_logs(folder: Path, n: int, seconds: float, aid_rate_hz: float) -> list[Path]:
+def _sim_logs(
+    folder: Path, n: int, seconds: float, aid_rate_hz: float, dof: float | None = None
+) -> list[Path]:
     model = AccelErrorModel.from_datasheet(3.0, 5.0, 30.0)
     paths = []
     for seed in range(1, n + 1):
@@ -56,6 +61,7 @@ def _sim_logs(folder: Path, n: int, seconds: float, aid_rate_hz: float) -> list[
             position_std_m=0.8,
             claimed_std_m=2.5,
             seed=seed,
+            aid_noise_dof=dof,
         )
         write_sim_log(path, seconds, config)
         paths.append(path)
@@ -64,27 +70,36 @@ def _sim_logs(folder: Path, n: int, seconds: float, aid_rate_hz: float) -> list[
 
 def part_sim(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        logs = _sim_logs(Path(tmp), 3, args.minutes * 60.0, args.aid_rate)
+        logs = _sim_logs(Path(tmp), 3, args.minutes * 60.0, args.aid_rate, args.aid_dof)
         started = time.perf_counter()
         with Batch(args.jobs) as batch:
             result = tune([(str(p), None) for p in logs], {}, batch)
         elapsed = time.perf_counter() - started
+    noise = "Gaussian" if args.aid_dof is None else f"Student-t({args.aid_dof:g})"
     print(
-        f"3 × {args.minutes:g} min at {args.aid_rate:g} Hz aids, --jobs {args.jobs}: "
+        f"3 × {args.minutes:g} min at {args.aid_rate:g} Hz aids ({noise}), --jobs {args.jobs}: "
         f"{elapsed:.1f} s, {result.evaluations} likelihood evaluations "
-        f"({result.evaluations * 3} filter runs)"
+        f"({result.evaluations * 3} filter runs); σ written × {result.sigma_factor:.4g}"
     )
-    print("| parameter | truth | tuned | 95 % interval | truth inside | within 20 % |")
+    truths = dict(TRUTH)
+    if args.aid_dof is not None:
+        truths["innovation_tail"] = 1.0 / args.aid_dof
+    # the likelihood's optimum against the truth (the written σ carry the heavy tails' factor)
+    print("| parameter | truth | tuned (optimum) | 95 % interval | truth inside | within 20 % |")
     print("|---|---:|---:|---|---|---|")
     for f in result.fitted:
-        truth = TRUTH[f.param.key]
+        truth = truths[f.param.key]
         if not f.identifiable:
-            print(f"| {f.param.key} | {truth:g} | prior {f.value:.4g} | unidentifiable | | |")
+            print(f"| {f.param.key} | {truth:g} | prior {f.optimum:.4g} | unidentifiable | | |")
             continue
-        inside = f.low <= truth <= f.high
-        near = abs(f.value - truth) <= 0.2 * truth if truth else f.value < 0.02
+        ratio = f.value / f.optimum if f.optimum else 1.0
+        low, high = f.low / ratio, f.high / ratio
+        inside = low <= truth <= high
+        near = (
+            abs(f.optimum - truth) <= 0.2 * truth if truth else f.optimum < NEAR_ZERO[f.param.key]
+        )
         print(
-            f"| {f.param.key} | {truth:g} | {f.value:.4g} | {f.low:.4g} – {f.high:.4g} | "
+            f"| {f.param.key} | {truth:g} | {f.optimum:.4g} | {low:.4g} – {high:.4g} | "
             f"{'yes' if inside else 'NO'} | {'yes' if near else 'NO'} |"
         )
     for log, b, a in zip(result.logs, result.before, result.after, strict=True):
@@ -179,6 +194,9 @@ def main() -> int:
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--minutes", type=float, default=None)
     parser.add_argument("--aid-rate", type=float, default=1.0)
+    parser.add_argument(
+        "--aid-dof", type=float, default=None, help="sim: Student-t aid errors (default Gaussian)"
+    )
     parser.add_argument("--aid", default="gps", help="flights: the aid kind converted")
     parser.add_argument("--data", type=Path, default=Path(__file__).parents[1] / "../shared/data")
     args = parser.parse_args()

@@ -153,6 +153,53 @@ def test_delay_s_fuses_each_aid_at_the_instant_it_describes(rng: np.random.Gener
     assert _run(Navigator(_config()), accel, late) != b
 
 
+def test_an_aid_scored_and_not_fused_is_judged_as_its_fusion_would_be(
+    rng: np.random.Generator,
+) -> None:
+    # a held-out fix (navkf tune) is scored at the instant it describes: 120 ms back in the
+    # history, its σ scaled; scoring leaves the filter as it was
+    accel, aids = _scenario(rng, 1500)
+    late = {k + 12: (k * T + 120_000_000, *a) for k, a in aids.items()}
+    config = _config(
+        gps=AidConfig(delay_s=0.12, std_scale=0.5),
+        baro=BaroConfig(delay_s=0.12, std_scale=2.0, offset_std_m=STD_C, offset_tau_s=TAU_C),
+        gps_velocity=AidConfig(delay_s=0.12, std_scale=0.3),
+    )
+    nav = Navigator(config)
+    log: list[tuple[int, float, float]] = []
+    nav.innovation_log = log
+    scored = {GPS: 0, BARO: 0, GPS_VELOCITY: 0}
+    for k, a in enumerate(accel):
+        nav.on_accel(k * T, float(a))
+        if k not in late:
+            continue
+        stamp, kind, z, std = late[k]
+        before = nav.estimate()
+        got = nav.score_aid(stamp, z, std, kind)
+        assert nav.estimate() == before
+        nav.on_aid(stamp, z, std, kind)
+        if got is None:
+            assert not log
+            continue
+        assert len(log) == 1 and log[0][0] == kind
+        assert got == pytest.approx(log.pop()[1:], rel=1e-12, abs=1e-12)
+        scored[kind] += 1
+    # every aid but the first barometer (it starts the offset) and one arriving after the end
+    assert scored == {GPS: 15, BARO: 148, GPS_VELOCITY: 75}
+    # none before the filter knows where it is, nor further back than its history
+    fresh = Navigator(config)
+    assert fresh.score_aid(0, 1.0, 1.0, GPS) is None
+    fresh.on_accel(0, 0.0)
+    assert fresh.score_aid(0, 1.0, 1.0, GPS) is None
+    assert nav.score_aid(1500 * T - 600_000_000, 0.0, 1.0, GPS) is None
+    # ahead of the accelerometer: moved back along the velocity, nothing fused
+    ahead = nav.score_aid(1499 * T + 120_000_000 + 50_000_000, 3.0, 1.0, GPS)
+    assert ahead is not None
+    moved = 3.0 - nav.kf.velocity_mps * 0.05
+    assert ahead[0] == pytest.approx(moved - nav.kf.position_m, rel=1e-12)
+    assert ahead[1] == pytest.approx(nav.kf.innovation_var(GPS, 0.25), rel=1e-12)
+
+
 def test_std_scale_multiplies_the_sigma_of_that_kind_only(rng: np.random.Generator) -> None:
     accel, aids = _scenario(rng, 1500)
     scaled = {k: (k * T, kind, z, std) for k, (kind, z, std) in aids.items()}

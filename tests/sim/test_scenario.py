@@ -103,6 +103,24 @@ def test_aid_noise_is_white_with_sigma_p(many: SimBlock) -> None:
     )
 
 
+def test_heavy_tailed_aid_noise_is_student_t_of_its_scale() -> None:
+    config = SimConfig(profile="static", aid_rate_hz=100.0, trials=40, seed=5, aid_noise_dof=3.0)
+    block = simulate(100.0, config)
+    err = (block.aid_position_m - block.position_m[:, None]).ravel() / 2.5
+    assert err.size == 10001 * 40
+    # t(3): 60.9 % within one scale, 94.2 % within three, variance 3 (Gaussian: 68 %, 99.7 %, 1)
+    assert 0.600 < float(np.mean(np.abs(err) <= 1.0)) < 0.618
+    assert 0.938 < float(np.mean(np.abs(err) <= 3.0)) < 0.946
+    assert 2.3 < float(np.var(err)) < 3.9
+    assert block.position_std_m == 2.5  # the claim is the scale
+    same = simulate(100.0, SimConfig(profile="static", aid_rate_hz=100.0, trials=40, seed=5))
+    assert not np.array_equal(same.aid_position_m, block.aid_position_m)
+    np.testing.assert_array_equal(same.accel_meas_mps2, block.accel_meas_mps2)
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="aid_noise_dof must be a finite number > 0"):
+            SimConfig(aid_noise_dof=bad)
+
+
 @pytest.mark.parametrize("name", sorted(PROFILES))
 def test_mean_accel_integrates_to_velocity_exactly(name: str) -> None:
     block = simulate(80.0, SimConfig(profile=name))

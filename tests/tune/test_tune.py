@@ -12,13 +12,15 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from scipy.stats import norm
+from scipy.stats import t as student_t
 
 from navkf.estimator.model import AccelErrorModel
 from navkf.logs.source import LogSource
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.tune.fit import TuneResult, tune
-from navkf.tune.likelihood import HOLD_OUT_EVERY, evaluate, load_log
+from navkf.tune.likelihood import HOLD_OUT_EVERY, evaluate, load_log, tail_constant, term
 from navkf.util.batch import Batch
 from tests.conftest import run_navkf
 
@@ -28,10 +30,21 @@ TRUTH = AccelErrorModel.from_datasheet(3.0, 5.0, 30.0)
 
 
 def _sim(
-    path: Path, seconds: float, seed: int, *, source: str = "sim", true_m: float = TRUE_M
+    path: Path,
+    seconds: float,
+    seed: int,
+    *,
+    source: str = "sim",
+    true_m: float = TRUE_M,
+    dof: float | None = None,
 ) -> Path:
     config = SimConfig(
-        aid_rate_hz=5.0, accel=TRUTH, position_std_m=true_m, claimed_std_m=CLAIMED_M, seed=seed
+        aid_rate_hz=5.0,
+        accel=TRUTH,
+        position_std_m=true_m,
+        claimed_std_m=CLAIMED_M,
+        seed=seed,
+        aid_noise_dof=dof,
     )
     write_sim_log(path, seconds, config, source=source)
     return path
@@ -49,9 +62,33 @@ def tuned(logs: list[Path]) -> TuneResult:
         return tune([(str(p), None) for p in logs], {}, batch)
 
 
+@pytest.fixture(scope="module")
+def heavy(tmp_path_factory: pytest.TempPathFactory) -> TuneResult:
+    """The same logs with Student-t(3) aid errors of scale TRUE_M."""
+    folder = tmp_path_factory.mktemp("tune_heavy")
+    paths = [_sim(folder / f"heavy{seed}.mcap", 150.0, seed, dof=3.0) for seed in (1, 2)]
+    with Batch(1) as batch:
+        return tune([(str(p), None) for p in paths], {}, batch)
+
+
 def _fitted(result: TuneResult, key: str) -> tuple[float, float, float, bool]:
     f = next(f for f in result.fitted if f.param.key == key)
     return f.value, f.low, f.high, f.identifiable
+
+
+def test_a_term_is_twice_the_gaussian_or_student_t_nll() -> None:
+    # scipy's densities, an independent implementation
+    for nu, s in ((0.3, 0.04), (-2.0, 1.5), (10.0, 2.0), (0.0, 0.5)):
+        gauss = -2.0 * float(norm.logpdf(nu, scale=math.sqrt(s)))
+        assert term(nu, s, 0.0, tail_constant(0.0)) == pytest.approx(gauss, rel=1e-12)
+        for tail in (0.05, 1.0 / 3.0, 1.0):
+            heavy = -2.0 * float(student_t.logpdf(nu, 1.0 / tail, scale=math.sqrt(s)))
+            assert term(nu, s, tail, tail_constant(tail)) == pytest.approx(heavy, rel=1e-10)
+        # a vanishing tail is the Gaussian: no jump where the fit starts
+        assert term(nu, s, 1e-7, tail_constant(1e-7)) == pytest.approx(gauss, rel=1e-5, abs=1e-5)
+    # an outlier of 10 scales: the Gaussian pays 100, Student-t(3) 4 log(1 + 100/3)
+    assert term(10.0, 1.0, 0.0, 0.0) == 100.0
+    assert term(10.0, 1.0, 1 / 3, 0.0) == pytest.approx(4.0 * math.log(1.0 + 100.0 / 3.0))
 
 
 def test_evaluate_sums_the_innovations_of_every_fused_aid_and_holds_every_fifth_out(
@@ -67,6 +104,11 @@ def test_evaluate_sums_the_innovations_of_every_fused_aid_and_holds_every_fifth_
     # the NLL is ½ Σ (log 2πS + ν²/S) of exactly those innovations
     nll = 0.5 * sum(math.log(2 * math.pi * s) + nu * nu / s for _, _, nu, s in got.innovations)
     assert got.nll == pytest.approx(nll, rel=1e-12)
+    # with heavy tails, the t(4) terms of the same innovations (the filter run is the same)
+    t4 = evaluate(inputs.samples, {"aids": {"gps": {"std_scale": 0.32}}}, record=True, tail=0.25)
+    assert t4.innovations == got.innovations
+    t4_nll = -sum(float(student_t.logpdf(nu, 4.0, scale=s**0.5)) for _, _, nu, s in t4.innovations)
+    assert t4.nll == pytest.approx(t4_nll, rel=1e-10)
     # at the true σ the innovations are N(0, S): NIS mean ≈ 1, ≈ 68 % of held-out fixes in 1σ
     nis = [nu * nu / s for _, _, nu, s in got.innovations]
     assert 0.8 < sum(nis) / len(nis) < 1.25
@@ -92,6 +134,33 @@ def test_the_truth_is_recovered_within_the_intervals(tuned: TuneResult) -> None:
     assert not ok and vrw == 1.0
     assert tuned.nll_after < tuned.nll_before - 100
     assert 0 < tuned.evaluations < 400
+    # Gaussian errors: the tails fitted at (or near) none, the σ written as fitted
+    tail, lo, hi, ok = _fitted(tuned, "innovation_tail")
+    assert ok and lo == 0.0 <= tail < 0.1 and hi < 0.3
+    assert 1.0 <= tuned.sigma_factor < 1.02
+
+
+def test_heavy_tails_are_fitted_and_the_sigma_written_holds_68_percent(heavy: TuneResult) -> None:
+    # the aid's errors have 3 degrees of freedom; the innovations add the filter's own
+    # Gaussian prediction error, so their tails are lighter: 4 degrees of freedom here
+    tail, lo, hi, ok = _fitted(heavy, "innovation_tail")
+    assert ok and 0.15 < lo < tail < hi < 0.4 and 0.2 < tail < 1.0 / 3.0
+    factor = float(student_t.ppf(norm.cdf(1.0), 1.0 / tail))
+    assert heavy.sigma_factor == pytest.approx(factor, rel=1e-12) and 1.1 < factor < 1.35
+    # the fit finds the errors' scale; the σ written is that × the t's 68 % half-width
+    scale = next(f for f in heavy.fitted if f.param.key == "aids.gps.std_scale")
+    assert 0.8 * 0.32 < scale.optimum < 1.2 * 0.32
+    assert scale.value == pytest.approx(scale.optimum * factor, rel=1e-12)
+    assert heavy.table["aids"]["gps"]["std_scale"] == pytest.approx(scale.value, rel=1e-12)
+    vrw = next(f for f in heavy.fitted if f.param.key == "vrw_mg_per_rthz")
+    assert vrw.value == pytest.approx(vrw.optimum * factor, rel=1e-12)
+    tau = next(f for f in heavy.fitted if f.param.key == "bias_tau_s")
+    assert tau.value == tau.optimum  # a time, not a σ: unscaled
+    # held out: ~68 % within 1σ (a Gaussian fit of the same errors: far more), > 90 % in 3σ
+    n = sum(e.held_out["gps"] for e in heavy.after)
+    within_1 = sum(e.within_1["gps"] for e in heavy.after) / n
+    within_3 = sum(e.within_3["gps"] for e in heavy.after) / n
+    assert n > 100 and 0.6 < within_1 < 0.76 and within_3 > 0.92
 
 
 def test_jobs_2_and_a_dask_local_cluster_give_the_same_numbers(tmp_path: Path) -> None:

@@ -62,8 +62,12 @@ def tune(
     bias_tau_s and, per aid kind with enough fixes, [filter.aids.<kind>]
     std_scale and delay_s — with SciPy's L-BFGS-B in log-parameters, each with
     a 95 % interval from the Hessian of the NLL; a parameter the logs do not
-    determine keeps its prior. Every fifth fix of each kind is held out (never
-    fused) and scored: the σ coverage before and after. Refused (exit 1, one
+    determine keeps its prior. With enough aids the innovations' tails are
+    fitted too (Student-t, innovation_tail = 1/degrees of freedom; 0 is
+    Gaussian): heavy tails write every σ × the t's 68 % half-width, so that
+    68 % of the errors fall within 1σ. Every fifth fix of each kind is held
+    out (never fused) and scored at the instant it describes: the σ coverage
+    before and after. Refused (exit 1, one
     line): logs of different vehicles mixed, too little aid data, a parameter
     running to its bound. See docs/tune.md.
     """

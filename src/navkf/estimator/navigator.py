@@ -998,23 +998,10 @@ class Navigator(StreamRunner):
             self._event(stamp_ns, f"{name} aid rejected: {_num((now - stamp_ns) / 1e9, 's')} late")
             return AidOutcome.REJECTED_LATE
         last = self._size - 1
-        j = last
-        while self._at(j).stamp_ns > stamp_ns:
-            j -= 1
+        j = self._go_back(stamp_ns)
         entry = self._at(j)
         kf = self.kf
-        if j < last:  # go back to the aid's time (slots hold the state before their aids)
-            kf.save(self._present)
-            kf.load(entry)
-            for k, z, s in entry.aids or ():
-                kf.apply(k, z, s)
-        tau_s = (stamp_ns - entry.stamp_ns) / 1e9
-        if tau_s:  # move the measurement back to the step, along the INS motion
-            accel = self._at(j + 1).accel_mps2 - kf.accel_bias_mps2
-            if kind == GPS_VELOCITY:
-                value = value - accel * tau_s
-            else:
-                value = value - (kf.velocity_mps * tau_s + 0.5 * accel * tau_s * tau_s)
+        value = self._moved_to(j, stamp_ns, kind, value)
         if kind != GPS_VELOCITY:
             started = self._start_position(j, last, entry, stamp_ns, kind, value, std)
             if started is not None:
@@ -1068,6 +1055,63 @@ class Navigator(StreamRunner):
         if j < last:
             self._rerun(j + 1)
         return AidOutcome.ACCEPTED
+
+    def _go_back(self, stamp_ns: int) -> int:
+        """The history entry of ``stamp_ns`` (≥ the oldest); the filter set to its state
+        after its aids when it is not the present one (saved in ``_present``)."""
+        last = self._size - 1
+        j = last
+        while self._at(j).stamp_ns > stamp_ns:
+            j -= 1
+        if j < last:  # slots hold the state before their aids
+            kf = self.kf
+            entry = self._at(j)
+            kf.save(self._present)
+            kf.load(entry)
+            for k, z, s in entry.aids or ():
+                kf.apply(k, z, s)
+        return j
+
+    def _moved_to(self, j: int, stamp_ns: int, kind: int, value: float) -> float:
+        """An aid of ``stamp_ns`` moved back to the end of history entry ``j``, along the
+        INS motion (the filter at that entry)."""
+        entry = self._at(j)
+        tau_s = (stamp_ns - entry.stamp_ns) / 1e9
+        if not tau_s:
+            return value
+        kf = self.kf
+        accel = self._at(j + 1).accel_mps2 - kf.accel_bias_mps2
+        if kind == GPS_VELOCITY:
+            return value - accel * tau_s
+        return value - (kf.velocity_mps * tau_s + 0.5 * accel * tau_s * tau_s)
+
+    def score_aid(
+        self, stamp_ns: int, value: float, std: float, kind: int
+    ) -> tuple[float, float] | None:
+        """``(ν, S)`` of an aid against the filter at the instant it describes, not fused
+        (a held-out fix scored): the delay, σ scale and look-back of :meth:`on_aid`, the
+        state left as it was. None before the filter has a position (a barometer: its
+        offset) or outside its history; ahead of the accelerometer, moved back along the
+        velocity."""
+        now = self.stamp_ns
+        kf = self.kf
+        if now is None or not self.initialized or (kind == BARO and not kf.baro):
+            return None
+        stamp_ns -= self._delay_ns[kind]
+        std *= self._std_scale[kind] * self.r_scale[kind]
+        var = std * std
+        if stamp_ns > now:
+            if kind != GPS_VELOCITY:
+                value -= kf.velocity_mps * ((stamp_ns - now) / 1e9)
+            return kf.residual(kind, value), kf.innovation_var(kind, var)
+        if now - stamp_ns > self._max_delay_ns or stamp_ns < self._at(0).stamp_ns:
+            return None
+        j = self._go_back(stamp_ns)
+        value = self._moved_to(j, stamp_ns, kind, value)
+        scored = (kf.residual(kind, value), kf.innovation_var(kind, var))
+        if j < self._size - 1:
+            kf.load(self._present)
+        return scored
 
     def _adapt(self, stamp_ns: int, kind: int, nu2: float, hph: float, var: float) -> None:
         """Check the σ of ``kind`` against its innovations; re-estimate it if they disagree.

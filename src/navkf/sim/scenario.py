@@ -51,6 +51,9 @@ class SimConfig:
     claimed_std_m: float | None = None
     """The σ each aid carries [m]; None: the true ``position_std_m`` (a receiver's claim
     that is wrong by a factor is what ``navkf tune`` finds as ``std_scale``)."""
+    aid_noise_dof: float | None = None
+    """Student-t aid errors of this many degrees of freedom, of scale ``position_std_m``
+    (a receiver's heavy tails, which ``navkf tune`` fits); None: Gaussian."""
 
     def __post_init__(self) -> None:
         profile(self.profile)  # raises on an unknown name
@@ -69,6 +72,9 @@ class SimConfig:
             raise ValueError(
                 f"aid_rate_hz ({self.aid_rate_hz:g}) must divide rate_hz ({self.rate_hz:g})"
             )
+        dof = self.aid_noise_dof
+        if dof is not None and not (_is_number(dof) and math.isfinite(dof) and dof > 0):
+            raise ValueError(f"aid_noise_dof must be a finite number > 0 or None, got {dof!r}")
         if not (_is_int(self.trials) and self.trials >= 1):
             raise ValueError(f"trials must be an integer >= 1, got {self.trials!r}")
         if not (_is_int(self.seed) and self.seed >= 0):
@@ -160,7 +166,11 @@ class Simulator:
 
         aid = np.full((n, *trial_shape), np.nan)
         has_aid = (k % cfg.aid_every) == 0
-        noise = self._aid_rng.normal(0.0, cfg.position_std_m, (int(has_aid.sum()), *trial_shape))
+        shape = (int(has_aid.sum()), *trial_shape)
+        if cfg.aid_noise_dof is None:
+            noise = self._aid_rng.normal(0.0, cfg.position_std_m, shape)
+        else:
+            noise = cfg.position_std_m * self._aid_rng.standard_t(cfg.aid_noise_dof, shape)
         aid[has_aid] = pos[has_aid][broadcast] + noise
         self._k += n
         claimed = cfg.position_std_m if cfg.claimed_std_m is None else cfg.claimed_std_m

@@ -20,12 +20,20 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.stats import norm, t
 
 from navkf.core.samples import AID_KINDS
 from navkf.errors import NavkfError
 from navkf.estimator.config import NavigatorConfig
 from navkf.tune.likelihood import LogEval, LogInputs, load_cached, log_job
-from navkf.tune.params import ACCEL_PARAMS, Param, aid_params, get_path, with_values
+from navkf.tune.params import (
+    ACCEL_PARAMS,
+    TAIL_PARAM,
+    Param,
+    aid_params,
+    get_path,
+    with_values,
+)
 from navkf.util.batch import Batch
 
 __all__ = [
@@ -45,6 +53,9 @@ UNIDENTIFIABLE_LOG_HALF_WIDTH = math.log(10.0)
 """A log-coordinate parameter whose 95 % half-width exceeds this (a factor of 10 either
 way) is unidentifiable."""
 _HESSIAN_STEP = {True: 0.1, False: 0.02}  # log coordinates / seconds
+_SIGMAS = frozenset({"vrw_mg_per_rthz", "bias_instability_mg", "std_scale"})
+"""The σ-valued parameters: each scaled alike, the filter's gain stays the same."""
+ONE_SIGMA = float(norm.cdf(1.0))
 _DEFAULTS = NavigatorConfig()
 
 
@@ -63,6 +74,8 @@ class Fitted:
     high: float = math.nan
     identifiable: bool = True
     why: str = ""
+    optimum: float = math.nan
+    """The likelihood's optimum (``value`` before the σ factor of heavy tails)."""
 
 
 @dataclass(slots=True)
@@ -84,6 +97,9 @@ class TuneResult:
     """Per parameter key: (values, NLL) along it, the others at the optimum (--plot)."""
     hessian_diag: dict[str, float] = field(default_factory=dict)
     """Per identifiable key: the NLL's curvature in fitting coordinates."""
+    sigma_factor: float = 1.0
+    """Every σ-valued parameter written × this: the 68 % half-width of Student-t
+    innovations over their scale (1 when they are Gaussian)."""
 
 
 class _Objective:
@@ -105,11 +121,22 @@ class _Objective:
             self.base, self.params, [p.from_x(v) for p, v in zip(self.params, x, strict=True)]
         )
 
+    def tail(self, x: Sequence[float]) -> float:
+        """The tail weight at ``x`` (0, Gaussian, when it is not fitted)."""
+        for p, v in zip(self.params, x, strict=True):
+            if p is TAIL_PARAM:
+                return p.from_x(v)
+        return float(self.base.get(TAIL_PARAM.path[0], 0.0))
+
     def many(self, points: Sequence[Sequence[float]]) -> list[float]:
         keys = [tuple(float(v) for v in x) for x in points]
         todo = list(dict.fromkeys(k for k in keys if k not in self.memo))
         if todo:
-            calls = [(path, cfg, self.table(k)) for k in todo for path, cfg in self.logs]
+            calls = [
+                (path, cfg, self.table(k), False, self.tail(k))
+                for k in todo
+                for path, cfg in self.logs
+            ]
             results = self.batch.map(log_job, calls)
             n = len(self.logs)
             for i, k in enumerate(todo):
@@ -123,7 +150,7 @@ class _Objective:
         return [self.memo[k] for k in keys]
 
     def detailed(self, x: Sequence[float]) -> list[LogEval]:
-        calls = [(path, cfg, self.table(x), True) for path, cfg in self.logs]
+        calls = [(path, cfg, self.table(x), True, self.tail(x)) for path, cfg in self.logs]
         out = []
         for e in self.batch.map(log_job, calls):
             assert isinstance(e, LogEval)
@@ -304,6 +331,7 @@ def _prior(p: Param, base: Mapping[str, Any]) -> float:
         "bias_tau_s": 6.0,
         "std_scale": 1.0,
         "delay_s": 0.0,
+        "innovation_tail": 0.0,
     }
     value = get_path(base, p.path, defaults[p.path[-1]])
     return min(max(value, p.low), p.high)
@@ -350,6 +378,19 @@ def tune(
         raise TuneError(
             f"too little aid data: {fused} aids fused over {len(logs)} log(s), at least {need} "
             f"needed to identify {len(params)} parameters"
+        )
+    if fused >= need + MIN_AIDS_PER_PARAM:
+        # the tails too (the filter's noise first: fewer aids identify that, not both)
+        params.append(TAIL_PARAM)
+        priors.append(_prior(TAIL_PARAM, base))
+        x0.append(TAIL_PARAM.to_x(priors[-1]))
+        evaluations = obj.evaluations
+        obj = _Objective(batch, logs, base_table, params)
+        obj.evaluations = evaluations
+    else:
+        say(
+            f"innovations taken as Gaussian: {fused} aids fused, "
+            f"{need + MIN_AIDS_PER_PARAM} needed to fit their tails too"
         )
     # start values: each aid kind's σ scale from its innovations (NIS mean → 1)
     start = list(x0)
@@ -429,6 +470,18 @@ def tune(
                 f"{p.key} ran to its bound {bound:g}{' ' + p.unit if p.unit else ''} "
                 f"(tuned {f.value:.4g}, 95 % CI {f.low:.4g} – {f.high:.4g}): {hint}"
             )
+    for f, v in zip(fitted, x, strict=True):
+        f.optimum = f.param.from_x(v)
+    profile_x = x.copy()
+    factor = _sigma_factor(fitted)
+    if factor != 1.0:
+        # heavy tails: the fit's σ are the innovations' scale, inside which only 60–66 % of
+        # them fall; each σ × the t's 68 % half-width holds 68 % and keeps the gain (P, Q
+        # and R all scale by factor²)
+        for i, f in enumerate(fitted):
+            if f.param.path[-1] in _SIGMAS:
+                f.value, f.low, f.high = f.value * factor, f.low * factor, f.high * factor
+                x[i] = params[i].to_x(f.value)
     after = obj.detailed(list(x))
     result = TuneResult(
         summaries,
@@ -442,11 +495,20 @@ def tune(
         obj.evaluations,
         messages,
         hessian_diag=hess_diag,
+        sigma_factor=factor,
     )
     if profiles:
-        result.profiles = _profiles(obj, params, x, hess_diag)
+        result.profiles = _profiles(obj, params, profile_x, hess_diag)
         result.evaluations = obj.evaluations
     return result
+
+
+def _sigma_factor(fitted: Sequence[Fitted]) -> float:
+    """The Student-t's 68 % half-width over its scale, at the fitted tail (1: Gaussian)."""
+    for f in fitted:
+        if f.param is TAIL_PARAM and f.identifiable and f.value > 0.0:
+            return float(t.ppf(ONE_SIGMA, 1.0 / f.value))
+    return 1.0
 
 
 def _profiles(

@@ -3,7 +3,10 @@
 Every aid the closed-loop filter fuses as a Kalman update contributes its innovation
 ``ν`` and innovation variance ``S = H P Hᵀ + R`` (``Navigator.innovation_log``); with
 the filter's model true, the ``ν`` are independent ``N(0, S)``, so the negative
-log-likelihood of the log is ``½ Σ (log 2πS + ν²/S)`` over the accepted aids.
+log-likelihood of the log is ``½ Σ (log 2πS + ν²/S)`` over the accepted aids. With a
+tail weight ``w = 1/n > 0`` each ``ν/√S`` is Student-t with ``n`` degrees of freedom
+instead (:func:`term`): the same at ``w = 0``, and an outlier costs ``log`` of its
+size rather than its square.
 
 Every fifth fix of each aid kind is held out: never fed, only scored against the
 filter's prediction at its instant (``|ν| ≤ k √S``, the share within 1σ and 3σ):
@@ -41,12 +44,31 @@ __all__ = [
     "load_cached",
     "load_log",
     "log_job",
+    "tail_constant",
+    "term",
 ]
 
 HOLD_OUT_EVERY = 5
 """Every fifth fix of each kind is held out (not fused), scored for coverage."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+
+def tail_constant(tail: float) -> float:
+    """``2 (log Γ(n/2) - log Γ((n+1)/2)) + log nπ`` for ``n = 1/tail`` (``log 2π`` at 0)."""
+    if tail <= 0.0:
+        return _LOG_2PI
+    n = 1.0 / tail
+    return 2.0 * (math.lgamma(0.5 * n) - math.lgamma(0.5 * (n + 1.0))) + math.log(n * math.pi)
+
+
+def term(nu: float, s: float, tail: float, constant: float) -> float:
+    """Twice the NLL of one innovation ``nu`` of scale² ``s``; ``constant`` is
+    :func:`tail_constant` of ``tail``."""
+    r = nu * nu / s
+    if tail <= 0.0:
+        return constant + math.log(s) + r
+    return constant + math.log(s) + (1.0 + tail) / tail * math.log1p(r * tail)
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,22 +161,31 @@ def load_cached(path: str, config_path: str | None) -> LogInputs:
 
 
 def log_job(
-    path: str, config_path: str | None, table: Mapping[str, Any] | None, record: bool = False
+    path: str,
+    config_path: str | None,
+    table: Mapping[str, Any] | None,
+    record: bool = False,
+    tail: float = 0.0,
 ) -> LogEval | LogInputs:
     """Worker entry point: the log's summary (``table`` None, samples dropped) or one
-    evaluation with that ``[filter]`` table."""
+    evaluation with that ``[filter]`` table and tail weight."""
     inputs = load_cached(path, config_path)
     if table is None:
         return LogInputs(
             inputs.path, [], inputs.importer, inputs.sources, inputs.counts, inputs.span_s
         )
-    return evaluate(inputs.samples, table, record=record)
+    return evaluate(inputs.samples, table, record=record, tail=tail)
 
 
 def evaluate(
-    samples: Sequence[InputSample], table: Mapping[str, Any], *, record: bool = False
+    samples: Sequence[InputSample],
+    table: Mapping[str, Any],
+    *,
+    record: bool = False,
+    tail: float = 0.0,
 ) -> LogEval:
-    """The NLL and held-out coverage of one run of the filter over ``samples``."""
+    """The NLL and held-out coverage of one run of the filter over ``samples``, its
+    innovations Student-t of ``1/tail`` degrees of freedom (Gaussian at 0)."""
     # the gate open: every aid a term (a gate would let the fit drop the aids that disagree
     # with it, and the likelihood of fewer terms is no comparison); the tuned TOML keeps it
     config, _ = filter_config({**table, "nis_gate": math.inf})
@@ -162,16 +193,13 @@ def evaluate(
     navigator = pipeline.navigator
     if navigator is None:
         raise ValueError("tune fits the closed-loop filter (approach = closed_loop)")
-    aids = config.navigator.aids
-    kinds = (aids.gps, aids.baro, aids.gps_velocity)
-    delay_ns = [round(a.delay_s * 1e9) for a in kinds]
-    scale = [a.std_scale for a in kinds]
     seen = [0, 0, 0]
     fused = [0, 0, 0]
     held = [0, 0, 0]
     in1 = [0, 0, 0]
     in3 = [0, 0, 0]
     total = 0.0
+    constant = tail_constant(tail)
     innovations: list[tuple[int, int, float, float]] = []
     held_list: list[tuple[int, int, float, float]] = []
     feed = pipeline.feed
@@ -191,8 +219,8 @@ def evaluate(
                 code, value, std = AID_CODES["gps_velocity"], sample.velocity_mps, sample.std_mps
             seen[code] += 1
             if seen[code] % HOLD_OUT_EVERY == 0:
-                instant_ns = sample.stamp_ns - delay_ns[code]
-                scored = _score(navigator, code, instant_ns, value, std * scale[code])
+                # against the filter at the instant the fix describes, as it would be fused
+                scored = navigator.score_aid(sample.stamp_ns, value, std, code)
                 if scored is not None:
                     nu, s = scored
                     held[code] += 1
@@ -205,7 +233,7 @@ def evaluate(
         feed(sample)
         if fused_log:
             for kind, nu, s in fused_log:
-                total += _LOG_2PI + math.log(s) + nu * nu / s
+                total += term(nu, s, tail, constant)
                 fused[kind] += 1
                 if record:
                     innovations.append((sample.stamp_ns, kind, nu, s))
@@ -219,23 +247,3 @@ def evaluate(
         innovations,
         held_list,
     )
-
-
-def _score(
-    navigator: Any, code: int, instant_ns: int, value: float, std: float
-) -> tuple[float, float] | None:
-    """``(ν, S)`` of a held-out fix against the filter now, moved to the filter's time
-    along its velocity (an aid is at most ``max_aid_delay_s`` off); None before the
-    filter knows its position (or, for a barometer, its offset)."""
-    now = navigator.stamp_ns
-    if now is None or not navigator.initialized:
-        return None
-    kf = navigator.kf
-    if code == AID_CODES["baro"] and not kf.baro:
-        return None
-    if code != AID_CODES["gps_velocity"]:
-        value = value + kf.velocity_mps * ((now - instant_ns) / 1e9)
-    nu: float = kf.residual(code, value)
-    std = std * navigator.r_scale[code]
-    s: float = kf.innovation_var(code, std * std)
-    return nu, s

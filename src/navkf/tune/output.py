@@ -12,6 +12,7 @@ from navkf.config.toml import dump_toml
 from navkf.core.samples import AID_KINDS
 from navkf.tune.fit import Z95, Fitted, TuneResult
 from navkf.tune.likelihood import LogEval
+from navkf.tune.params import TAIL_PARAM
 from navkf.util.plotting import legend_outside, pyplot, save
 
 __all__ = ["coverage", "describe", "filter_toml", "plot"]
@@ -27,8 +28,20 @@ def _sig(value: float) -> float:
 def _value(f: Fitted) -> str:
     unit = f" {f.param.unit}" if f.param.unit else ""
     if not f.identifiable:
-        return f"{f.value:.4g}{unit} (prior kept: unidentifiable, {f.why})"
-    return f"{f.value:.4g}{unit} (95 % CI {f.low:.4g} – {f.high:.4g}; prior {f.prior:.4g})"
+        scaled = " × the σ factor" if f.value != f.prior else ""
+        return f"{f.value:.4g}{unit} (prior kept{scaled}: unidentifiable, {f.why})"
+    return (
+        f"{f.value:.4g}{unit} (95 % CI {f.low:.4g} – {f.high:.4g}; prior {f.prior:.4g})" + _tails(f)
+    )
+
+
+def _tails(f: Fitted) -> str:
+    """What a fitted tail weight means, in words."""
+    if f.param is not TAIL_PARAM:
+        return ""
+    if f.value <= 0.0:
+        return ": Gaussian innovations"
+    return f": Student-t innovations, {1.0 / f.value:.3g} degrees of freedom"
 
 
 def coverage(e: LogEval) -> tuple[int, float, float]:
@@ -49,6 +62,8 @@ def describe(result: TuneResult) -> str:
     width = max(len(f.param.key) for f in result.fitted)
     for f in result.fitted:
         lines.append(f"  {f.param.key:<{width}}  {_value(f)}")
+    if result.sigma_factor != 1.0:
+        lines.append(f"  {_factor_text(result)}")
     n_fused = sum(sum(e.fused.values()) for e in result.after)
     lines.append(
         f"  log-likelihood {-result.nll_before:.2f} -> {-result.nll_after:.2f} "
@@ -70,10 +85,20 @@ def describe(result: TuneResult) -> str:
     return "\n".join(lines)
 
 
+def _factor_text(result: TuneResult) -> str:
+    return (
+        f"σ written × {result.sigma_factor:.4g} (VRW, bias instability, std_scale): the 68 % "
+        "half-width of the Student-t innovations over their scale, so that 68 % fall within "
+        "1σ; the filter's gain is the fit's"
+    )
+
+
 def filter_toml(result: TuneResult) -> str:
     """A ``[filter]`` table ``navkf run --config`` and ``navkf replay --config`` take."""
     table: dict[str, Any] = {}
     for f in result.fitted:
+        if not f.param.in_filter:
+            continue
         node = table
         for part in f.param.path[:-1]:
             node = node.setdefault(part, {})
@@ -84,10 +109,17 @@ def filter_toml(result: TuneResult) -> str:
         f"{result.evaluations} evaluations",
     ]
     for f in result.fitted:
-        if f.identifiable:
+        if f.identifiable and not f.param.in_filter:
+            # the likelihood's own: no [filter] key, but it says what the σ above mean
+            header.append(
+                f"# {f.param.key} {f.value:.4g} (95 % CI {f.low:.4g} – {f.high:.4g}){_tails(f)}"
+            )
+        elif f.identifiable:
             header.append(f"# {f.param.key} 95 % CI {f.low:.4g} – {f.high:.4g}")
         else:
             header.append(f"# {f.param.key}: unidentifiable from these logs, prior kept")
+    if result.sigma_factor != 1.0:
+        header.append(f"# {_factor_text(result)}")
     return "\n".join(header) + "\n" + dump_toml({"filter": table})
 
 
@@ -111,17 +143,24 @@ def _plot_profiles(result: TuneResult, out_dir: Path) -> Path:
             best = min(nll)
             ax.plot(values, np.array(nll) - best, "o-", color="tab:blue", ms=4, label="NLL profile")
         curv = result.hessian_diag.get(key)
+        # the profile is the likelihood's: drawn about its optimum, before any σ factor
+        best_value = f.optimum if math.isfinite(f.optimum) else f.value
+        ratio = f.value / best_value if best_value else 1.0
         if curv is not None and values:
             xs = np.linspace(min(values), max(values), 100)
-            x0 = f.param.to_x(f.value)
+            x0 = f.param.to_x(best_value)
             dx = np.array([f.param.to_x(v) for v in xs]) - x0
             ax.plot(xs, 0.5 * curv * dx**2, "--", color="tab:orange", label="Hessian (quadratic)")
         ax.axhline(0.5 * Z95**2, color="gray", lw=0.8, ls=":", label="95 % (ΔNLL 1.92)")
         ax.axvline(
-            f.value, color="tab:green", lw=1.0, label="tuned" if f.identifiable else "prior kept"
+            best_value,
+            color="tab:green",
+            lw=1.0,
+            label="optimum" if f.identifiable else "prior kept",
         )
         if f.identifiable:
-            ax.axvspan(f.low, f.high, color="tab:green", alpha=0.12, label="95 % interval")
+            low, high = f.low / ratio, f.high / ratio
+            ax.axvspan(low, high, color="tab:green", alpha=0.12, label="95 % interval")
         if f.param.log:
             ax.set_xscale("log")
             ticker = plt.matplotlib.ticker

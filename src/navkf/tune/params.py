@@ -3,7 +3,8 @@
 The optimiser works in coordinates where a step means the same anywhere: the log of
 the positive scales (VRW, bias instability, T_c, an aid's ``std_scale``) and seconds
 for an aid's ``delay_s`` (0 is a value it takes: an aid on time). Each parameter's
-value lives at a path in the ``[filter]`` table (``("aids", "gps", "std_scale")``).
+value lives at a path in the ``[filter]`` table (``("aids", "gps", "std_scale")``) but
+one: :data:`TAIL_PARAM`, the weight of the innovations' tails, is the likelihood's own.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ACCEL_PARAMS", "Param", "aid_params", "get_path", "with_values"]
+__all__ = ["ACCEL_PARAMS", "TAIL_PARAM", "Param", "aid_params", "get_path", "with_values"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +33,8 @@ class Param:
     """Finite-difference step in fitting coordinates."""
     natural_low: bool = False
     """``low`` is a value the parameter really takes (a delay of 0), not a fence."""
+    in_filter: bool = True
+    """A ``[filter]`` key; else a parameter of the likelihood alone (:data:`TAIL_PARAM`)."""
 
     @property
     def key(self) -> str:
@@ -55,6 +58,14 @@ ACCEL_PARAMS = (
 )
 
 
+TAIL_PARAM = Param(("innovation_tail",), "1/dof", 0.0, 1.0, False, 1e-3, True, False)
+"""``1/ν`` of Student-t innovations: 0 is Gaussian (a value it takes), 1 Cauchy. Real
+receivers' fixes have heavy tails (multipath, a jump on a satellite change): a Gaussian
+likelihood widens σ until the outliers' ν²/S average 1, which leaves the bulk of the fixes
+far inside 1σ; with the tails fitted, σ is the innovations' scale and the outliers weigh
+as a t-distribution says they do."""
+
+
 def aid_params(kind: str, max_delay_s: float) -> tuple[Param, ...]:
     """``std_scale`` and ``delay_s`` of one aid kind (the delay below ``max_aid_delay_s``)."""
     return (
@@ -75,9 +86,11 @@ def get_path(table: Mapping[str, Any], path: Sequence[str], default: float) -> f
 def with_values(
     table: Mapping[str, Any], params: Sequence[Param], values: Sequence[float]
 ) -> dict[str, Any]:
-    """A deep copy of ``table`` with each parameter set to its value."""
+    """A deep copy of ``table`` with each ``[filter]`` parameter set to its value."""
     out: dict[str, Any] = copy.deepcopy(dict(table))
     for param, value in zip(params, values, strict=True):
+        if not param.in_filter:
+            continue
         node = out
         for part in param.path[:-1]:
             node = node.setdefault(part, {})
