@@ -243,6 +243,13 @@ def test_cli_refuses_a_parameter_at_its_bound(tmp_path: Path) -> None:
     assert "aids.gps.std_scale ran to its bound 0.001" in line
 
 
+def test_cli_refuses_tails_heavier_than_cauchy(tmp_path: Path) -> None:
+    wild = _sim(tmp_path / "wild.mcap", 150.0, 6, dof=0.8)  # Student-t(0.8) aid errors
+    line = _refused(wild)
+    assert "innovation_tail ran to its bound 1 (tuned 1," in line
+    assert "heavier than Cauchy" in line
+
+
 def test_replay_of_several_logs_on_two_processes_matches_one_by_one(
     tmp_path: Path, logs: list[Path]
 ) -> None:

@@ -461,11 +461,12 @@ def tune(
         at_low = not p.natural_low and (x[i] - lo < reach or f.low <= p.low)
         if at_low or hi - x[i] < reach or f.high >= p.high:
             bound = p.low if at_low else p.high
-            hint = (
-                "raise max_aid_delay_s in --config's [filter] if the aid is that late"
-                if p.path[-1] == "delay_s"
-                else "check the logs and the mapping, or set it by hand"
-            )
+            if p.path[-1] == "delay_s":
+                hint = "raise max_aid_delay_s in --config's [filter] if the aid is that late"
+            elif p is TAIL_PARAM:
+                hint = "the innovations' tails are heavier than Cauchy: check the aids' mapping"
+            else:
+                hint = "check the logs and the mapping, or set it by hand"
             raise TuneError(
                 f"{p.key} ran to its bound {bound:g}{' ' + p.unit if p.unit else ''} "
                 f"(tuned {f.value:.4g}, 95 % CI {f.low:.4g} – {f.high:.4g}): {hint}"

@@ -58,7 +58,7 @@ ACCEL_PARAMS = (
 )
 
 
-TAIL_PARAM = Param(("innovation_tail",), "1/dof", 0.0, 1.0, False, 1e-3, True, False)
+TAIL_PARAM = Param(("innovation_tail",), "", 0.0, 1.0, False, 1e-3, True, False)
 """``1/ν`` of Student-t innovations: 0 is Gaussian (a value it takes), 1 Cauchy. Real
 receivers' fixes have heavy tails (multipath, a jump on a satellite change): a Gaussian
 likelihood widens σ until the outliers' ν²/S average 1, which leaves the bulk of the fixes
