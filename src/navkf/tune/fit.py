@@ -122,11 +122,11 @@ class _Objective:
         )
 
     def tail(self, x: Sequence[float]) -> float:
-        """The tail weight at ``x`` (0, Gaussian, when it is not fitted)."""
+        """The tail weight at ``x`` (0, Gaussian, when it is not fitted or was dropped)."""
         for p, v in zip(self.params, x, strict=True):
             if p is TAIL_PARAM:
                 return p.from_x(v)
-        return float(self.base.get(TAIL_PARAM.path[0], 0.0))
+        return 0.0
 
     def many(self, points: Sequence[Sequence[float]]) -> list[float]:
         keys = [tuple(float(v) for v in x) for x in points]
