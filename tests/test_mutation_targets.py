@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import tomllib
 from collections import Counter
 from pathlib import Path
 from types import ModuleType
@@ -26,16 +27,76 @@ def test_every_listed_module_and_test_exists_and_is_interpreted() -> None:
     tool = _tool()
     modules, equivalent = tool.load_targets()
     assert "src/navkf/drivers/mavlink/signing.py" in modules
-    setup = (REPO / "setup.py").read_text("utf-8")
     for module, tests in modules.items():
         assert (REPO / module).is_file(), module
-        assert f'"{module}"' not in setup, f"{module} is compiled (setup.py HOT_PATH)"
         assert tests and all(
             (REPO / t.split("::")[0]).is_file() or (REPO / t).is_dir() for t in tests
         ), module
     prefixes = tuple(tool.module_name(m) + "." for m in modules)
     for name, why in equivalent.items():
         assert name.startswith(prefixes) and len(why) > 10, name
+
+
+def test_a_module_marked_spawn_gets_a_fresh_process_per_mutant(tmp_path: Path) -> None:
+    tool = _tool()
+    modules, _ = tool.load_targets()
+    assert set(tool.load_isolation()) <= set(modules)
+    targets = tmp_path / "targets.toml"
+    targets.write_text('[isolation]\n"src/navkf/service/zenoh_io.py" = "spawn"\n', "utf-8")
+    assert tool.load_isolation(targets) == {"src/navkf/service/zenoh_io.py": "spawn"}
+    targets.write_text('[isolation]\n"src/m.py" = "thread"\n', "utf-8")
+    with pytest.raises(SystemExit, match="not one of fork, forkserver, spawn"):
+        tool.load_isolation(targets)
+    targets.write_text('[modules]\n"src/m.py" = ["t.py"]\n', "utf-8")
+    assert tool.load_isolation(targets) == {}
+
+
+def test_the_scratch_project_names_its_isolation(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    tool = _tool()
+    monkeypatch.setattr(tool, "SCRATCH", tmp_path)
+    monkeypatch.setattr(tool, "_copy_pure_src", lambda dest, source=None: dest.mkdir())
+    for isolation in ("spawn", "fork"):
+        where = tool.prepare("src/navkf/drivers/axis.py", ["tests/drivers/test_axis.py"], isolation)
+        config = tomllib.loads((where / "pyproject.toml").read_text("utf-8"))["tool"]["mutmut"]
+        assert config["process_isolation"] == isolation
+        assert config["only_mutate"] == ["src/navkf/drivers/axis.py"]
+        assert config["pytest_add_cli_args_test_selection"] == ["tests/drivers/test_axis.py"]
+
+
+def test_resume_goes_on_in_the_scratch_project_a_budget_cut_short(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    tool = _tool()
+    monkeypatch.setattr(tool, "SCRATCH", tmp_path)
+    prepared: list[str] = []
+
+    def prepare(module: str, tests: list[str], isolation: str = "fork") -> Path:
+        prepared.append(module)
+        return tmp_path / tool.module_name(module)
+
+    class Done:
+        pid = 0
+
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            pass
+
+        def wait(self, timeout: float | None = None) -> int:
+            return 0
+
+    monkeypatch.setattr(tool, "prepare", prepare)
+    monkeypatch.setattr(tool.subprocess, "Popen", Done)
+    module = "src/navkf/drivers/axis.py"
+    where = tmp_path / tool.module_name(module)
+    where.mkdir()
+    tool.run_module(module, ["t.py"], 1.0, 1, resume=True)  # no mutants yet: a fresh start
+    assert prepared == [module]
+    (where / "mutants").mkdir()
+    tool.run_module(module, ["t.py"], 1.0, 1, resume=True)  # results kept
+    assert prepared == [module]
+    tool.run_module(module, ["t.py"], 1.0, 1)  # without --resume: from scratch
+    assert prepared == [module, module]
 
 
 def test_the_tally_scores_killed_over_the_non_equivalent() -> None:
@@ -117,18 +178,15 @@ def test_the_modules_not_measured_yet_are_named_and_counted() -> None:
     modules, _ = _tool().load_targets()
     text = _DOCS.read_text("utf-8").split("Not measured yet", 1)[1].split("\n\n", 1)[0]
     counted, _, rest = text.partition(" modules in scope")
-    listed, _, compiled_text = rest.partition("), these:")[2].partition(".\nBesides them,")
+    listed = rest.partition("), these:")[2].partition(".\n")[0]
     named: set[str] = set()
     for item in listed.replace("\n", " ").split("`")[1::2]:
         named |= _expand(item)
-    setup = (REPO / "setup.py").read_text("utf-8")
     scope = _scope()
-    compiled = {m for m in scope if f'"{m}"' in setup}
     unmeasured = scope - set(modules)
-    assert named == {_short(m) for m in unmeasured - compiled}
-    assert all(f"{_short(m).rsplit('/', 1)[-1]}.py`" in compiled_text for m in compiled)
+    assert named == {_short(m) for m in unmeasured}
     n_unmeasured, n_scope = counted.split()[-4], counted.split()[-1]
-    assert (int(n_unmeasured), int(n_scope)) == (len(unmeasured - compiled), len(scope))
+    assert (int(n_unmeasured), int(n_scope)) == (len(unmeasured), len(scope))
 
 
 def test_results_of_a_run_stopped_while_mutmut_wrote_its_file(tmp_path: Path) -> None:

@@ -8,7 +8,13 @@ then is "not checked". The table: mutants, killed (a test failed, or the mutant 
 survived (including mutants that no selected test reaches), timeout, equivalent (listed with a
 reason in the targets file), score = killed / (mutants - equivalent).
 
-    python tools/mutation.py [--modules src/navkf/drivers/axis.py,...] [--show]
+mutmut forks each mutant's test run from a process that has run the tests once. A module
+whose tests hold a Zenoh session cannot be measured that way (a session does not survive a
+fork: ``close()`` hangs in the child, every mutant would time out and count as killed): its
+line in the targets file's ``[isolation]`` table says ``"spawn"``, a fresh Python process
+per mutant (mutmut's ``process_isolation``), slower but honest.
+
+    python tools/mutation.py [--modules src/navkf/drivers/axis.py,...] [--show] [--resume]
 """
 
 from __future__ import annotations
@@ -36,11 +42,24 @@ _TIMEOUT = {36, -24, 24, 152, 255}
 _NOT_CHECKED = {None, 2, 34}
 
 
+_ISOLATIONS = ("fork", "forkserver", "spawn")
+
+
 def load_targets(path: Path = TARGETS) -> tuple[dict[str, list[str]], dict[str, str]]:
     data = tomllib.loads(path.read_text("utf-8"))
     modules = {str(k): [str(t) for t in v] for k, v in data.get("modules", {}).items()}
     equivalent = {str(k): str(v) for k, v in data.get("equivalent", {}).items()}
     return modules, equivalent
+
+
+def load_isolation(path: Path = TARGETS) -> dict[str, str]:
+    """Per module, how mutmut starts each mutant's test run (default ``fork``)."""
+    data = tomllib.loads(path.read_text("utf-8"))
+    out = {str(k): str(v) for k, v in data.get("isolation", {}).items()}
+    bad = {k: v for k, v in out.items() if v not in _ISOLATIONS}
+    if bad:
+        raise SystemExit(f"{path.name} [isolation]: not one of {', '.join(_ISOLATIONS)}: {bad}")
+    return out
 
 
 def module_name(path: str) -> str:
@@ -57,7 +76,7 @@ def _copy_pure_src(dest: Path, source: Path = REPO / "src") -> None:
     )
 
 
-def prepare(module: str, tests: list[str]) -> Path:
+def prepare(module: str, tests: list[str], isolation: str = "fork") -> Path:
     """A fresh scratch project for ``module``; returns its folder."""
     where = SCRATCH / module_name(module)
     shutil.rmtree(where, ignore_errors=True)
@@ -73,6 +92,7 @@ def prepare(module: str, tests: list[str]) -> Path:
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
         'pytest_add_cli_args = ["-p", "no:cacheprovider"]',
         'also_copy = ["setup.py"]',
+        f"process_isolation = {json.dumps(isolation)}",
         "",
     ]
     text = (REPO / "pyproject.toml").read_text("utf-8")
@@ -80,8 +100,17 @@ def prepare(module: str, tests: list[str]) -> Path:
     return where
 
 
-def run_module(module: str, tests: list[str], budget_s: float, children: int) -> Path:
-    where = prepare(module, tests)
+def run_module(
+    module: str,
+    tests: list[str],
+    budget_s: float,
+    children: int,
+    isolation: str = "fork",
+    resume: bool = False,
+) -> Path:
+    where = SCRATCH / module_name(module)
+    if not (resume and (where / "mutants").is_dir()):
+        where = prepare(module, tests, isolation)
     env = dict(os.environ)
     # tests/conftest.py finds shared/ beside the repo: the scratch copy is elsewhere
     env.setdefault("NAVKF_SHARED_DATA", str(REPO.parent / "shared" / "data"))
@@ -167,12 +196,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget-s", type=float, default=1800.0, help="per module, seconds")
     parser.add_argument("--children", type=int, default=2, help="mutants tested at once")
     parser.add_argument("--show", action="store_true", help="print each survivor's diff")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on in the module's scratch project (a run its budget cut short): keep the "
+        "results it has, test the mutants it has not",
+    )
     parser.add_argument("--min-score", type=float, default=0.0, help="exit 1 below this %%")
     parser.add_argument(
         "--targets", type=Path, default=TARGETS, help="the targets file (a draft of one)"
     )
     args = parser.parse_args(argv)
     modules, equivalent = load_targets(args.targets)
+    isolation = load_isolation(args.targets)
     chosen = [m.strip() for m in args.modules.replace(" ", ",").split(",") if m.strip()]
     unknown = [m for m in chosen if m not in modules]
     if unknown:
@@ -181,7 +217,14 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[tuple[str, Counter[str]]] = []
     for module in chosen or list(modules):
         started = time.monotonic()
-        where = run_module(module, modules[module], args.budget_s, args.children)
+        where = run_module(
+            module,
+            modules[module],
+            args.budget_s,
+            args.children,
+            isolation.get(module, "fork"),
+            args.resume,
+        )
         codes = results(where, module)
         counts = tally(codes, equivalent)
         rows.append((module, counts))
