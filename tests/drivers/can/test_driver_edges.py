@@ -26,32 +26,9 @@ from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.driver import CanDriver, classify_error_frame, open_bus
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import ConfigError, DriverError
+from tests.drivers.can.fakeclock import WALL_NS, WALL_S, FakeTime
 
 ENCODER = make_codec(CanOptions(), "emulator")
-WALL_S = 1_700_000_000.0  # FakeTime's wall clock (exact in binary: so are WALL_S +- 10.0)
-WALL_NS = 1_700_000_123_000_000_000  # FakeTime.time_ns(): "when navkf read the frame"
-
-
-class FakeTime:
-    """The driver's ``time``: the monotonic clock is set by the test, sleeps are recorded."""
-
-    def __init__(self) -> None:
-        self.now = 1000.0
-        self.sleeps: list[float] = []
-        self.wall_reads = 0
-
-    def monotonic(self) -> float:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.sleeps.append(seconds)
-
-    def time(self) -> float:
-        self.wall_reads += 1
-        return WALL_S
-
-    def time_ns(self) -> int:
-        return WALL_NS
 
 
 class ScriptedBus:

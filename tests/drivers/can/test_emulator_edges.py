@@ -23,25 +23,12 @@ from navkf.drivers.can.codec import make_codec
 from navkf.drivers.can.emulator import CanEmulator
 from navkf.drivers.can.options import CanOptions
 from navkf.errors import ConfigError, DriverError
+from tests.drivers.can.fakeclock import FakeTime
 
 EXPECTED_TARGET = (
     "expected can:INTERFACE:CHANNEL "
     "(e.g. can:socketcan:vcan0, can:slcan:/dev/ttyACM0, can:virtual:demo)"
 )
-
-
-class FakeTime:
-    """The emulator's ``time``: the test (or the bus) moves the clock, sleeps are recorded."""
-
-    def __init__(self) -> None:
-        self.now = 1000.0
-        self.sleeps: list[float] = []
-
-    def monotonic(self) -> float:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.sleeps.append(seconds)
 
 
 class RecordingBus:
