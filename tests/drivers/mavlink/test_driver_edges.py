@@ -282,6 +282,15 @@ def test_udp_silence_is_lost_after_the_timeout(monkeypatch: pytest.MonkeyPatch) 
     assert stats["link"] == "connected" and stats["reconnects"] == 1 and stats["link_lost"] == 1
 
 
+def _tcp_server(backlog: int) -> tuple[socket.socket, int]:
+    """A TCP listener on 127.0.0.1 (a free port; accept bounded at 5 s) and its port."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(backlog)
+    server.settimeout(5)
+    return server, server.getsockname()[1]
+
+
 # -- TCP: a cut packet, a peer that is gone -------------------------------------------------
 
 
@@ -289,11 +298,7 @@ def test_tcp_loss_rejects_the_cut_packet_and_retries_each_period(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(driver_module, "RECONNECT_PERIOD_S", 0.3)
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.bind(("127.0.0.1", 0))
-    server.listen(1)
-    server.settimeout(5)
-    port = server.getsockname()[1]
+    server, port = _tcp_server(1)
     s = Sender()
     driver = new(url=f"tcp:127.0.0.1:{port}")
     try:
@@ -332,11 +337,7 @@ def test_tcp_loss_rejects_the_cut_packet_and_retries_each_period(
 
 def test_tcp_reconnect_waits_for_its_period(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(driver_module, "RECONNECT_PERIOD_S", 0.5)
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.bind(("127.0.0.1", 0))
-    server.listen(2)
-    server.settimeout(5)
-    port = server.getsockname()[1]
+    server, port = _tcp_server(2)
     s = Sender()
     driver = new(url=f"tcp:127.0.0.1:{port}")
     try:
@@ -693,11 +694,7 @@ def test_udp_is_lost_after_exactly_the_link_timeout(monkeypatch: pytest.MonkeyPa
 def test_tcp_reconnects_once_per_period(monkeypatch: pytest.MonkeyPatch) -> None:
     clock = FakeMonotonic()
     monkeypatch.setattr(driver_module, "time", clock)
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.bind(("127.0.0.1", 0))
-    server.listen(4)
-    server.settimeout(5)
-    port = server.getsockname()[1]
+    server, port = _tcp_server(4)
     driver = new(url=f"tcp:127.0.0.1:{port}")
     try:
         driver.open()
@@ -786,11 +783,7 @@ def test_a_tlog_plays_in_real_time(tmp_path: Path) -> None:
 def test_refused_packets_in_one_tcp_read_do_not_hide_the_rest(tmp_path: Path) -> None:
     key_file = tmp_path / "fc.key"
     key_file.write_bytes(KEY)
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.bind(("127.0.0.1", 0))
-    server.listen(1)
-    server.settimeout(5)
-    port = server.getsockname()[1]
+    server, port = _tcp_server(1)
     signed = Sender(key=KEY, timestamp=signing_timestamp(time.time_ns()))
     bad_crc = bytearray(imu(signed, 0))
     bad_crc[-16] ^= 0x55
@@ -876,11 +869,7 @@ def test_tcp_reconnects_are_each_counted_and_restart_the_timeout(
 ) -> None:
     clock = FakeMonotonic()
     monkeypatch.setattr(driver_module, "time", clock)
-    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    server.bind(("127.0.0.1", 0))
-    server.listen(4)
-    server.settimeout(5)
-    port = server.getsockname()[1]
+    server, port = _tcp_server(4)
     driver = new(url=f"tcp:127.0.0.1:{port}")
     try:
         driver.open()
