@@ -77,6 +77,48 @@ def test_odometry_cdr_decodes_to_the_estimate() -> None:
         assert np.count_nonzero(cov - np.diag(np.diag(cov))) == 0  # nothing off the diagonal
 
 
+LAST_NS = (2**31 - 1) * 1_000_000_000 + 999_999_999  # 2038-01-19T03:14:07.999999999Z
+FIRST_NS = -(2**31) * 1_000_000_000
+
+
+@pytest.mark.parametrize(
+    ("stamp_ns", "sec", "nanosec"),
+    [(LAST_NS, 2**31 - 1, 999_999_999), (FIRST_NS, -(2**31), 0), (-1, -1, 999_999_999)],
+    ids=["last", "first", "just-before-the-epoch"],
+)
+def test_every_message_takes_the_stamps_of_a_ros_time(
+    stamp_ns: int, sec: int, nanosec: int
+) -> None:
+    b = builder()
+    at = ESTIMATE._replace(stamp_ns=stamp_ns)
+    decoded = [
+        TS.deserialize_cdr(b.odometry_cdr(at), "nav_msgs/msg/Odometry"),
+        TS.deserialize_cdr(b.accel_bias_cdr(at), "geometry_msgs/msg/Vector3Stamped"),
+        TS.deserialize_cdr(
+            b.diagnostics_cdr(Status(stamp_ns, "ok"), "/navkf"),
+            "diagnostic_msgs/msg/DiagnosticArray",
+        ),
+    ]
+    for msg in decoded:
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nanosec)
+
+
+@pytest.mark.parametrize("stamp_ns", [LAST_NS + 1, FIRST_NS - 1], ids=["after-2038", "before"])
+def test_a_stamp_past_a_ros_times_int32_seconds_is_a_value_error(stamp_ns: int) -> None:
+    b = builder()
+    at = ESTIMATE._replace(stamp_ns=stamp_ns)
+    builds = [
+        lambda: b.odometry_cdr(at),
+        lambda: b.accel_bias_cdr(at),
+        lambda: b.diagnostics_cdr(Status(stamp_ns, "ok"), "/navkf"),
+        lambda: b.imu(AccelSample(stamp_ns, 0.1)),
+        lambda: b.point(PositionFix(stamp_ns, 1.0, 0.5)),
+    ]
+    for build in builds:
+        with pytest.raises(ValueError, match=r"out of a ROS Time's int32 seconds"):
+            build()
+
+
 def test_builder_reuse_leaves_nothing_of_the_previous_estimate() -> None:
     b = builder()
     b.odometry_cdr(ESTIMATE)

@@ -172,9 +172,20 @@ def to_plain(message: Any) -> Any:
     return message
 
 
-def _time(stamp_ns: int) -> Any:
+_SEC_MIN, _SEC_MAX = -(2**31), 2**31 - 1  # builtin_interfaces/Time.sec is an int32
+
+
+def split_stamp(stamp_ns: int) -> tuple[int, int]:
+    """``(sec, nanosec)`` of a ROS ``Time``; ValueError past its int32 seconds (2038)."""
     sec = stamp_ns // _NS
-    return _T["builtin_interfaces/msg/Time"](sec=sec, nanosec=stamp_ns - sec * _NS)
+    if not _SEC_MIN <= sec <= _SEC_MAX:
+        raise ValueError(f"stamp {stamp_ns} ns is out of a ROS Time's int32 seconds")
+    return sec, stamp_ns - sec * _NS
+
+
+def _time(stamp_ns: int) -> Any:
+    sec, nanosec = split_stamp(stamp_ns)
+    return _T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
 
 
 def _header(stamp_ns: int, frame_id: str) -> Any:
@@ -239,9 +250,7 @@ class MessageBuilder:
     def odometry(self, estimate: Estimate) -> Any:
         msg = self._odometry
         stamp = msg.header.stamp
-        ns = int(estimate.stamp_ns)
-        stamp.sec = ns // _NS
-        stamp.nanosec = ns - stamp.sec * _NS
+        stamp.sec, stamp.nanosec = split_stamp(int(estimate.stamp_ns))
         msg.pose.pose.position.x = float(estimate.position_m)
         msg.pose.covariance[0] = float(estimate.position_std_m) ** 2
         msg.twist.twist.linear.x = float(estimate.velocity_mps)
@@ -254,9 +263,7 @@ class MessageBuilder:
     def accel_bias(self, estimate: Estimate) -> Any:
         msg = self._bias
         stamp = msg.header.stamp
-        ns = int(estimate.stamp_ns)
-        stamp.sec = ns // _NS
-        stamp.nanosec = ns - stamp.sec * _NS
+        stamp.sec, stamp.nanosec = split_stamp(int(estimate.stamp_ns))
         msg.vector.x = float(estimate.accel_bias_mps2)
         return msg
 

@@ -192,7 +192,7 @@ class Ros2Face:
         if not self.odometry.skip():
             try:
                 odometry = builder.odometry_cdr(estimate)
-            except (ValueError, TypeError, OverflowError, KeyError):  # a stamp out of range
+            except (ValueError, TypeError, OverflowError, KeyError):  # e.g. a stamp out of range
                 self.counters["ros2_encode_errors"] += 1
             else:
                 self._put(self.odometry, odometry, "ros2_odometry_put")
