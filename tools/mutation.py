@@ -43,6 +43,10 @@ _NOT_CHECKED = {None, 2, 34}
 
 
 _ISOLATIONS = ("fork", "forkserver", "spawn")
+TEST_TIMEOUT_S = 120
+"""A test a mutant hangs fails after this (pytest-timeout): killed, as by mutmut's own timeout,
+without waiting that one out (15 times the clean run, minutes for a suite holding Zenoh
+sessions). The clean run goes first: a test slower than this on the real code stops the module."""
 
 
 def load_targets(path: Path = TARGETS) -> tuple[dict[str, list[str]], dict[str, str]]:
@@ -76,7 +80,9 @@ def _copy_pure_src(dest: Path, source: Path = REPO / "src") -> None:
     )
 
 
-def prepare(module: str, tests: list[str], isolation: str = "fork") -> Path:
+def prepare(
+    module: str, tests: list[str], isolation: str = "fork", test_timeout_s: int = TEST_TIMEOUT_S
+) -> Path:
     """A fresh scratch project for ``module``; returns its folder."""
     where = SCRATCH / module_name(module)
     shutil.rmtree(where, ignore_errors=True)
@@ -90,7 +96,7 @@ def prepare(module: str, tests: list[str], isolation: str = "fork") -> Path:
         'source_paths = ["src"]',
         f"only_mutate = [{json.dumps(module)}]",
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-        'pytest_add_cli_args = ["-p", "no:cacheprovider"]',
+        f'pytest_add_cli_args = ["-p", "no:cacheprovider", "--timeout={test_timeout_s}"]',
         'also_copy = ["setup.py"]',
         f"process_isolation = {json.dumps(isolation)}",
         "",

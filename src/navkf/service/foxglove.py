@@ -52,12 +52,10 @@ class _Listener(ServerListener):
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.subscriptions = 0
-        self.subscribes = 0
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         with self.lock:
             self.subscriptions += 1
-            self.subscribes += 1
 
     def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
         with self.lock:
