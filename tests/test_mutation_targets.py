@@ -64,7 +64,12 @@ def test_the_scratch_project_names_its_isolation(
         assert config["only_mutate"] == ["src/navkf/drivers/axis.py"]
         assert config["pytest_add_cli_args_test_selection"] == ["tests/drivers/test_axis.py"]
         # a test a mutant hangs fails after 2 min, well before the suite's own 5 min bound
-        assert config["pytest_add_cli_args"] == ["-p", "no:cacheprovider", "--timeout=120"]
+        assert config["pytest_add_cli_args"] == [
+            "-p",
+            "no:cacheprovider",
+            "--timeout=120",
+            "--timeout-method=thread",
+        ]
 
 
 def test_resume_goes_on_in_the_scratch_project_a_budget_cut_short(

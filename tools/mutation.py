@@ -46,7 +46,9 @@ _ISOLATIONS = ("fork", "forkserver", "spawn")
 TEST_TIMEOUT_S = 120
 """A test a mutant hangs fails after this (pytest-timeout): killed, as by mutmut's own timeout,
 without waiting that one out (15 times the clean run, minutes for a suite holding Zenoh
-sessions). The clean run goes first: a test slower than this on the real code stops the module."""
+sessions). The clean run goes first: a test slower than this on the real code stops the module.
+The ``thread`` method ends the whole test process (exit 1), so a call stuck in native code (a
+Zenoh close) is ended too, where the ``signal`` one waits for Python to run again."""
 
 
 def load_targets(path: Path = TARGETS) -> tuple[dict[str, list[str]], dict[str, str]]:
@@ -96,7 +98,8 @@ def prepare(
         'source_paths = ["src"]',
         f"only_mutate = [{json.dumps(module)}]",
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-        f'pytest_add_cli_args = ["-p", "no:cacheprovider", "--timeout={test_timeout_s}"]',
+        f'pytest_add_cli_args = ["-p", "no:cacheprovider", "--timeout={test_timeout_s}", '
+        '"--timeout-method=thread"]',
         'also_copy = ["setup.py"]',
         f"process_isolation = {json.dumps(isolation)}",
         "",
