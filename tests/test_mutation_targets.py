@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib.util
+import os
+import subprocess
 import sys
 import tomllib
 from collections import Counter
@@ -69,7 +71,13 @@ def test_the_scratch_project_names_its_isolation(
             "no:cacheprovider",
             "--timeout=120",
             "--timeout-method=thread",
+            "-p",
+            "mutation_exit",
         ]
+        assert config["also_copy"] == ["setup.py", "mutation_exit.py"]
+        assert (where / "mutation_exit.py").read_bytes() == (
+            REPO / "tools" / "mutation_exit.py"
+        ).read_bytes()
 
 
 def test_resume_goes_on_in_the_scratch_project_a_budget_cut_short(
@@ -208,3 +216,30 @@ def test_results_of_a_run_stopped_while_mutmut_wrote_its_file(tmp_path: Path) ->
         tool.results(tmp_path, "src/m.py")
     meta.write_text('{"exit_code_by_key": {"m.x__mutmut_1": 3}}', "utf-8")
     assert tool.results(tmp_path, "src/m.py") == {"m.x__mutmut_1": 3}
+
+
+@pytest.mark.parametrize(("body", "code"), [("assert True", 0), ("assert False", 1)])
+def test_a_mutants_test_process_exits_with_pytests_code_though_a_thread_holds_it(
+    tmp_path: Path, body: str, code: int
+) -> None:
+    """A non-daemon thread that never ends (as an unclosed session's can) would keep the
+    interpreter from exiting; under a mutant the plugin ends the process with pytest's code."""
+    (tmp_path / "test_held.py").write_text(
+        "import threading\n"
+        "def test_held():\n"
+        "    threading.Thread(target=threading.Event().wait).start()\n"
+        f"    {body}\n",
+        "utf-8",
+    )
+    env = dict(os.environ, MUTANT_UNDER_TEST="navkf.m.x_f__mutmut_1")
+    env["PYTHONPATH"] = str(REPO / "tools")
+    args = ["-q", "-p", "no:cacheprovider", "-p", "mutation_exit", "test_held.py"]
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", *args],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == code, done.stdout

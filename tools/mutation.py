@@ -92,6 +92,9 @@ def prepare(
     _copy_pure_src(where / "src")
     (where / "tests").symlink_to(REPO / "tests")
     shutil.copy2(REPO / "setup.py", where / "setup.py")  # tests/conftest.py reads HOT_PATH
+    # a mutant's test process exits as its session ends: an unclosed Zenoh session left by a
+    # failed test can hang the interpreter's exit, which mutmut would wait out as a timeout
+    shutil.copy2(REPO / "tools" / "mutation_exit.py", where / "mutation_exit.py")
     config = [
         "",
         "[tool.mutmut]",
@@ -99,8 +102,8 @@ def prepare(
         f"only_mutate = [{json.dumps(module)}]",
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
         f'pytest_add_cli_args = ["-p", "no:cacheprovider", "--timeout={test_timeout_s}", '
-        '"--timeout-method=thread"]',
-        'also_copy = ["setup.py"]',
+        '"--timeout-method=thread", "-p", "mutation_exit"]',
+        'also_copy = ["setup.py", "mutation_exit.py"]',
         f"process_isolation = {json.dumps(isolation)}",
         "",
     ]

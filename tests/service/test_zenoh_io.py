@@ -589,16 +589,63 @@ def test_a_router_answering_the_probe_within_the_bound_stays_linked() -> None:
         assert set(seen) == {1}
 
 
+class _ClosingSession:
+    """A real session whose ``close`` first notes which probe threads are still running."""
+
+    def __init__(self, session: zenoh.Session, *, refuse: bool = False) -> None:
+        self._session = session
+        self.refuse = refuse  # a stand-in for a close zenoh refuses (a real one does not)
+        self.probes_at_close: set[threading.Thread] | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._session, name)
+
+    def close(self) -> None:
+        self.probes_at_close = set(_probes_alive())
+        if self.refuse:
+            raise zenoh.ZError("the router went away")
+        self._session.close()  # type: ignore[no-untyped-call]
+
+
 def test_close_waits_for_a_probe_in_flight() -> None:
     """A get the router never answers is in flight: close returns once the probe has ended
-    (its get bounded by the 1.5 s timeout), never leaving it running on a closed session."""
+    (its get bounded by the 1.5 s timeout), never closing the session under it."""
     probes = set(_probes_alive())
-    with _probed(delay_s=None, ok=True) as (transport, answerer):
-        assert _until(lambda: answerer.queries == 1, 3.0)
-        t0 = time.monotonic()
-        transport.close()
-        assert set(_probes_alive()) == probes
-        assert time.monotonic() - t0 < zenoh_io.PROBE_TIMEOUT_S + 0.5
+    endpoint = _endpoint()
+    with _router(endpoint) as router:
+        answerer = _LinkAnswerer(router, "car", None, True)
+        session = _ClosingSession(open_session(ZenohSettings(connect=(endpoint,))))
+        try:
+            transport = ServiceTransport(session, "car")  # type: ignore[arg-type]
+            assert _until(lambda: answerer.queries == 1, 3.0)
+            t0 = time.monotonic()
+            transport.close()
+            assert session.probes_at_close == probes  # the probe had ended before the close
+            assert set(_probes_alive()) == probes
+            assert time.monotonic() - t0 < zenoh_io.PROBE_TIMEOUT_S + 0.5
+        finally:
+            answerer.close()
+            if session.probes_at_close is None:
+                session.close()
+
+
+def test_a_session_that_fails_to_close_is_a_transport_error_after_the_token_is_withdrawn() -> None:
+    """zenoh refusing the close (a stand-in: a real session does not refuse) is one
+    :class:`TransportError` naming what failed; the token was withdrawn before it."""
+    endpoint = _endpoint()
+    session = _ClosingSession(open_session(ZenohSettings(listen=(endpoint,))), refuse=True)
+    try:
+        transport = ServiceTransport(session, "car")  # type: ignore[arg-type]
+        with _viewer(endpoint) as viewer:
+            assert _until(lambda: alive_elsewhere(viewer, "car", 1.0) == "navkf/car/alive")
+            with pytest.raises(
+                TransportError, match=r"^closing zenoh session: the router went away$"
+            ):
+                transport.close()
+            assert alive_elsewhere(viewer, "car", 1.0) is None
+    finally:
+        session.refuse = False
+        session.close()
 
 
 def test_the_probe_asks_once_a_second() -> None:

@@ -51,7 +51,6 @@ def alive_behind(
         settings = ZenohSettings(
             listen=(),
             connect=(endpoint,),
-            explicit=frozenset({"connect"}),
             tls=tls,
             connect_timeout_s=timeout_s,
         )
@@ -99,7 +98,6 @@ class ServiceTransport:
         self._status_key = status_key(vehicle)
         self._latest: dict[str, bytes | None] = {self._estimate_key: None, self._status_key: None}
         self._lock = threading.Lock()
-        self._closed = False
         with zenoh_errors("cannot declare zenoh publishers"):
             # express: no batching, each estimate leaves at once (latency over throughput)
             self._estimate_pub = session.declare_publisher(
@@ -192,11 +190,9 @@ class ServiceTransport:
         return []
 
     def close(self) -> None:
-        """Withdraw the token first (subscribers see the vehicle go), then everything else."""
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
+        """Withdraw the token first (subscribers see the vehicle go), then everything else.
+
+        Closing again does nothing more: zenoh undeclares and closes only once."""
         self._probe_stop.set()
         self._probe.join(PROBE_TIMEOUT_S + 0.5)  # at most one get in flight
         entities: list[Any] = [self._token, *self._queryables, self._estimate_pub, self._status_pub]
