@@ -19,6 +19,7 @@ import subprocess
 import sys
 import termios
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -171,6 +172,16 @@ def terminal_sigint() -> None:
     inherits that (CI may run so): a test that sends SIGINT restores the default first.
     """
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def until(condition: Callable[[], bool], timeout_s: float = 5.0, poll_s: float = 0.005) -> bool:
+    """Whether ``condition()`` came true within ``timeout_s`` (polled every ``poll_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(poll_s)
+    return True
 
 
 def free_port() -> int:

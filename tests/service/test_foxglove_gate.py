@@ -25,6 +25,7 @@ from websockets.sync.server import Server, ServerConnection, serve
 from navkf.errors import TransportError
 from navkf.service import foxglove_gate
 from navkf.service.foxglove_gate import Gate
+from tests.conftest import until
 
 PROTOCOL = "navkf-test.v1"
 VIEWERS = 8
@@ -33,15 +34,6 @@ MESSAGE_BYTES = 64 * 1024
 BACKLOG = 1024
 
 pytestmark = pytest.mark.timeout(10)  # each test takes well under a second: a hang is a failure
-
-
-def _until(condition: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.002)
-    return True
 
 
 class Upstream:
@@ -143,7 +135,7 @@ def test_messages_are_relayed_both_ways_with_the_subprotocol() -> None:
         assert upstream.subprotocols == [PROTOCOL]  # the gate asked the SDK for it too
         assert upstream.extensions == [None]  # and offered it no compression
         assert upstream.received == ['{"op": "subscribe"}', b"\x01\x02\x03"]
-        assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+        assert until(lambda: gate.stats()["foxglove_clients"] == 0)
         assert gate.stats() == _nothing_counted(0)
         assert gate.counters["foxglove_connections"] == 1
         assert gate.counters["foxglove_gate_errors"] == 0
@@ -157,7 +149,7 @@ def test_the_upstream_closing_closes_the_viewer_normally() -> None:
     with _gate(hello_then_close) as (gate, _), _viewer(gate) as viewer:
         assert viewer.recv(timeout=2.0) == "hello"
         assert _closed_with(viewer) == 1000
-        assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+        assert until(lambda: gate.stats()["foxglove_clients"] == 0)
         assert gate.stats() == _nothing_counted(0)
 
 
@@ -204,13 +196,13 @@ def test_one_viewer_more_than_the_maximum_is_refused_at_the_handshake() -> None:
                 "foxglove_refused": 2,
             }
             viewers.pop().close()  # one leaves: the next one is let in
-            assert _until(lambda: gate.stats()["foxglove_clients"] == VIEWERS - 1)
+            assert until(lambda: gate.stats()["foxglove_clients"] == VIEWERS - 1)
             viewers.append(stack.enter_context(_viewer(gate)))
             viewers[-1].send("again")
             assert viewers[-1].recv(timeout=2.0) == "again"
             assert gate.stats()["foxglove_clients"] == VIEWERS
             assert gate.counters["foxglove_connections"] == VIEWERS + 1
-        assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+        assert until(lambda: gate.stats()["foxglove_clients"] == 0)
         assert gate.stats()["foxglove_refused"] == 2
 
 
@@ -235,14 +227,14 @@ def test_a_bigger_message_closes_that_viewer_with_1009(message: list[bytes]) -> 
         with _viewer(gate) as other, _viewer(gate) as viewer:
             viewer.send(message[0] if len(message) == 1 else iter(message))
             assert _closed_with(viewer) == 1009
-            assert _until(lambda: gate.stats()["foxglove_clients"] == 1)
+            assert until(lambda: gate.stats()["foxglove_clients"] == 1)
             assert gate.stats() == {**_nothing_counted(1), "foxglove_too_big": 1}
             other.send("still here")  # the other viewer is not affected
             assert other.recv(timeout=2.0) == "still here"
             with _viewer(gate) as again:
                 again.send(message[0] if len(message) == 1 else iter(message))
                 assert _closed_with(again) == 1009
-            assert _until(lambda: gate.stats()["foxglove_too_big"] == 2)
+            assert until(lambda: gate.stats()["foxglove_too_big"] == 2)
             assert gate.stats() == {**_nothing_counted(1), "foxglove_too_big": 2}
         assert upstream.received == ["still here"]  # nothing of the big one reached the SDK
 
@@ -270,7 +262,7 @@ def test_a_viewer_that_falls_the_backlog_behind_is_aborted(
         for _ in range(2):
             with _viewer(gate) as viewer:
                 code = _closed_with(viewer)
-                assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+                assert until(lambda: gate.stats()["foxglove_clients"] == 0)
             if dropped:
                 assert code is None  # aborted: not even a close frame
             else:
@@ -290,7 +282,7 @@ def test_an_unreachable_upstream_closes_the_viewer_and_is_counted(
                 for _ in range(2):
                     with _viewer(gate) as viewer:
                         assert _closed_with(viewer) == 1000
-                        assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+                        assert until(lambda: gate.stats()["foxglove_clients"] == 0)
             assert gate.counters["foxglove_gate_errors"] == 2
             assert gate.stats() == _nothing_counted(0)
         finally:
@@ -349,7 +341,7 @@ def test_websockets_per_connection_lines_are_debug_only(caplog: pytest.LogCaptur
             raw.sendall(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")  # not a WebSocket handshake
             raw.settimeout(2.0)
             assert raw.recv(64).startswith(b"HTTP/1.1 426")
-        assert _until(lambda: any(r.name.startswith("navkf.service.") for r in caplog.records))
+        assert until(lambda: any(r.name.startswith("navkf.service.") for r in caplog.records))
     mine = [r for r in caplog.records if r.name == "navkf.service.foxglove_gate"]
     assert mine  # websockets said something about the failed handshake ...
     assert {r.levelno for r in mine} == {logging.DEBUG}  # ... at DEBUG only
@@ -399,7 +391,7 @@ def test_an_upstream_that_never_answers_the_handshake_is_given_up(
                 assert _closed_with(viewer) == 1000
                 assert 0.1 < time.monotonic() - started < 1.5
             assert gate.counters["foxglove_gate_errors"] == 1
-            assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+            assert until(lambda: gate.stats()["foxglove_clients"] == 0)
         finally:
             gate.close()
 
@@ -435,7 +427,7 @@ def test_a_frame_announced_too_big_is_refused_without_reading_it() -> None:
         # the end of the stream answered by the end of ours (an idle SDK sends nothing that
         # would make websockets enforce its close timeout: it would wait for its next ping)
         raw.shutdown(socket.SHUT_WR)
-        assert _until(lambda: gate.stats()["foxglove_clients"] == 0, 1.0)
+        assert until(lambda: gate.stats()["foxglove_clients"] == 0, 1.0)
         assert gate.stats() == {**_nothing_counted(0), "foxglove_too_big": 1}
         assert upstream.received == []
 
@@ -459,7 +451,7 @@ def test_a_viewer_that_leaves_the_close_unanswered_is_cut_off_after_the_close_ti
         assert received[0] == 0x88
         assert int.from_bytes(received[2:4], "big") == 1000
         assert 0.2 < elapsed < 1.5  # the gate waited CLOSE_TIMEOUT_S for the answer, no more
-        assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+        assert until(lambda: gate.stats()["foxglove_clients"] == 0)
         assert gate.stats() == _nothing_counted(0)
 
 
@@ -472,7 +464,7 @@ def test_an_upstream_closing_with_an_error_closes_the_viewer_normally_uncounted(
     quiet = caplog.at_level(logging.DEBUG, logger="navkf.service.foxglove_gate")
     with quiet, _gate(fail) as (gate, _), _viewer(gate) as viewer:
         assert _closed_with(viewer) == 1000
-        assert _until(lambda: gate.stats()["foxglove_clients"] == 0)
+        assert until(lambda: gate.stats()["foxglove_clients"] == 0)
         assert gate.counters["foxglove_gate_errors"] == 0
         assert gate.stats() == _nothing_counted(0)
     # the gate closed (it waits for the relays): each ended cleanly, none failed

@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,21 +21,12 @@ from navkf.errors import LogError, LogFormatError
 from navkf.logs import LogReader, LogWriter
 from navkf.logs.reader import RawMessage
 from navkf.service.log_sink import DropBuffer, LogSink
-from tests.conftest import run_python
+from tests.conftest import run_python, until
 
 pytestmark = pytest.mark.timeout(60)
 
 ACCEL = "/navkf/accel"
 FULL_WARNING = "log buffer full: dropping log messages (counted as log_dropped)"
-
-
-def _until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def _raw(stamp_ns: int, accel: float = 0.5) -> tuple[str, bytes, int, int]:
@@ -134,8 +124,8 @@ def test_the_thread_drains_and_flushes_while_the_sink_is_open(tmp_path: Path) ->
     sink = LogSink(LogWriter(path, flush_interval_s=0.05))
     try:
         sink.offer(_raw(1_000))
-        assert _until(lambda: not sink.buffer.items, 0.6), "not drained within 0.6 s"
-        assert _until(lambda: sink.counters()["log_messages"] == 1, 2.0), "chunk not flushed"
+        assert until(lambda: not sink.buffer.items, 0.6), "not drained within 0.6 s"
+        assert until(lambda: sink.counters()["log_messages"] == 1, 2.0), "chunk not flushed"
         assert sink.counters()["log_bytes"] == path.stat().st_size  # on disk before close
     finally:
         assert sink.close(5.0)
@@ -188,7 +178,7 @@ def test_the_paths_follow_rotation_while_open_and_after_close(tmp_path: Path) ->
     assert sink.paths == first and len(first) == 1
     sink.offer(_raw(1_000))
     sink.offer(_raw(2_000))  # the first chunk closed the file past 1 byte: a second file
-    assert _until(lambda: len(sink.paths) == 2, 2.0)
+    assert until(lambda: len(sink.paths) == 2, 2.0)
     assert sink.paths == writer.paths
     returned = sink.paths
     returned.clear()  # a copy: the sink's list is not the caller's
@@ -229,11 +219,11 @@ def test_write_errors_are_counted_and_reported_once_per_kind(
     with caplog.at_level(logging.DEBUG, logger="navkf.service"):
         for topic in ("/disk", "/disk", "/format"):
             sink.offer((topic, b"{}", 1, 1))
-        assert _until(lambda: sink.errors == 3)
+        assert until(lambda: sink.errors == 3)
         # a LogError says what failed itself: its text as it is, without the class name
         assert sink.last_error == "errors.mcap: a log problem"
         sink.offer(("/bug", b"{}", 2, 2))
-        assert _until(lambda: sink.errors == 4)
+        assert until(lambda: sink.errors == 4)
         assert sink.last_error == "KeyError: 'oops'"
         sink.offer(("/other", b"{}", 3, 3))
         sink.offer(("/bug", b"{}", 4, 4))
@@ -283,12 +273,12 @@ def test_messages_of_a_chunk_the_disk_refused_are_counted_lost(tmp_path: Path) -
     sink = LogSink(writer, drain_interval_s=0.01)
     for i in range(3):
         sink.offer(_raw(i * 1_000))
-    assert _until(lambda: sink.counters()["log_messages"] == 3)  # one chunk, flushed by age
+    assert until(lambda: sink.counters()["log_messages"] == 3)  # one chunk, flushed by age
     size = path.stat().st_size
     writer.full = True
     sink.offer(_raw(10_000))
     sink.offer(_raw(11_000))
-    assert _until(lambda: sink.counters()["log_lost"] == 2)  # their chunk: refused, counted
+    assert until(lambda: sink.counters()["log_lost"] == 2)  # their chunk: refused, counted
     assert sink.errors == 1
     assert sink.last_error == f"{path}: cannot write log: No space left on device"
     assert sink.close(5.0) is False  # nor can the summary be written
@@ -316,9 +306,9 @@ def test_a_failing_age_flush_is_counted_and_the_thread_goes_on(
     path = tmp_path / "flush.mcap"
     sink = LogSink(_BadFlush(path), drain_interval_s=0.01)
     with caplog.at_level(logging.ERROR, logger="navkf.service"):
-        assert _until(lambda: sink.errors >= 2), "the periodic flush is not called each round"
+        assert until(lambda: sink.errors >= 2), "the periodic flush is not called each round"
         sink.offer(_raw(1))
-        assert _until(lambda: not sink.buffer.items)
+        assert until(lambda: not sink.buffer.items)
         assert sink.close(5.0) is True
     assert sink.last_error == "RuntimeError: flush bug"
     assert _records(caplog, logging.ERROR) == [
@@ -406,7 +396,7 @@ def test_close_gives_a_stuck_thread_the_time_asked_then_says_so(
         assert not writer.closed
     finally:
         writer.release.set()
-    assert _until(lambda: sink.finished)  # the disk came back: the thread finished the file
+    assert until(lambda: sink.finished)  # the disk came back: the thread finished the file
     assert writer.closed
 
 
@@ -423,7 +413,7 @@ def test_close_waits_ten_seconds_for_a_stuck_thread_by_default(tmp_path: Path) -
         assert sink.last_error == "log writer thread still busy after 10 s"
     finally:
         writer.release.set()
-    assert _until(lambda: sink.finished)
+    assert until(lambda: sink.finished)
 
 
 HUNG_SCRIPT = """

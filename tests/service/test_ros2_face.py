@@ -16,7 +16,7 @@ import contextlib
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -30,7 +30,7 @@ from navkf.config.zenoh import ZenohSettings, open_session
 from navkf.core.samples import Estimate, Status
 from navkf.errors import TransportError
 from navkf.service.ros2 import PUBLISHER_QOS, Ros2Face, Ros2Names
-from tests.conftest import free_port
+from tests.conftest import free_port, until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -74,15 +74,6 @@ STATUS = Status(
     sources={"sim": {"rate_hz": 50.0}},
     events=["gps lost"],
 )
-
-
-def _until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 @dataclass
@@ -155,7 +146,7 @@ def link() -> Iterator[Link]:
         viewer = open_session(ZenohSettings(listen=(), connect=(endpoint,)))
         try:
             zid = str(daemon.info.zid())
-            assert _until(lambda: zid in {str(z) for z in viewer.info.peers_zid()})
+            assert until(lambda: zid in {str(z) for z in viewer.info.peers_zid()})
             yield Link(daemon, Viewer(viewer), zid)
         finally:
             viewer.close()  # type: ignore[no-untyped-call]
@@ -176,7 +167,7 @@ def _known_to_daemon(link: Link, key: str) -> None:
     """Wait until the daemon's session knows the viewer's subscriber on ``key``."""
     probe = link.daemon.declare_publisher(key)
     try:
-        assert _until(lambda: bool(getattr(probe.matching_status, "matching", False)))
+        assert until(lambda: bool(getattr(probe.matching_status, "matching", False)))
     finally:
         probe.undeclare()  # type: ignore[no-untyped-call]
 
@@ -271,7 +262,7 @@ def test_the_node_and_its_publishers_are_on_the_graph_until_close(link: Link) ->
     viewer.watch_tokens()
     face = Ros2Face(link.daemon, NAMES, HARDWARE)
     try:
-        assert _until(lambda: len(viewer.token_events()) >= 4)
+        assert until(lambda: len(viewer.token_events()) >= 4)
         time.sleep(0.1)  # nothing more comes
         assert sorted(viewer.token_events()) == sorted(("put", k) for k in [node, *publishers])
         # a liveliness get (what `ros2 node list` does on rmw_zenoh) answers the same 4 keys
@@ -283,7 +274,7 @@ def test_the_node_and_its_publishers_are_on_the_graph_until_close(link: Link) ->
         assert got == sorted([node, *publishers])
     finally:
         face.close()
-    assert _until(lambda: len(viewer.token_events()) >= 8)
+    assert until(lambda: len(viewer.token_events()) >= 8)
     # tokens last declared go first, the node's last: a tool never sees a publisher without node
     assert viewer.token_events()[4:] == [("delete", k) for k in [*reversed(publishers), node]]
     # the publishers are gone too, and a second close changes nothing
@@ -303,14 +294,14 @@ def test_close_withdraws_what_is_left_when_zenoh_already_dropped_a_token_or_publ
     viewer.watch_tokens()
     face = Ros2Face(link.daemon, NAMES, HARDWARE)
     try:
-        assert _until(lambda: len(viewer.token_events()) >= 4)
+        assert until(lambda: len(viewer.token_events()) >= 4)
         # the odometry publisher's token is already gone, and the bias publisher
         face.odometry.token.undeclare()
         face.accel_bias.publisher.undeclare()  # type: ignore[no-untyped-call]
-        assert _until(lambda: len(viewer.token_events()) >= 5)
+        assert until(lambda: len(viewer.token_events()) >= 5)
     finally:
         face.close()  # raises nothing
-    assert _until(lambda: len(viewer.token_events()) >= 8)
+    assert until(lambda: len(viewer.token_events()) >= 8)
     time.sleep(0.05)
     assert viewer.token_events()[4:] == [
         ("delete", _publisher_token(zid, 1, "odometry", ODOMETRY_TYPE)),
@@ -338,11 +329,11 @@ def test_the_publishers_are_reliable_drop_odometry_express_only(link: Link) -> N
             assert endpoint.publisher.reliability == zenoh.Reliability.RELIABLE
             assert endpoint.publisher.congestion_control == zenoh.CongestionControl.DROP
         _subscribed(link, ODOMETRY_KEY, BIAS_KEY, STATUS_KEY)
-        assert _until(lambda: all(e.matched for e in face.endpoints))
+        assert until(lambda: all(e.matched for e in face.endpoints))
         face.publish_estimate(ESTIMATE)
         face.publish_status(STATUS)
         viewer = link.viewer
-        assert _until(lambda: len(viewer.heard) >= 3)
+        assert until(lambda: len(viewer.heard) >= 3)
         (odometry,), (bias,), (status,) = (
             viewer.of(k) for k in (ODOMETRY_KEY, BIAS_KEY, STATUS_KEY)
         )
@@ -374,7 +365,7 @@ def test_estimates_arrive_as_odometry_and_bias_numbered_from_one(link: Link) -> 
         assert face.odometry.sequence_number == 3
         assert face.accel_bias.sequence_number == 3
         assert face.status.sequence_number == 0
-        assert _until(lambda: len(viewer.heard) >= 6)
+        assert until(lambda: len(viewer.heard) >= 6)
         time.sleep(0.05)
         odometry, bias = viewer.of(ODOMETRY_KEY), viewer.of(BIAS_KEY)
         assert len(odometry) == 3
@@ -411,7 +402,7 @@ def test_status_arrives_as_one_diagnostic_status_named_by_the_node(link: Link) -
         face.publish_status(Status(3_000_000_000, "ok"))
         after = time.time_ns()
         assert face.counters == _counters(ros2_status_put=2)
-        assert _until(lambda: len(viewer.heard) >= 2)
+        assert until(lambda: len(viewer.heard) >= 2)
         first, second = viewer.of(STATUS_KEY)
         for n, heard in enumerate((first, second), 1):
             seq, stamp, size, gid = _attachment(heard)
@@ -446,7 +437,7 @@ def test_the_status_of_a_node_in_the_root_namespace_is_named_slash_node(link: Li
             f"{DDS[STATUS_TYPE]}/{HASH[STATUS_TYPE]}/{QOS}"
         )
         face.publish_status(Status(1, "invalid"))
-        assert _until(lambda: len(link.viewer.heard) >= 1)
+        assert until(lambda: len(link.viewer.heard) >= 1)
         msg = _decode(link.viewer.of(key)[0].payload, STATUS_TYPE)
         assert msg.header.frame_id == "map"
         assert (msg.status[0].name, msg.status[0].level) == ("/navkf", 2)
@@ -470,12 +461,12 @@ def test_an_unwatched_topic_numbers_its_messages_and_sends_nothing(link: Link) -
         assert [e.sequence_number for e in face.endpoints] == [3, 3, 2]
         # a subscriber to the odometry alone: the odometry goes on from number 4, nothing else
         _subscribed(link, ODOMETRY_KEY)
-        assert _until(lambda: face.odometry.matched)
+        assert until(lambda: face.odometry.matched)
         face.publish_estimate(ESTIMATE)
         face.publish_status(STATUS)
         assert face.counters == _counters(ros2_odometry_put=1)
         assert [e.sequence_number for e in face.endpoints] == [4, 4, 3]
-        assert _until(lambda: len(viewer.heard) >= 1)
+        assert until(lambda: len(viewer.heard) >= 1)
         time.sleep(0.05)
         (heard,) = viewer.heard
         assert heard.key == ODOMETRY_KEY
@@ -486,12 +477,12 @@ def test_a_subscriber_that_leaves_stops_the_sending(link: Link) -> None:
     viewer = link.viewer
     with _face(link) as face:
         subscriber = viewer.on(BIAS_KEY)
-        assert _until(lambda: face.accel_bias.matched)
+        assert until(lambda: face.accel_bias.matched)
         face.publish_estimate(ESTIMATE)
         assert face.counters == _counters(ros2_accel_bias_put=1)
-        assert _until(lambda: len(viewer.heard) >= 1)
+        assert until(lambda: len(viewer.heard) >= 1)
         subscriber.undeclare()
-        assert _until(lambda: not face.accel_bias.matched)
+        assert until(lambda: not face.accel_bias.matched)
         face.publish_estimate(ESTIMATE)
         assert face.counters == _counters(ros2_accel_bias_put=1)
         assert face.accel_bias.sequence_number == 2
@@ -521,7 +512,7 @@ def test_a_refused_put_is_counted_and_the_rest_goes_on(
 ) -> None:
     _subscribed(link, ODOMETRY_KEY, BIAS_KEY, STATUS_KEY)
     with _face(link) as face:
-        assert _until(lambda: all(e.matched for e in face.endpoints))
+        assert until(lambda: all(e.matched for e in face.endpoints))
         refusing = _RefusingPublisher(face.odometry.publisher)
         monkeypatch.setattr(face.odometry, "publisher", refusing)
         face.publish_estimate(ESTIMATE)
@@ -535,7 +526,7 @@ def test_a_refused_put_is_counted_and_the_rest_goes_on(
         face.publish_status(STATUS)
         assert face.counters == _counters(ros2_accel_bias_put=1, ros2_put_errors=4)
         assert [e.sequence_number for e in face.endpoints] == [2, 2, 1]
-        assert _until(lambda: len(link.viewer.heard) >= 1)
+        assert until(lambda: len(link.viewer.heard) >= 1)
         time.sleep(0.05)
         assert [h.key for h in link.viewer.heard] == [BIAS_KEY]
 
@@ -544,7 +535,7 @@ def test_a_message_that_cannot_be_built_is_counted_and_not_sent(link: Link) -> N
     _subscribed(link, ODOMETRY_KEY, BIAS_KEY, STATUS_KEY)
     viewer = link.viewer
     with _face(link) as face:
-        assert _until(lambda: all(e.matched for e in face.endpoints))
+        assert until(lambda: all(e.matched for e in face.endpoints))
         face.publish_estimate(ESTIMATE._replace(position_m=cast(float, "not a number")))
         assert face.counters == _counters(ros2_accel_bias_put=1, ros2_encode_errors=1)
         face.publish_estimate(ESTIMATE._replace(velocity_std_mps=cast(float, None)))
@@ -561,7 +552,7 @@ def test_a_message_that_cannot_be_built_is_counted_and_not_sent(link: Link) -> N
         assert face.counters == _counters(
             ros2_odometry_put=1, ros2_accel_bias_put=2, ros2_status_put=1, ros2_encode_errors=4
         )
-        assert _until(lambda: len(viewer.heard) >= 4)
+        assert until(lambda: len(viewer.heard) >= 4)
         time.sleep(0.05)
         # the numbers of the messages not built are missing (as rmw_zenoh numbers every publish)
         assert [_attachment(h)[0] for h in viewer.of(ODOMETRY_KEY)] == [3]
@@ -573,7 +564,7 @@ def test_a_message_that_cannot_be_built_is_counted_and_not_sent(link: Link) -> N
 def test_a_stamp_out_of_range_is_an_encode_error_not_an_exception(link: Link) -> None:
     _subscribed(link, ODOMETRY_KEY, BIAS_KEY, STATUS_KEY)
     with _face(link) as face:
-        assert _until(lambda: all(e.matched for e in face.endpoints))
+        assert until(lambda: all(e.matched for e in face.endpoints))
         face.publish_estimate(ESTIMATE._replace(stamp_ns=2**31 * 1_000_000_000))
         face.publish_status(Status(2**31 * 1_000_000_000, "ok"))
         assert face.counters == _counters(ros2_encode_errors=3)

@@ -960,17 +960,22 @@ def test_a_stop_during_the_zenoh_open_starts_nothing(make: Make) -> None:
     assert _closed(service) and service.log_paths == []
 
 
-def test_a_source_that_cannot_open_stops_the_others_and_leaves_no_log(
-    make: Make, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def _recorded_sessions(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    """Every real session the service opens from now on, in order."""
     sessions: list[Any] = []
-    real_open = open_session
 
     def opening(settings: ZenohSettings) -> Any:
-        sessions.append(real_open(settings))
+        sessions.append(open_session(settings))
         return sessions[-1]
 
     monkeypatch.setattr(daemon_module, "open_session", opening)
+    return sessions
+
+
+def test_a_source_that_cannot_open_stops_the_others_and_leaves_no_log(
+    make: Make, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sessions = _recorded_sessions(monkeypatch)
     good, bad = IdleDriver("good"), IdleDriver("bad")
 
     def refuse() -> None:
@@ -989,17 +994,11 @@ def test_a_source_that_cannot_open_stops_the_others_and_leaves_no_log(
 def test_a_failure_opening_ros2_closes_the_session(
     make: Make, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    sessions: list[Any] = []
-    real_open = open_session
-
-    def opening(settings: ZenohSettings) -> Any:
-        sessions.append(real_open(settings))
-        return sessions[-1]
+    sessions = _recorded_sessions(monkeypatch)
 
     def failing(*args: Any, **kwargs: Any) -> Any:
         raise TransportError("cannot declare the ROS 2 node: injected")
 
-    monkeypatch.setattr(daemon_module, "open_session", opening)
     monkeypatch.setattr(daemon_module, "Ros2Face", failing)
     driver = IdleDriver()
     service = make(drivers=[driver], sections="[ros2]\nenabled = true")
@@ -1140,14 +1139,7 @@ def test_a_second_service_of_the_vehicle_is_refused_by_its_token(
     first_port = free_port()
     first = make(port=first_port, log="enabled = false", drivers=[IdleDriver()])
     first.start()
-    sessions: list[Any] = []
-    real_open = open_session
-
-    def opening(settings: ZenohSettings) -> Any:
-        sessions.append(real_open(settings))
-        return sessions[-1]
-
-    monkeypatch.setattr(daemon_module, "open_session", opening)
+    sessions = _recorded_sessions(monkeypatch)
     driver = IdleDriver()
     second = make(
         connect=(f"tcp/127.0.0.1:{first_port}",),

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from navkf.config.zenoh import TlsFiles, ZenohSettings, open_session
 from navkf.errors import TransportError
 from navkf.service import zenoh_io
 from navkf.service.zenoh_io import ServiceTransport, alive_behind, alive_elsewhere
-from tests.conftest import free_port, run_python
+from tests.conftest import free_port, run_python, until
 from tests.deploy.pki import make_pki
 
 pytestmark = pytest.mark.timeout(60)
@@ -42,15 +42,6 @@ BACK = "zenoh: linked to 1 router(s) again"
 
 def _endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
-
-
-def _until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 @contextlib.contextmanager
@@ -168,7 +159,7 @@ def test_estimates_leave_express_status_batched_both_as_json() -> None:
         transport.publish_estimate(b'{"seq":1}')
         transport.publish_status(b'{"status":"ok"}')
         transport.publish_status(b'{"status":"degraded"}', answer=b'{"status":"ask me"}')
-        assert _until(lambda: len(heard) == 3)
+        assert until(lambda: len(heard) == 3)
         time.sleep(0.1)
         assert sorted(heard) == [
             ("navkf/car/estimate", True, JSON, b'{"seq":1}'),
@@ -269,13 +260,13 @@ def test_the_token_says_the_vehicle_is_alive_until_close() -> None:
     try:
         assert len(set(_probes_alive()) - probes) == 1
         with _viewer(endpoint) as viewer:
-            assert _until(lambda: alive_elsewhere(viewer, "car", 1.0) == "navkf/car/alive")
+            assert until(lambda: alive_elsewhere(viewer, "car", 1.0) == "navkf/car/alive")
             assert alive_elsewhere(viewer, "bike", 1.0) is None
             t0 = time.monotonic()
             transport.close()
             assert time.monotonic() - t0 < zenoh_io.PROBE_TIMEOUT_S + 0.5
             assert set(_probes_alive()) == probes  # its probe thread has ended
-            assert _until(lambda: alive_elsewhere(viewer, "car", 1.0) is None)
+            assert until(lambda: alive_elsewhere(viewer, "car", 1.0) is None)
             assert list(viewer.get("navkf/car/estimate", timeout=0.5)) == []  # no queryable
             transport.close()  # again: nothing happens
     finally:
@@ -361,7 +352,7 @@ def test_alive_behind_is_none_for_another_program_and_leaves_no_session() -> Non
     with _session(ZenohSettings(listen=(endpoint,))) as other:
         assert alive_behind((endpoint,), "car", None, 1.0) is None
         # its session to the endpoint was closed: the holder has no peer left
-        assert _until(lambda: not list(other.info.peers_zid()), 3.0)
+        assert until(lambda: not list(other.info.peers_zid()), 3.0)
 
 
 def test_alive_behind_goes_on_when_a_query_fails(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -380,7 +371,7 @@ def test_alive_behind_goes_on_when_a_query_fails(monkeypatch: pytest.MonkeyPatch
         assert alive_behind((first, second), "car", None, 1.0) == (second, "navkf/car/alive")
         assert len(asked) == 2
         # the session of the failed query was closed too
-        assert _until(lambda: not list(one.session.info.peers_zid()), 3.0)
+        assert until(lambda: not list(one.session.info.peers_zid()), 3.0)
 
 
 def test_alive_behind_waits_the_timeout_for_an_endpoint_nobody_holds() -> None:
@@ -438,7 +429,7 @@ def test_a_router_linked_at_start_is_reported_before_the_first_probe() -> None:
         assert transport.counters["zenoh_router_losses"] == 0
 
 
-def _tick_until(
+def _tickuntil(
     transport: ServiceTransport, events: list[str], want: str, timeout_s: float
 ) -> float:
     """Call check_routers every 50 ms until it says ``want``; returns when it did."""
@@ -461,7 +452,7 @@ def test_a_router_lost_and_back_is_said_once_each_and_the_outage_timed() -> None
             assert transport.check_routers() == []
             counters = transport.counters
             router.close()  # type: ignore[no-untyped-call]
-            lost_at = _tick_until(transport, events, LOST, 5.0)
+            lost_at = _tickuntil(transport, events, LOST, 5.0)
             assert events == [LOST]
             assert (counters["zenoh_routers"], counters["zenoh_router_losses"]) == (0, 1)
             assert counters["zenoh_router_outage_ms"] == 0
@@ -473,7 +464,7 @@ def test_a_router_lost_and_back_is_said_once_each_and_the_outage_timed() -> None
             assert counters["zenoh_router_outage_ms"] <= (after - lost_at) * 1e3 + 20
             router = open_session(ZenohSettings(mode="router", listen=(endpoint,)))
             before_back = time.monotonic()
-            back_at = _tick_until(transport, events, BACK, 8.0)
+            back_at = _tickuntil(transport, events, BACK, 8.0)
             assert events == [LOST, BACK]
             outage = counters["zenoh_router_outage_ms"]
             # the sum of whole milliseconds, one rounding per 50 ms tick
@@ -484,7 +475,7 @@ def test_a_router_lost_and_back_is_said_once_each_and_the_outage_timed() -> None
             assert counters["zenoh_router_outage_ms"] == outage
             # a second loss is counted as a second one
             router.close()  # type: ignore[no-untyped-call]
-            _tick_until(transport, events, LOST, 5.0)
+            _tickuntil(transport, events, LOST, 5.0)
             assert events == [LOST, BACK, LOST]
             assert counters["zenoh_router_losses"] == 2
     finally:
@@ -500,7 +491,7 @@ def test_the_outage_is_counted_in_milliseconds() -> None:
         with _daemon(connect=(endpoint,)) as transport:
             router.close()  # type: ignore[no-untyped-call]
             events: list[str] = []
-            lost_at = _tick_until(transport, events, LOST, 5.0)
+            lost_at = _tickuntil(transport, events, LOST, 5.0)
             lost_before = lost_at - 0.001  # _tick_until returns just after the tick
             router = open_session(ZenohSettings(mode="router", listen=(endpoint,)))
             time.sleep(2.5)  # relinked, and probed, meanwhile
@@ -617,7 +608,7 @@ def test_close_waits_for_a_probe_in_flight() -> None:
         session = _ClosingSession(open_session(ZenohSettings(connect=(endpoint,))))
         try:
             transport = ServiceTransport(session, "car")  # type: ignore[arg-type]
-            assert _until(lambda: answerer.queries == 1, 3.0)
+            assert until(lambda: answerer.queries == 1, 3.0)
             t0 = time.monotonic()
             transport.close()
             assert session.probes_at_close == probes  # the probe had ended before the close
@@ -637,7 +628,7 @@ def test_a_session_that_fails_to_close_is_a_transport_error_after_the_token_is_w
     try:
         transport = ServiceTransport(session, "car")  # type: ignore[arg-type]
         with _viewer(endpoint) as viewer:
-            assert _until(lambda: alive_elsewhere(viewer, "car", 1.0) == "navkf/car/alive")
+            assert until(lambda: alive_elsewhere(viewer, "car", 1.0) == "navkf/car/alive")
             with pytest.raises(
                 TransportError, match=r"^closing zenoh session: the router went away$"
             ):
@@ -671,7 +662,7 @@ def test_a_router_that_does_not_answer_the_probe_is_no_router(
         events: list[str] = []
         assert transport.check_routers() == []
         assert transport.counters["zenoh_routers"] == 1
-        _tick_until(transport, events, LOST, 4.0)
+        _tickuntil(transport, events, LOST, 4.0)
         assert events == [LOST]
         assert len(list(transport.session.info.routers_zid())) == 1
         assert transport.counters["zenoh_routers"] == 0
