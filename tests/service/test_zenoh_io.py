@@ -633,7 +633,7 @@ def test_a_session_that_fails_to_close_is_a_transport_error_after_the_token_is_w
                 TransportError, match=r"^closing zenoh session: the router went away$"
             ):
                 transport.close()
-            assert alive_elsewhere(viewer, "car", 1.0) is None
+            assert until(lambda: alive_elsewhere(viewer, "car", 1.0) is None)
     finally:
         session.refuse = False
         session.close()
