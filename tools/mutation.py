@@ -82,9 +82,7 @@ def _copy_pure_src(dest: Path, source: Path = REPO / "src") -> None:
     )
 
 
-def prepare(
-    module: str, tests: list[str], isolation: str = "fork", test_timeout_s: int = TEST_TIMEOUT_S
-) -> Path:
+def prepare(module: str, tests: list[str], isolation: str = "fork") -> Path:
     """A fresh scratch project for ``module``; returns its folder."""
     where = SCRATCH / module_name(module)
     shutil.rmtree(where, ignore_errors=True)
@@ -101,7 +99,7 @@ def prepare(
         'source_paths = ["src"]',
         f"only_mutate = [{json.dumps(module)}]",
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-        f'pytest_add_cli_args = ["-p", "no:cacheprovider", "--timeout={test_timeout_s}", '
+        f'pytest_add_cli_args = ["-p", "no:cacheprovider", "--timeout={TEST_TIMEOUT_S}", '
         '"--timeout-method=thread", "-p", "mutation_exit"]',
         'also_copy = ["setup.py", "mutation_exit.py"]',
         f"process_isolation = {json.dumps(isolation)}",
