@@ -7,6 +7,11 @@ the autopilot's own EKF on the same window, and navkf's σ coverage.
 
     .venv/bin/python benchmarks/bench_flights.py [--data ../shared/data] [--fuse-doppler]
         [--aids gps,baro] [--filter "TOML"] [--doppler-noise measured|receiver|none] [--events]
+        [--trends]
+
+``--trends``: what each flight's aids say of the vertical velocity by themselves, from its
+first accelerometer sample to its end: the least-squares climb rate of the GNSS altitude
+and of the baro (± its standard error) beside the Doppler's mean.
 """
 
 from __future__ import annotations
@@ -16,6 +21,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from navkf.core.samples import AccelSample, PositionFix, VelocityFix
+from navkf.core.topics import INPUT_TOPICS
+from navkf.logs.source import LogSource
+from navkf.replay.imports import convert_log
 from navkf.report.flights import WARMUP_S, FlightScore, score_flight
 
 FLIGHTS = (
@@ -28,6 +39,33 @@ FLIGHTS = (
 DECIMATED = "px4_fmuv3_lowrate_accel.ulg"
 
 
+def trends(path: Path, driver: str, tmp: Path) -> str:
+    """The climb rate each altitude aid gives by itself (line fit ± standard error, m/s)
+    and the Doppler's mean, from the first accelerometer sample to the end."""
+    config = tmp / f"{path.stem}.trends.toml"
+    config.write_text(
+        f'[sources.flight]\ndriver = "{driver}"\naid = ["gps", "baro", "gps_velocity"]\n'
+    )
+    conv = tmp / f"{path.stem}.trends.mcap"
+    convert_log(path, conv, config_path=config)
+    with LogSource(conv) as source:
+        inputs = [s for _, _, _, s in source.records(INPUT_TOPICS)]
+    start_ns = min(s.stamp_ns for s in inputs if type(s) is AccelSample)
+    parts = []
+    for kind in ("gps", "baro"):
+        fixes = [s for s in inputs if type(s) is PositionFix and s.kind == kind]
+        t = np.array([s.stamp_ns - start_ns for s in fixes if s.stamp_ns >= start_ns]) / 1e9
+        z = np.array([s.position_m for s in fixes if s.stamp_ns >= start_ns])
+        if t.size < 3:
+            parts.append(f"{kind} {t.size} fixes")
+            continue
+        (rate, _), cov = np.polyfit(t, z, 1, cov=True)
+        parts.append(f"{kind} {rate:+.4f} ± {np.sqrt(cov[0, 0]):.4f} m/s ({t.size} fixes)")
+    doppler = [s.velocity_mps for s in inputs if type(s) is VelocityFix and s.stamp_ns >= start_ns]
+    parts.append(f"Doppler mean {np.mean(doppler):+.4f} m/s ({len(doppler)} samples)")
+    return "; ".join(parts)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path(__file__).parents[1] / "../shared/data")
@@ -35,6 +73,9 @@ def main() -> int:
     parser.add_argument("--fuse-doppler", action="store_true")
     parser.add_argument("--filter", default="", help="a [filter] TOML snippet to apply")
     parser.add_argument("--events", action="store_true", help="print navkf's last events")
+    parser.add_argument(
+        "--trends", action="store_true", help="print each aid's own climb rate over the log"
+    )
     parser.add_argument(
         "--doppler-noise",
         choices=("measured", "receiver", "none"),
@@ -89,6 +130,8 @@ def main() -> int:
             if args.events:
                 for event in got.events[-8:]:
                     print(f"    {event}")
+            if args.trends:
+                print(f"    aids alone: {trends(path, driver, Path(tmp))}")
     flights = [s for s in scores if s.flight != DECIMATED]
     if flights:
         ratio_f = [s.filtered_mps / s.ekf_mps for s in flights]

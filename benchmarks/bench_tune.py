@@ -9,13 +9,14 @@ within 20 % of the truth; the wall time and the count of likelihood evaluations.
 on 1 process, 2 processes and a 2-worker ``LocalCluster`` (loopback): speed-up and
 identical numbers.
 
-``--part flights``: each flight of ``../shared/data/`` tuned on its own (``aid`` as
-bench_flights converts it), then scored by bench_flights with the tuned ``[filter]``:
-held-out coverage of the aid and vertical velocity vs the GNSS Doppler, defaults vs tuned.
+``--part flights``: each flight of ``../shared/data/`` tuned on its own (``--aid``: GNSS
+altitude + baro by default, the aids bench_flights fuses), then scored by bench_flights with
+the tuned ``[filter]``: held-out coverage of the aid, and vertical velocity vs the GNSS
+Doppler (held out: tune never sees it) with its σ coverage, defaults vs tuned.
 
     .venv/bin/python benchmarks/bench_tune.py --part sim [--jobs 2] [--minutes 20]
     .venv/bin/python benchmarks/bench_tune.py --part scale
-    .venv/bin/python benchmarks/bench_tune.py --part flights
+    .venv/bin/python benchmarks/bench_tune.py --part flights [--aid gps,baro]
 """
 
 from __future__ import annotations
@@ -155,37 +156,52 @@ def part_flights(args: argparse.Namespace) -> None:
     import bench_flights as bf
 
     data = args.data.resolve()
-    print("| flight | aid | tuned | 1σ held-out before → after | vz RMS default → tuned |")
-    print("|---|---|---|---|---|")
+    aids = tuple(a.strip() for a in args.aid.split(",") if a.strip())
+    listed = "[" + ", ".join(f'"{a}"' for a in aids) + "]"
+    print(f"aids {'+'.join(aids)}; each flight tuned on itself; the Doppler held out")
+    print()
+    print(
+        "| flight | tuned | held-out 1σ / 3σ before → after | vz RMS default → tuned "
+        "| tuned / EKF, filter / smoothed | Doppler within 1σ / 3σ, default → tuned |"
+    )
+    print("|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for label, name, driver in bf.FLIGHTS:
             path = data / name
             if not path.exists():
-                print(f"| {label} | absent | | | |")
+                print(f"| {label} | absent | | | | |")
                 continue
             config = Path(tmp) / f"{name}.toml"
-            config.write_text(f'[sources.flight]\ndriver = "{driver}"\naid = "{args.aid}"\n')
+            config.write_text(f'[sources.flight]\ndriver = "{driver}"\naid = {listed}\n')
             try:
                 with Batch(args.jobs) as batch:
                     result = tune([(str(path), str(config))], {}, batch)
             except Exception as exc:  # a refusal is a result here: printed
-                print(f"| {label} | {args.aid} | refused: {exc} | | |")
+                print(f"| {label} | refused: {exc} | | | | |")
                 continue
             toml = filter_toml(result)
             body = "\n".join(line for line in toml.splitlines() if not line.startswith("#"))
-            aids = (args.aid,)
             before = score_flight(path, driver, Path(tmp), aids=aids)
             after = score_flight(path, driver, Path(tmp), aids=aids, filter_toml=body)
-            _, b1, _ = coverage(result.before[0])
-            _, a1, _ = coverage(result.after[0])
+            _, b1, b3 = coverage(result.before[0])
+            n, a1, a3 = coverage(result.after[0])
             if isinstance(before, str) or isinstance(after, str):
-                vz = f"not scored: {before if isinstance(before, str) else after}"
+                vz = f"not scored: {before if isinstance(before, str) else after} | |"
             else:
-                vz = f"{before.filtered_mps:.3f} → {after.filtered_mps:.3f} m/s"
+                vz = (
+                    f"{before.filtered_mps:.3f} → {after.filtered_mps:.3f} m/s | "
+                    f"{after.filtered_mps / after.ekf_mps:.2f} / "
+                    f"{after.smoothed_mps / after.ekf_mps:.2f} | "
+                    f"{before.within_1:.0%} / {before.within_3:.0%} → "
+                    f"{after.within_1:.0%} / {after.within_3:.0%}"
+                )
             fitted = ", ".join(
                 f"{f.param.key} {f.value:.3g}" for f in result.fitted if f.identifiable
             )
-            print(f"| {label} | {args.aid} | {fitted} | {b1:.0%} → {a1:.0%} | {vz} |")
+            print(
+                f"| {label} | {fitted} | {b1:.0%} / {b3:.0%} → {a1:.0%} / {a3:.0%} ({n} fixes) "
+                f"| {vz} |"
+            )
 
 
 def main() -> int:
@@ -197,7 +213,11 @@ def main() -> int:
     parser.add_argument(
         "--aid-dof", type=float, default=None, help="sim: Student-t aid errors (default Gaussian)"
     )
-    parser.add_argument("--aid", default="gps", help="flights: the aid kind converted")
+    parser.add_argument(
+        "--aid",
+        default="gps,baro",
+        help="flights: the aid kinds converted and fused, comma-separated (bench_flights' set)",
+    )
     parser.add_argument("--data", type=Path, default=Path(__file__).parents[1] / "../shared/data")
     args = parser.parse_args()
     if args.minutes is None:
