@@ -62,7 +62,8 @@ def trends(path: Path, driver: str, tmp: Path) -> str:
         (rate, _), cov = np.polyfit(t, z, 1, cov=True)
         parts.append(f"{kind} {rate:+.4f} ± {np.sqrt(cov[0, 0]):.4f} m/s ({t.size} fixes)")
     doppler = [s.velocity_mps for s in inputs if type(s) is VelocityFix and s.stamp_ns >= start_ns]
-    parts.append(f"Doppler mean {np.mean(doppler):+.4f} m/s ({len(doppler)} samples)")
+    if doppler:
+        parts.append(f"Doppler mean {np.mean(doppler):+.4f} m/s ({len(doppler)} samples)")
     return "; ".join(parts)
 
 
