@@ -27,7 +27,7 @@ from navkf.core.samples import AccelSample, PositionFix, VelocityFix
 from navkf.core.topics import INPUT_TOPICS
 from navkf.logs.source import LogSource
 from navkf.replay.imports import convert_log
-from navkf.report.flights import WARMUP_S, FlightScore, score_flight
+from navkf.report.flights import WARMUP_S, FlightScore, flight_config, score_flight
 
 FLIGHTS = (
     ("PX4 hop (simulation)", "pyulog_sample_px4_events.ulg", "ulog"),
@@ -42,9 +42,8 @@ DECIMATED = "px4_fmuv3_lowrate_accel.ulg"
 def trends(path: Path, driver: str, tmp: Path) -> str:
     """The climb rate each altitude aid gives by itself (line fit ± standard error, m/s)
     and the Doppler's mean, from the first accelerometer sample to the end."""
-    config = tmp / f"{path.stem}.trends.toml"
-    config.write_text(
-        f'[sources.flight]\ndriver = "{driver}"\naid = ["gps", "baro", "gps_velocity"]\n'
+    config = flight_config(
+        tmp / f"{path.stem}.trends.toml", driver, ("gps", "baro", "gps_velocity")
     )
     conv = tmp / f"{path.stem}.trends.mcap"
     convert_log(path, conv, config_path=config)

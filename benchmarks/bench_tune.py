@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from navkf.estimator.model import AccelErrorModel
-from navkf.report.flights import score_flight
+from navkf.report.flights import flight_config, score_flight
 from navkf.sim import SimConfig
 from navkf.sim.stream import write_sim_log
 from navkf.tune.fit import _Objective, tune
@@ -157,7 +157,6 @@ def part_flights(args: argparse.Namespace) -> None:
 
     data = args.data.resolve()
     aids = tuple(a.strip() for a in args.aid.split(",") if a.strip())
-    listed = "[" + ", ".join(f'"{a}"' for a in aids) + "]"
     print(f"aids {'+'.join(aids)}; each flight tuned on itself; the Doppler held out")
     print()
     print(
@@ -171,8 +170,7 @@ def part_flights(args: argparse.Namespace) -> None:
             if not path.exists():
                 print(f"| {label} | absent | | | | |")
                 continue
-            config = Path(tmp) / f"{name}.toml"
-            config.write_text(f'[sources.flight]\ndriver = "{driver}"\naid = {listed}\n')
+            config = flight_config(Path(tmp) / f"{name}.toml", driver, aids)
             try:
                 with Batch(args.jobs) as batch:
                     result = tune([(str(path), str(config))], {}, batch)

@@ -28,7 +28,7 @@ from navkf.core import wire
 from navkf.core.samples import Estimate, Status
 from navkf.errors import ConfigError, DecodeError, TransportError
 from navkf.service.zenoh_io import ServiceTransport
-from tests.conftest import free_port
+from tests.conftest import free_port, until
 
 
 def estimate(seq: int) -> Estimate:
@@ -44,15 +44,6 @@ def service() -> Iterator[tuple[ServiceTransport, str]]:
         yield transport, f"tcp/127.0.0.1:{port}"
     finally:
         transport.close()
-
-
-def wait_until(predicate: object, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():  # type: ignore[operator]
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def publish_until_received(transport: ServiceTransport, received: object, n: int) -> None:
@@ -138,7 +129,7 @@ def test_bad_payloads_are_counted_not_raised(service: tuple[ServiceTransport, st
 def test_gaps_in_seq_are_counted_as_missed(service: tuple[ServiceTransport, str]) -> None:
     transport, endpoint = service
     with Client(endpoint) as nk, nk.subscribe("car") as sub:
-        assert wait_until(lambda: publish_once(transport) or sub.received > 0)
+        assert until(lambda: publish_once(transport) or sub.received > 0, poll_s=0.02)
         time.sleep(0.2)
         while sub.get(0.05) is not None:
             pass
@@ -158,13 +149,13 @@ def test_gaps_in_seq_are_counted_as_missed(service: tuple[ServiceTransport, str]
 def test_slow_reader_keeps_the_newest(service: tuple[ServiceTransport, str]) -> None:
     transport, endpoint = service
     with Client(endpoint) as nk, nk.subscribe("car", maxsize=5) as sub:
-        assert wait_until(lambda: publish_once(transport) or sub.received > 0)
+        assert until(lambda: publish_once(transport) or sub.received > 0, poll_s=0.02)
         time.sleep(0.2)  # let in-flight warm-up messages land
         before = sub.received
         for seq in range(100, 150):
             transport.publish_estimate(wire.encode(estimate(seq)))
             time.sleep(0.002)  # paced: a burst of express puts may be dropped by zenoh
-        assert wait_until(lambda: sub.received >= before + 50)
+        assert until(lambda: sub.received >= before + 50, poll_s=0.02)
         kept = []
         while (m := sub.get(0.2)) is not None:
             kept.append(m.sample.seq)
@@ -177,7 +168,7 @@ def test_close_wakes_a_reader_blocked_on_a_full_queue(
 ) -> None:
     transport, endpoint = service
     with Client(endpoint) as nk, nk.subscribe("car", maxsize=2) as sub:
-        assert wait_until(lambda: publish_once(transport) or sub.received >= 3)
+        assert until(lambda: publish_once(transport) or sub.received >= 3, poll_s=0.02)
         got: list[Message | None] = []
         reader = threading.Thread(target=lambda: got.extend([sub.get(), sub.get(), sub.get()]))
         sub.close()  # the queue is full: close must still leave the end marker
@@ -225,7 +216,7 @@ def test_unreachable_router_in_client_mode_is_a_transport_error() -> None:
 def test_client_config_never_listens_nor_scouts(service: tuple[ServiceTransport, str]) -> None:
     _, endpoint = service
     with Client(endpoint) as nk:
-        assert wait_until(lambda: bool(nk.session.info.peers_zid()))
+        assert until(lambda: bool(nk.session.info.peers_zid()), poll_s=0.02)
     config = session_config(ZenohSettings(listen=(), connect=(endpoint,)))
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("listen/endpoints") == "[]"

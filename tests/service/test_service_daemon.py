@@ -58,6 +58,7 @@ from navkf.service.zenoh_io import ServiceTransport, alive_elsewhere
 from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 from tests.conftest import free_port
+from tests.service._sessions import recorded_sessions
 
 VEHICLE = "svc"
 LOGGER = "navkf.service"
@@ -195,6 +196,8 @@ class Recorder:
 
 
 class FakeRos2:
+    """Records what the service gives its ROS 2 face."""
+
     def __init__(self) -> None:
         self.estimates: list[Estimate] = []
         self.statuses: list[Status] = []
@@ -960,22 +963,10 @@ def test_a_stop_during_the_zenoh_open_starts_nothing(make: Make) -> None:
     assert _closed(service) and service.log_paths == []
 
 
-def _recorded_sessions(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
-    """Every real session the service opens from now on, in order."""
-    sessions: list[Any] = []
-
-    def opening(settings: ZenohSettings) -> Any:
-        sessions.append(open_session(settings))
-        return sessions[-1]
-
-    monkeypatch.setattr(daemon_module, "open_session", opening)
-    return sessions
-
-
 def test_a_source_that_cannot_open_stops_the_others_and_leaves_no_log(
     make: Make, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    sessions = _recorded_sessions(monkeypatch)
+    sessions = recorded_sessions(monkeypatch)
     good, bad = IdleDriver("good"), IdleDriver("bad")
 
     def refuse() -> None:
@@ -994,7 +985,7 @@ def test_a_source_that_cannot_open_stops_the_others_and_leaves_no_log(
 def test_a_failure_opening_ros2_closes_the_session(
     make: Make, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    sessions = _recorded_sessions(monkeypatch)
+    sessions = recorded_sessions(monkeypatch)
 
     def failing(*args: Any, **kwargs: Any) -> Any:
         raise TransportError("cannot declare the ROS 2 node: injected")
@@ -1008,24 +999,19 @@ def test_a_failure_opening_ros2_closes_the_session(
     assert driver._thread is None and not service.config.log.dir.exists()
 
 
-class _FakeFace:
+class _FakeFace(FakeRos2):
+    """Built by the service in place of :class:`Ros2Face`."""
+
     made: ClassVar[list[_FakeFace]] = []
 
     def __init__(self, session: Any, names: Ros2Names, hardware_id: str) -> None:
+        super().__init__()
         self.session, self.names, self.hardware_id = session, names, hardware_id
         self.endpoints = [types.SimpleNamespace(topic=t) for t in ("/ns/odometry", "/ns/status")]
-        self.estimates: list[Estimate] = []
-        self.statuses: list[Status] = []
         self.counters = {"ros2_fake": 1}
         self.closed_with_session_open: list[bool] = []
         self.fail_close = False
         _FakeFace.made.append(self)
-
-    def publish_estimate(self, estimate: Estimate) -> None:
-        self.estimates.append(estimate)
-
-    def publish_status(self, status: Status) -> None:
-        self.statuses.append(status)
 
     def close(self) -> None:
         self.closed_with_session_open.append(not self.session.is_closed())
@@ -1139,7 +1125,7 @@ def test_a_second_service_of_the_vehicle_is_refused_by_its_token(
     first_port = free_port()
     first = make(port=first_port, log="enabled = false", drivers=[IdleDriver()])
     first.start()
-    sessions = _recorded_sessions(monkeypatch)
+    sessions = recorded_sessions(monkeypatch)
     driver = IdleDriver()
     second = make(
         connect=(f"tcp/127.0.0.1:{first_port}",),
@@ -1863,16 +1849,11 @@ class _StubbornSession:
 def test_a_failed_start_raises_its_own_error_even_if_closing_fails(
     make: Make, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    sessions: list[Any] = []
-
-    def opening(settings: ZenohSettings) -> Any:
-        sessions.append(open_session(settings))
-        return _StubbornSession(sessions[-1])
+    sessions = recorded_sessions(monkeypatch, wrap=_StubbornSession)
 
     def failing(*args: Any) -> ServiceTransport:
         raise TransportError("cannot declare zenoh publishers: injected")
 
-    monkeypatch.setattr(daemon_module, "open_session", opening)
     monkeypatch.setattr(daemon_module, "ServiceTransport", failing)
     service = make(drivers=[IdleDriver()])
     with pytest.raises(TransportError, match="injected"):

@@ -39,6 +39,7 @@ from navkf.sim import SimConfig, simulate
 from navkf.sim.stream import block_samples
 from tests.conftest import daemon_env as _env
 from tests.conftest import free_port
+from tests.service._sessions import recorded_sessions
 
 VEHICLE = "stress"
 
@@ -294,16 +295,11 @@ def test_close_never_closes_the_writer_under_a_stuck_thread(tmp_path: Path) -> N
 def test_a_failed_start_closes_the_zenoh_session(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    sessions: list[Any] = []
-
-    def opening(settings: ZenohSettings) -> Any:
-        sessions.append(open_session(settings))
-        return sessions[-1]
+    sessions = recorded_sessions(monkeypatch)
 
     def failing_transport(*args: Any) -> ServiceTransport:
         raise TransportError("cannot declare zenoh publishers: injected")
 
-    monkeypatch.setattr(daemon_module, "open_session", opening)
     monkeypatch.setattr(daemon_module, "ServiceTransport", failing_transport)
     service = Service(_config(tmp_path, free_port()))
     with pytest.raises(TransportError, match="injected"):

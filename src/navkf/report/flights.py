@@ -40,6 +40,7 @@ import orjson
 from numpy.typing import NDArray
 
 from navkf.config.filter import filter_config
+from navkf.config.toml import dump_toml
 from navkf.core.samples import Estimate, InputSample, VelocityFix
 from navkf.core.topics import INPUT_TOPICS
 from navkf.logs import LogReader
@@ -49,7 +50,7 @@ from navkf.replay.smooth import StepRecorder
 from navkf.report.reference import DOPPLER, at_stamps, read_references
 from navkf.util.metrics import rms
 
-__all__ = ["WARMUP_S", "FlightScore", "doppler_std", "score_flight"]
+__all__ = ["WARMUP_S", "FlightScore", "doppler_std", "flight_config", "score_flight"]
 
 WARMUP_S = 2.0
 """Seconds after navkf's position is known before the score starts."""
@@ -101,12 +102,11 @@ def doppler_std(conv: Path) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     return np.zeros(0, dtype=np.int64), np.zeros(0)
 
 
-def _config(path: Path, driver: str, aids: tuple[str, ...], filter_toml: str) -> Path:
-    listed = f'"{aids[0]}"' if len(aids) == 1 else "[" + ", ".join(f'"{a}"' for a in aids) + "]"
-    path.write_text(
-        f'[sources.flight]\ndriver = "{driver}"\naid = {listed}\n\n{filter_toml}\n',
-        encoding="utf-8",
-    )
+def flight_config(path: Path, driver: str, aids: tuple[str, ...], filter_toml: str = "") -> Path:
+    """Write at ``path`` the ``--config`` a flight log is converted with: one source of
+    importer ``driver`` fusing ``aids``, then the ``[filter]`` TOML snippet ``filter_toml``."""
+    source = {"sources": {"flight": {"driver": driver, "aid": list(aids)}}}
+    path.write_text(f"{dump_toml(source)}\n{filter_toml}\n", encoding="utf-8")
     return path
 
 
@@ -128,7 +128,7 @@ def score_flight(
     conv = tmp / f"{log.stem}.mcap"
     if fuse_doppler and "gps_velocity" not in aids:
         aids = (*aids, "gps_velocity")
-    config = _config(tmp / f"{log.stem}.toml", driver, aids, filter_toml)
+    config = flight_config(tmp / f"{log.stem}.toml", driver, aids, filter_toml)
     pipeline_config, _ = filter_config(tomllib.loads(config.read_text()).get("filter", {}))
     convert_log(log, conv, config_path=config)
     with LogSource(conv) as source:
